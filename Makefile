@@ -39,6 +39,7 @@ bench: setup
 	$(PY) benchmarks/bench_tools.py
 	$(PY) benchmarks/bench_capstan.py
 	$(PY) benchmarks/bench_dynamics.py
+	$(PY) benchmarks/bench_dynamic_cases.py
 	$(PY) benchmarks/bench_quasistatic.py
 
 clean:

@@ -40,18 +40,27 @@ Refresh and linearisation
 every iterate, line-search trial points included, before the residual is
 assembled) evaluates the current nodes with a compiled expression of
 ``sheet.position()``, asks the tool for (g_k, n_k) there and stores u_k = u.
-The residual uses the *linearised* gap
+The residual uses the *linearised* gap and normal
 
-    g(u) ~ g_k + n_k . (u - u_k),
+    g(u) ~ g_k + d_k . (u - u_k),     d = grad g (``direction``),
+    n(u) ~ n_k + N_k (u - u_k),       N = grad n (``normal_gradient``),
 
 so at u = u_k (every assembly) the residual is the exact penalty residual, and
 ``ufl.derivative`` of it gives the consistent tangent where the gap is smooth,
 
-    dR_c = k H(-g) (n . du)(n . v) dA,
+    dR_c = k H(-g) (d . du)(n . v) dA - k <-g> (N du) . v dA
 
-neglecting the change of the tool normal n with the position (the tool
-curvature term k <-g> dn/dx du . v, of the order of the penetration over the
-tool's radius of curvature; zero for a plane). ``jacobian(du, v)`` is that
+(``RigidTool.linearisation``, central differences of the tool's answers, at the
+nodes with g < 30 eps only, where the penalty acts; d = n, N = 0 elsewhere; the
+second term only with ``curvature=True``). For
+a signed distance (``Plane``, ``Sphere``, ``HeightField``, ...) d is the unit
+normal n. For a gap that is not a distance (``GraphTool``'s projected gap,
+``Offset`` of it) d differs from n by O(gap x curvature), up to 17 % on the
+twisted plate's skirt, and with n in its place Newton converged linearly (0.8
+per iteration in the forming scene). The force stays along n: d and N involve the
+tool's second derivatives, which jump where the mould's regions meet (its height
+is C1 there); a force along d made the residual jump and Newton cycle (measured).
+In the linearisation they multiply u - u_k, zero at every assembly. ``jacobian(du, v)`` is that
 form, so ``J = ufl.derivative(R_rest, u, du) + contact.jacobian(du, v)``;
 ``ufl.derivative(R_rest + contact.residual(v), u, du)`` gives the same.
 
@@ -139,19 +148,28 @@ class PenaltyContact:
         where the kink of <-g> makes the active set cycle. Off (0) by default.
     stiffness: penalty k > 0 in N/mm^3 (MPa/mm): p_c = k <-g>. May be changed
         later through the ``stiffness`` property (a Constant in the forms).
+    curvature: also linearise the tool normal (the term - k <-g> (N du) . v of the
+        tangent, N = grad n). Off by default: on a convex tool it is a negative
+        stiffness, and with an unstressed sheet just touching (zero tangential
+        stiffness) it made the first Newton steps of the forming scene diverge; once
+        the sheet is taut it restores quadratic convergence. May be switched at any
+        time (the attribute ``curvature``; it acts from the next ``update``).
 
     Attributes (nodal Functions, degree of the sheet, refreshed by ``update``):
-    ``gap`` (mm), ``normal`` (tool outward normal), ``pressure`` (k <-g>, MPa),
-    ``points`` (current node positions). ``dx``: the contact measure.
+    ``gap`` (mm), ``normal`` (tool outward unit normal: the direction of the force),
+    ``direction`` (grad g, that of the linearised gap; = ``normal`` for a signed
+    distance and away from the tool), ``pressure`` (k <-g>, MPa), ``points`` (current
+    node positions). ``dx``: the contact measure.
     """
 
-    def __init__(self, sheet, tool, stiffness, smoothing: float = 0.0):
+    def __init__(self, sheet, tool, stiffness, smoothing: float = 0.0, curvature: bool = False):
         k = _check_stiffness(stiffness)
         self.smoothing = _check_number("contact smoothing", smoothing, "mm", positive=False)
         if not hasattr(tool, "gap_and_normal"):
             raise ValueError(f"tool must be a RigidTool (with gap_and_normal), got {tool!r}")
         self.sheet = sheet
         self.tool = tool
+        self.curvature = bool(curvature)
         mesh = sheet.mesh
         self.mesh = mesh
         self.u = sheet.u
@@ -165,6 +183,9 @@ class PenaltyContact:
         self.gap = dolfinx.fem.Function(self.Q, name="gap")
         self.pressure = dolfinx.fem.Function(self.Q, name="contact_pressure")
         self.normal = dolfinx.fem.Function(self.Q3, name="tool_normal")
+        self.direction = dolfinx.fem.Function(self.Q3, name="contact_direction")
+        self.normal_gradient = dolfinx.fem.Function(
+            compat.function_space(mesh, "Lagrange", sheet.degree, (9,)), name="normal_gradient")
         self.points = dolfinx.fem.Function(self.Q3, name="contact_points")
         self.u_k = dolfinx.fem.Function(sheet.V, name="u_at_contact_update")
         self._position = compat.expression(sheet.position(), self.Q3)
@@ -193,11 +214,21 @@ class PenaltyContact:
         self.points.interpolate(self._position)
         x = self.points.x.array.reshape(-1, 3)
         g, n = self.tool.gap_and_normal(x)
+        n = np.asarray(n, dtype=float).reshape(-1, 3)
+        d = n.copy()
+        N = np.zeros((len(n), 3, 3))
+        near = np.flatnonzero(g < 30.0 * self.smoothing)  # where the penalty acts (g < 0 unsmoothed)
+        if len(near):
+            d[near], N_near = self.tool.linearisation(x[near])
+            if self.curvature:
+                N[near] = N_near
         self.gap.x.array[:] = g
-        self.normal.x.array[:] = np.asarray(n).reshape(-1)
+        self.normal.x.array[:] = n.reshape(-1)
+        self.direction.x.array[:] = d.reshape(-1)
+        self.normal_gradient.x.array[:] = N.reshape(-1)
         # ghost cells from their owners (interpolation and the tool are purely local)
-        self.gap.x.scatter_forward()
-        self.normal.x.scatter_forward()
+        for f in (self.gap, self.normal, self.direction, self.normal_gradient):
+            f.x.scatter_forward()
         self._refresh_pressure()
         self.updates += 1
 
@@ -212,9 +243,15 @@ class PenaltyContact:
 
     # -- forms -------------------------------------------------------------------------------
     def gap_ufl(self, u=None):
-        """The linearised gap g_k + n_k . (u - u_k) (exact at u = u_k)."""
+        """The linearised gap g_k + d_k . (u - u_k) (exact at u = u_k; d = grad g)."""
         u = self.u if u is None else u
-        return self.gap + ufl.dot(self.normal, u - self.u_k)
+        return self.gap + ufl.dot(self.direction, u - self.u_k)
+
+    def normal_ufl(self, u=None):
+        """The linearised tool normal n_k + N_k (u - u_k) (exact at u = u_k)."""
+        u = self.u if u is None else u
+        N = ufl.as_matrix([[self.normal_gradient[3 * a + b] for b in range(3)] for a in range(3)])
+        return self.normal + ufl.dot(N, u - self.u_k)
 
     def pressure_ufl(self, u=None):
         """k <-g> as UFL (the linearised gap); with ``smoothing`` = eps > 0 the smooth ramp
@@ -229,21 +266,25 @@ class PenaltyContact:
 
     def residual(self, v):
         """The term to add to R(u; v): - int k <-g> n . v dA (the tool pushes along +n)."""
-        return -self.pressure_ufl() * ufl.dot(self.normal, v) * self.dx
+        return -self.pressure_ufl() * ufl.dot(self.normal_ufl(), v) * self.dx
 
     def jacobian(self, du, v):
-        """Its tangent k H(-g) (n . du)(n . v) dA (tool curvature neglected); smoothed: H -> the
-        logistic function 1/(1 + exp(g/eps))."""
+        """Its tangent k H(-g) (d . du)(n . v) dA - k <-g> (N du) . v dA (d = grad g, = n for a signed
+        distance; N = grad n); smoothed: H -> the logistic function 1/(1 + exp(g/eps)). The same as
+        ``ufl.derivative(residual(v), u, du)``."""
         if self.smoothing > 0:
             g = self.gap_ufl()
             e = ufl.exp(-abs(g) / self.smoothing)
             active = ufl.conditional(ufl.lt(g, 0.0), 1.0 / (1.0 + e), e / (1.0 + e))
         else:
             active = ufl.conditional(ufl.lt(self.gap_ufl(), 0.0), 1.0, 0.0)
-        return self._k * active * ufl.dot(self.normal, du) * ufl.dot(self.normal, v) * self.dx
+        N = ufl.as_matrix([[self.normal_gradient[3 * a + b] for b in range(3)] for a in range(3)])
+        return (self._k * active * ufl.dot(self.direction, du) * ufl.dot(self.normal, v)
+                - self.pressure_ufl() * ufl.dot(ufl.dot(N, du), v)) * self.dx
 
     def energy(self):
-        """Penalty energy int k/2 <-g>^2 dA (a form; its derivative is ``residual``).
+        """Penalty energy int k/2 <-g>^2 dA (a form; its derivative is ``residual`` where the gap is a
+        signed distance, d = n).
 
         Without smoothing only: the softplus ramp's antiderivative is a dilogarithm."""
         if self.smoothing > 0:

@@ -123,12 +123,19 @@ class VolumeControl:
         their tangent is ``ufl.derivative`` of them (not necessarily symmetric).
     update: optional ``update(u)`` called at every Newton iterate before assembly
         (e.g. ``PenaltyContact.update``, which refreshes the gap and normal).
+    line_search: backtracking (default on) on the merit phi = sqrt(|G|^2 + (s g)^2),
+        g = V - V_target, s = |b| / |b . K_eff^-1 b| from the first Newton iteration (the
+        force that the pressure change curing a volume error g would bring): a
+        Newton step (du, dp) that does not reduce phi (or makes it NaN) is halved, up to
+        ``max_halvings`` times; the last, shortest, step is kept if none reduces it. One
+        assembly per halving; a full step that reduces phi costs nothing extra. The
+        forming scene's volume steps diverged (|G| 1e-2 -> 1e7) without it.
     """
 
     def __init__(self, sheet, energy_form, bcs=None, x0=(0.0, 0.0, 0.0), prefix: str = "volume_",
                  options: dict | None = None, rtol: float = 1e-9, atol: float = 1e-11, max_it: int = 25,
                  check: Callable | None = None, jit_options: dict | None = None, residual_terms=None,
-                 update: Callable | None = None):
+                 update: Callable | None = None, line_search: bool = True, max_halvings: int = 6):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
         self.sheet = sheet
@@ -138,6 +145,8 @@ class VolumeControl:
         self.rtol, self.atol, self.max_it = float(rtol), float(atol), int(max_it)
         self.check = check
         self.prefix = prefix
+        self.line_search, self.max_halvings = bool(line_search), int(max_halvings)
+        self.halvings = 0  # line-search halvings over all solves
         V = sheet.V
         u = self.u
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
@@ -233,6 +242,13 @@ class VolumeControl:
         if reason < 0:
             raise SolverError(f"volume control: linear solve ({what}) failed, KSP reason {reason}")
 
+    def _evaluate(self, V_target):
+        """Refresh (``update``) and assemble G and b at the current (u, p): (|G|, V - V_target)."""
+        if self.update is not None:
+            self.update(self.u)
+        self._assemble_vectors()
+        return self.G.norm(), self.volume() - V_target
+
     # -- solve ---------------------------------------------------------------------------
     def solve(self, V_target: float, p_guess: float | None = None) -> tuple[float, int]:
         """Equilibrium at enclosed volume ``V_target`` from the current u (and p_guess,
@@ -246,12 +262,28 @@ class VolumeControl:
         u = self.u
         xu = compat.petsc_vec(u)
         vtol = self.rtol * abs(V_target) + self.atol
+        step = None  # the last Newton step (du as a PETSc Vec, dp), where it started, its residuals there
+        scale = None  # s of the merit, from the first iteration
+
+        def merit(rG, g):
+            return float(np.hypot(rG, scale * g))
         for it in range(self.max_it + 1):
-            if self.update is not None:
-                self.update(u)
-            self._assemble_vectors()
-            g = self.volume() - V_target
-            rG = self.G.norm()
+            rG, g = self._evaluate(V_target)
+            if self.line_search and step is not None:
+                du, dp, x_prev, p_prev, rG_prev, g_prev = step
+                phi_prev = merit(rG_prev, g_prev)
+                alpha = 1.0
+                for _ in range(self.max_halvings):
+                    if np.isfinite(rG) and np.isfinite(g) and merit(rG, g) < phi_prev:
+                        break
+                    alpha *= 0.5
+                    self.halvings += 1
+                    xu.waxpy(alpha, du, x_prev)  # x = x_prev + alpha du
+                    xu.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+                    self.p.value = p_prev + alpha * dp
+                    rG, g = self._evaluate(V_target)
+                    log.debug("    %sline search: step x %.4g, merit %.3e (before the step %.3e)", self.prefix,
+                              alpha, merit(rG, g), phi_prev)
             fscale = abs(self.pressure) * self.b.norm()
             log.debug("    %sNewton %d: |G| = %.3e (|p b| = %.3e), V - V_target = %.3e, p = %.6g",
                       self.prefix, it, rG, fscale, g, self.pressure)
@@ -274,10 +306,22 @@ class VolumeControl:
                 raise SolverError(f"volume control at V = {V_target:.6g}: the bordered system is singular "
                                   f"(dV . K_eff^-1 dV = {bw2!r}) at Newton iteration {it}")
             dp = -(g + self.b.dot(self.w1)) / bw2
+            if scale is None:
+                scale = self.b.norm() / abs(bw2)
+            if self.line_search:
+                du = self.w1.copy()
+                du.axpy(dp, self.w2)
+                if step is not None:
+                    step[0].destroy()
+                    step[2].destroy()
+                step = (du, dp, xu.copy(), self.pressure, rG, g)
             xu.axpy(1.0, self.w1)
             xu.axpy(dp, self.w2)
             xu.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
             self.p.value = self.pressure + dp
+        if step is not None:
+            step[0].destroy()
+            step[2].destroy()
         its = it
         self.total_iterations += its
         if not self.comm.allreduce(bool(np.all(np.isfinite(u.x.array))), op=MPI.LAND):

@@ -131,9 +131,41 @@ class RigidTool:
     """
 
     name: str = "tool"
+    #: True when the gap is a signed distance, whose gradient is the unit normal at the closest
+    #: point: ``linearisation`` then returns the normal instead of differencing the gap.
+    gap_gradient_is_normal: bool = False
 
     def _query(self, x: np.ndarray):  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def linearisation(self, points, step: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+        """The gradients of the signed gap, (n, 3), and of the normal, (n, 3, 3) with
+        [i, a, b] = d n_a / d x_b, at points (n, 3): what a penalty contact needs to
+        linearise its force k <-g> n consistently (``PenaltyContact``).
+
+        Central differences over ``step`` (mm) in x, y and z: six queries per point, in one
+        call. For a signed distance (``gap_gradient_is_normal``) the gap's gradient is the
+        normal itself. For any other gap (the projected gap of ``GraphTool``, a blended normal
+        of ``MeshTool``, a union) it differs from the normal by O(gap x curvature): on the
+        twisted plate's steep skirt by up to 17 %, which made Newton converge linearly
+        (contraction ~0.8 per iteration) with the normal in its place. The default step,
+        1e-3 mm, balances truncation (step^2 x curvature^2) against round-off: the twisted
+        plate's skirt height has a noise of ~1e-10 mm (its gradient is itself differenced),
+        ~1e-7 in the differences.
+        """
+        x = _as_points(points)
+        n = len(x)
+        if n == 0:
+            return np.zeros((0, 3)), np.zeros((0, 3, 3))
+        if not (np.isfinite(step) and step > 0):
+            raise ValueError(f"linearisation: step must be positive (mm), got {step!r}")
+        shifts = step * np.vstack([np.eye(3), -np.eye(3)])  # (6, 3)
+        q = self.query((x[None, :, :] + shifts[:, None, :]).reshape(-1, 3))
+        g = q.gap.reshape(6, n)
+        nn = q.normal.reshape(6, n, 3)
+        grad_n = ((nn[:3] - nn[3:]) / (2.0 * step)).transpose(1, 2, 0)
+        grad_g = self.query(x).normal if self.gap_gradient_is_normal else ((g[:3] - g[3:]) / (2.0 * step)).T
+        return grad_g, grad_n
 
     def query(self, points) -> ToolQuery:
         x = _as_points(points)
@@ -163,6 +195,8 @@ class RigidTool:
 class Plane(RigidTool):
     """The half-space {(x - point) . normal < 0} is the tool; ``normal`` points out of it."""
 
+    gap_gradient_is_normal = True
+
     def __init__(self, point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), name: str = "plane"):
         self.point = _vector3(point, "point")
         self.normal = _unit(normal, "normal")
@@ -179,6 +213,8 @@ class Sphere(RigidTool):
 
     At the centre the closest point is not unique; +z (or -z inverted) is returned.
     """
+
+    gap_gradient_is_normal = True
 
     def __init__(self, center=(0.0, 0.0, 0.0), radius: float = 1.0, inverted: bool = False, name: str = "sphere"):
         if not (np.isfinite(radius) and radius > 0):
@@ -200,6 +236,8 @@ class Sphere(RigidTool):
 
 class Cylinder(RigidTool):
     """An infinite solid circular cylinder about the line point + t*axis. ``inverted=True``: a bore."""
+
+    gap_gradient_is_normal = True
 
     def __init__(self, point=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0), radius: float = 1.0,
                  inverted: bool = False, name: str = "cylinder"):
@@ -253,6 +291,8 @@ class HeightField(RigidTool):
     ``f(x, y)`` and ``grad_f(x, y) -> (f_x, f_y)`` must accept numpy arrays of
     equal shape; ``hess_f(x, y) -> (f_xx, f_xy, f_yy)`` likewise.
     """
+
+    gap_gradient_is_normal = True  # a true signed distance
 
     def __init__(self, f: Callable, grad_f: Callable | None = None, hess_f: Callable | None = None,
                  tol: float = 1e-10, max_iter: int = 50, samples: int = 16, reach: float | None = None,
@@ -369,10 +409,12 @@ class HeightField(RigidTool):
     def _dist2(self, x, u, v):
         return (u - x[:, 0]) ** 2 + (v - x[:, 1]) ** 2 + (self._f(u, v) - x[:, 2]) ** 2
 
-    def _query(self, x):
+    def _query(self, x, start=None):
+        """``start``: optional (u0, v0) Newton start (default the vertical foot point (x, y))."""
         fx = self._f(x[:, 0], x[:, 1])
         vgap = x[:, 2] - fx
-        u, v, conv = self._newton(x, x[:, 0].copy(), x[:, 1].copy())
+        u0, v0 = (x[:, 0].copy(), x[:, 1].copy()) if start is None else (np.array(start[0]), np.array(start[1]))
+        u, v, conv = self._newton(x, u0, v0)
         d2 = self._dist2(x, u, v)
         stats = {"unconverged_first_pass": int(np.count_nonzero(~conv))}
         redo = ~conv
@@ -570,6 +612,7 @@ class MeshTool(RigidTool):
             raise ValueError(f"normal_mode must be 'blend', 'distance' or 'phong', got {normal_mode!r}")
         self.name = name
         self.normal_mode = normal_mode
+        self.gap_gradient_is_normal = normal_mode == "distance"  # else blended: differenced
         self.k = max(1, int(k))
         self.workers = workers
         V, T = _weld(V, T.astype(np.int64), weld_tol)
@@ -981,19 +1024,60 @@ class GraphTool(RigidTool):
     point instead of a closest-point search: no tree, no Newton, no sampling.
     Use ``HeightField`` or ``MeshTool`` where the true distance far from the
     tool matters.
+
+    ``distance_within`` = w (mm): points whose projected gap is below w in
+    magnitude get the true signed distance instead (``HeightField``'s closest-point
+    Newton from the vertical foot point, no sampling). The projected gap is not
+    smooth where the curvature of the graph jumps (the twisted plate's regions meet
+    with a C1 height): its gradient n + (z - f) grad n_z jumps there by the jump of
+    the curvature times the height above the tool, up to 17 % on the plate's skirt
+    at an offset of 1.1 mm, and Newton cycled between two states of the nodes
+    there. The distance to a C1 graph has a continuous gradient (the normal at the
+    closest point). Cost: ~13x the projected gap per near point (2500 points:
+    140 ms against 11 ms), so only near points pay it; choose w above the largest
+    gap at which the contact acts (for an ``Offset``, the offset plus that).
     """
 
-    def __init__(self, evaluate: Callable, name: str = "graph"):
+    def __init__(self, evaluate: Callable, name: str = "graph", distance_within: float | None = None):
         self._evaluate = evaluate
         self.name = name
+        self.distance_within = None
+        if distance_within is not None:
+            w = float(distance_within)
+            if not (np.isfinite(w) and w > 0):
+                raise ValueError(f"GraphTool: distance_within must be a positive distance (mm), got "
+                                 f"{distance_within!r}")
+            self.distance_within = w
+            self._last = None
+            self._distance = HeightField(
+                lambda u, v: self._evaluate_once(u, v)[0],
+                lambda u, v: tuple(np.moveaxis(self._evaluate_once(u, v)[1], -1, 0)),
+                samples=0, name=f"{name} (distance)")
+
+    def _evaluate_once(self, u, v):
+        """``evaluate`` with a one-entry cache: the closest-point Newton asks for f and grad f
+        at the same points one after the other."""
+        last = self._last
+        if last is not None and last[0].shape == u.shape and np.array_equal(last[0], u) \
+                and np.array_equal(last[1], v):
+            return last[2]
+        f, g = self._evaluate(u, v)
+        out = (np.asarray(f, dtype=float), np.asarray(g, dtype=float))
+        self._last = (u.copy(), v.copy(), out)
+        return out
 
     @classmethod
-    def from_mould(cls, mould, name: str | None = None) -> "GraphTool":
+    def from_mould(cls, mould, name: str | None = None, distance_within: float | None = None) -> "GraphTool":
         """The tool of a mould with ``evaluate(x, y, gradient=True) -> (z, label, grad)`` (``TwistedPlate``)."""
         def evaluate(x, y):
             z, _, g = mould.evaluate(x, y, gradient=True)
             return z, g
-        return cls(evaluate, name=name or type(mould).__name__)
+        return cls(evaluate, name=name or type(mould).__name__, distance_within=distance_within)
+
+    def _near(self, gap):
+        if self.distance_within is None:
+            return np.zeros(0, dtype=np.int64)
+        return np.flatnonzero(np.abs(gap) < self.distance_within)
 
     def _query(self, x):
         f, g = self._evaluate(x[:, 0], x[:, 1])
@@ -1002,7 +1086,24 @@ class GraphTool(RigidTool):
         n = np.column_stack([-g[:, 0], -g[:, 1], np.ones(len(f))])
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         gap = (x[:, 2] - f) * n[:, 2]
-        return gap, n, x - gap[:, None] * n
+        closest = x - gap[:, None] * n
+        near = self._near(gap)
+        if len(near):
+            # Newton from the foot on the tangent plane (O(kappa gap^2) from the closest point)
+            gap[near], n[near], closest[near] = self._distance._query(
+                x[near], start=(closest[near, 0], closest[near, 1]))
+        return gap, n, closest
+
+    def linearisation(self, points, step: float = 1e-3):
+        """As ``RigidTool.linearisation``; at the points within ``distance_within`` the gap is a
+        distance and its gradient the normal."""
+        x = _as_points(points)
+        grad_g, grad_n = super().linearisation(x, step)
+        if self.distance_within is not None and len(x):
+            q = self.query(x)
+            near = self._near(q.gap)
+            grad_g[near] = q.normal[near]
+        return grad_g, grad_n
 
 
 class Offset(RigidTool):
@@ -1026,3 +1127,11 @@ class Offset(RigidTool):
     def _query(self, x):
         q = self.tool.query(x)
         return q.gap - self.distance, q.normal, q.closest + self.distance * q.normal
+
+    @property
+    def gap_gradient_is_normal(self):
+        return self.tool.gap_gradient_is_normal
+
+    def linearisation(self, points, step: float = 1e-3):
+        """That of the tool (the offset shifts the gap by a constant, keeps the normal)."""
+        return self.tool.linearisation(points, step)

@@ -184,3 +184,28 @@ def test_pressure_control_fails_beyond_the_maximum():
     # it gets close to the maximum (measured: 0.9975 P_MAX at h = 2) and no further
     assert 0.95 * P_MAX < t_last * p_end < 1.01 * P_MAX
     problem.destroy()
+
+
+def test_line_search_takes_one_volume_step_to_lambda_1_3():
+    """From the unstretched balloon straight to lam = 1.3 in one solve: plain Newton diverges
+    (|G| ~ 1e12), the backtracking line search of VolumeControl gets there (6 iterations, 4
+    halvings), to the accuracy of the ramp (|p / p_exact - c| < 3e-4, c the faceting factor).
+    (To lam = 1.6 or 2 in one step it fails too: the merit's volume weight is taken at the
+    unstretched state.)"""
+    comm = MPI.COMM_WORLD
+    results = {}
+    for line_search in (False, True):
+        sheet, W, bcs = _balloon()
+        vc = continuation.VolumeControl(sheet, W, bcs, prefix="balloon_ls_", line_search=line_search, max_it=40)
+        V0 = vc.volume()
+        A0 = _assemble(1.0 * sheet.dx, comm)
+        try:
+            results[line_search] = (vc.solve(V0 * 1.3**3, 0.0), vc.halvings, R * A0 / (3.0 * V0))
+        except SolverError as err:
+            results[line_search] = err
+        finally:
+            vc.destroy()
+    assert isinstance(results[False], SolverError)
+    (p, its), halvings, c = results[True]
+    assert halvings > 0 and its <= 40
+    assert abs(p / neo_hookean_balloon_pressure(1.3, MU, H, R) - c) < 3e-4

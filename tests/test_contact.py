@@ -25,7 +25,7 @@ from fenform.contact import PenaltyContact, all_checks
 from fenform.kinematics import Sheet
 from fenform.materials import Ogden
 from fenform.solvers import LoadStepper, NonlinearProblem, SolverError
-from fenform.tools import Plane, Sphere
+from fenform.tools import GraphTool, Offset, Plane, Sphere
 
 R_DISC, R_SPHERE, APEX_GAP, P_FINAL = 50.0, 60.0, 1.0, 0.004
 
@@ -276,6 +276,54 @@ def test_taylor_partial_contact_sphere(comm):
     assert np.all(_rates(rem_bad) < 1.2)
     assert rem[-1] < 0.05 * rem_bad[-1], (rem, rem_bad)
     # the explicit jacobian equals ufl.derivative of the linearised-gap residual
+    J_auto = ufl.derivative(R_rest + contact.residual(v), sheet.u, dv)
+    A1 = dolfinx.fem.petsc.assemble_matrix(compat.form(J))
+    A2 = dolfinx.fem.petsc.assemble_matrix(compat.form(J_auto))
+    A1.assemble(), A2.assemble()
+    A1.axpy(-1.0, A2)
+    assert A1.norm() <= 1e-12 * A2.norm()
+    A1.destroy(), A2.destroy()
+
+    # curvature=True: the contact's own tangent has that term (N = grad n by differences)
+    contact.curvature = True
+    contact.update(sheet.u)
+    J_curv = ufl.derivative(R_rest, sheet.u, dv) + contact.jacobian(dv, v)
+    rem_curv, _ = _taylor_remainders(sheet, contact, R_rest, v, J_curv, EPS)
+    assert np.all(_rates(rem_curv) > 1.8), _rates(rem_curv)
+    assert np.allclose(rem_curv, rem_full, rtol=1e-3), (rem_curv, rem_full)
+
+
+def _paraboloid(c=-0.05):
+    """z = c (x^2 + y^2) as a GraphTool (its projected gap is not a distance)."""
+    return GraphTool(lambda x, y: (c * (x**2 + y**2), np.stack([2 * c * x, 2 * c * y], -1)), name="paraboloid")
+
+
+def test_taylor_partial_contact_graph_tool(comm):
+    """GraphTool's projected gap (z - f) n_z, offset by 2 mm, is not a distance: its gradient is
+    n + (z - f) grad n_z, not n. Linearised along the differenced gradient, with the turning
+    of the normal (curvature=True), the remainder is second order; along n (the earlier
+    linearisation) it is first order and much larger."""
+    tool = Offset(_paraboloid(), 2.0)
+    sheet, contact, R_rest, v = _taylor_setup(comm, tool)
+    contact.curvature = True
+    contact.update(sheet.u)
+    dv = ufl.TrialFunction(sheet.V)
+    J = ufl.derivative(R_rest, sheet.u, dv) + contact.jacobian(dv, v)
+    rem, n_active = _taylor_remainders(sheet, contact, R_rest, v, J, EPS)
+    n_nodes = sheet.V.dofmap.index_map.size_global
+    assert 10 <= n_active < 0.9 * n_nodes  # partial contact
+    assert np.all(_rates(rem) > 1.8), _rates(rem)
+    # the gap linearised along the normal instead
+    exact = tool.linearisation
+    tool.linearisation = lambda x, step=1e-3: (tool.query(x).normal, exact(x, step)[1])
+    try:
+        rem_n, _ = _taylor_remainders(sheet, contact, R_rest, v, J, EPS)
+    finally:
+        del tool.linearisation
+        contact.update(sheet.u)
+    assert np.all(_rates(rem_n) < 1.3), _rates(rem_n)
+    assert rem_n[-1] > 10 * rem[-1], (rem_n, rem)
+    # the explicit jacobian equals ufl.derivative of the linearised residual
     J_auto = ufl.derivative(R_rest + contact.residual(v), sheet.u, dv)
     A1 = dolfinx.fem.petsc.assemble_matrix(compat.form(J))
     A2 = dolfinx.fem.petsc.assemble_matrix(compat.form(J_auto))

@@ -181,6 +181,56 @@ def test_graph_tool_exact_on_a_plane_and_second_order_on_a_sphere():
     assert np.all(rates > 1.8), (errs, rates)
 
 
+def test_tool_linearisation():
+    """``RigidTool.linearisation``: a sphere's exact gradients (grad g = n, grad n = (I - n n) / r),
+    and a GraphTool's projected gap, whose gradient is n + (z - f) grad n_z (not n)."""
+    rng = np.random.default_rng(4)
+    R = 10.0
+    ball = Sphere((0, 0, 0), R)
+    p = rng.normal(size=(50, 3))
+    p *= (R + rng.uniform(-1, 1, 50))[:, None] / np.linalg.norm(p, axis=1, keepdims=True)
+    dg, dn = ball.linearisation(p)
+    n = p / np.linalg.norm(p, axis=1, keepdims=True)
+    r = np.linalg.norm(p, axis=1)
+    assert np.array_equal(dg, ball.query(p).normal)
+    assert np.allclose(dn, (np.eye(3) - n[:, :, None] * n[:, None, :]) / r[:, None, None], atol=1e-6)
+    # the paraboloid z = c r^2: g = (z - f) n_z with n_z = (1 + 4 c^2 r^2)^(-1/2)
+    c = -0.05
+    graph = GraphTool(lambda x, y: (c * (x**2 + y**2), np.stack([2 * c * x, 2 * c * y], -1)))
+    x = np.column_stack([rng.uniform(-5, 5, (50, 2)), rng.uniform(-1, 3, 50)])
+    dg, _ = graph.linearisation(x)
+    rr2 = x[:, 0] ** 2 + x[:, 1] ** 2
+    nz = 1 / np.sqrt(1 + 4 * c**2 * rr2)
+    h = x[:, 2] - c * rr2
+    grad_nz = -4 * c**2 * nz[:, None] ** 3 * x[:, :2]
+    exact = nz[:, None] * np.column_stack([-2 * c * x[:, 0], -2 * c * x[:, 1], np.ones(50)])
+    exact[:, :2] += h[:, None] * grad_nz
+    assert np.allclose(dg, exact, atol=1e-6)
+    assert np.abs(dg - graph.query(x).normal).max() > 0.01  # not the normal
+    assert np.allclose(Offset(graph, 1.0).linearisation(x)[0], dg)
+
+
+def test_graph_tool_distance_within():
+    """``distance_within``: the true signed distance (and its normal, the gap's gradient) near the
+    graph, the projected gap beyond."""
+    R = 50.0
+    f = lambda x, y: (np.sqrt(R**2 - x**2 - y**2), np.stack([-x, -y], -1) / np.sqrt(R**2 - x**2 - y**2)[..., None])  # noqa: E731
+    cap, ball = GraphTool(f, distance_within=2.0), Sphere((0, 0, 0), R)
+    rng = np.random.default_rng(5)
+    dirs = rng.normal(size=(100, 3))
+    dirs[:, 2] = np.abs(dirs[:, 2]) + 2.0
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    near = (R + rng.uniform(-1.5, 1.5, 100))[:, None] * dirs
+    q, qe = cap.query(near), ball.query(near)
+    assert np.allclose(q.gap, qe.gap, atol=1e-8) and np.allclose(q.normal, qe.normal, atol=1e-8)
+    assert np.allclose(cap.linearisation(near)[0], qe.normal, atol=1e-8)
+    far = (R + 5.0) * dirs
+    assert np.allclose(cap.gap(far), GraphTool(f).gap(far), atol=1e-12)
+    assert not np.allclose(cap.gap(far), ball.gap(far), atol=1e-3)
+    with pytest.raises(ValueError, match="distance_within"):
+        GraphTool(f, distance_within=0.0)
+
+
 def test_offset_tool():
     base = Sphere((0, 0, 0), 10.0)
     off = Offset(base, 1.5)

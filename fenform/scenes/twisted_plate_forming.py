@@ -198,11 +198,14 @@ class TwistedPlateForming:
             xs, ys = np.meshgrid(np.linspace(*plate.chamber_bounds[:2], 401), np.linspace(*plate.chamber_bounds[2:], 401))
             top = float(plate.height(xs, ys).max())
             z_rim = top + v["rim_clearance"]
+            offset = t_d + 0.5 * t_p
             if v["tool"] == "analytic":
-                base = GraphTool.from_mould(plate, name="twisted plate")
+                # the true distance within 5 mm of the offset surface (where contact acts; the
+                # projected gap's gradient jumps where the mould's regions meet: Newton cycled there)
+                base = GraphTool.from_mould(plate, name="twisted plate", distance_within=offset + 5.0)
             else:
                 base = MeshTool.from_meshdata(plate.build(comm, h))
-            tool = Offset(base, t_d + 0.5 * t_p, name="tool + lower diaphragm")
+            tool = Offset(base, offset, name="tool + lower diaphragm")
         mesh = md.mesh
         preform_tag = md.names["inset"]
         sheet = Sheet(mesh, degree=1, fibre=math.pi / 2)  # UD along the span (y)
@@ -247,7 +250,7 @@ class TwistedPlateForming:
                                  describe=lambda t: f"net pressure {pmax * t:.4g} MPa (t = {t:.4g})",
                                  load_level=lambda t: pmax * t, dt0=0.25 * p_switch / pmax,
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
-                                 t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7, atol=1e-8)
+                                 t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7, atol=1e-6)
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
             volume = VolumeControl(sheet, energy, [bc], x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
@@ -294,6 +297,7 @@ class TwistedPlateForming:
             # 2. volume control through the soft range (an inflated Ogden sheet's p(V) is nearly
             #    flat there: a limit point under pressure control) until the pressure reaches pmax
             p_back = max(min(v["volume_control_to"], pmax), p_switch)
+            contact.curvature = True  # the stack is taut now: the full contact tangent
             if p_back > p_switch:
                 _volume_ramp(volume, -p_switch, p_back, v["volume_step"], record)
             # 3. on to pmax under pressure control from the last volume state
