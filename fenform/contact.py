@@ -218,6 +218,8 @@ class PenaltyContact:
         d = n.copy()
         N = np.zeros((len(n), 3, 3))
         near = np.flatnonzero(g < 30.0 * self.smoothing)  # where the penalty acts (g < 0 unsmoothed)
+        if not self.curvature and getattr(self.tool, "gap_gradient_is_normal", False):
+            near = near[:0]  # d = n, N = 0: nothing to difference
         if len(near):
             d[near], N_near = self.tool.linearisation(x[near])
             if self.curvature:
