@@ -512,7 +512,8 @@ class Capstan:
         X = ufl.SpatialCoordinate(mesh)
         self.sheet = sheet = Sheet(mesh)
         self.mat = mat = FibreMembrane()
-        self.contact = contact = PenaltyContact(sheet, Cylinder(point=(0, 0, 0), axis=(0, 0, 1), radius=R), k)
+        self.contact = contact = PenaltyContact(sheet, Cylinder(point=(0, 0, 0), axis=(0, 0, 1), radius=R), k,
+                                 curvature=True)  # with the turning of the cylinder's normal
         self.friction = CoulombFriction.on_tool(contact, 0.0, slip_length)
         self.v = v = ufl.TestFunction(sheet.V)
         du = ufl.TrialFunction(sheet.V)
@@ -523,11 +524,7 @@ class Capstan:
             * ufl.dx(domain=mesh, metadata={"quadrature_degree": 1})
         R_rest = ufl.derivative(mat.energy(sheet) * sheet.dx, sheet.u, v) - load
         self.F = R_rest + contact.residual(v) + self.friction.residual(v)
-        n = contact.normal
-        curvature = -contact.pressure_ufl() * ufl.dot((ufl.Identity(3) - ufl.outer(n, n)) * du, v) \
-            / (R + contact.gap) * contact.dx
-        self.J = ufl.derivative(R_rest, sheet.u, du) + contact.jacobian(du, v) + self.friction.jacobian(du, v) \
-            + curvature
+        self.J = ufl.derivative(R_rest, sheet.u, du) + contact.jacobian(du, v) + self.friction.jacobian(du, v)
         dofs = dolfinx.fem.locate_dofs_geometrical(sheet.V, lambda x: np.isclose(x[0], stot))
         self.uD = dolfinx.fem.Function(sheet.V)
         self.bc = dolfinx.fem.dirichletbc(self.uD, dofs)

@@ -50,9 +50,10 @@ so at u = u_k (every assembly) the residual is the exact penalty residual, and
 
     dR_c = k H(-g) (d . du)(n . v) dA - k <-g> (N du) . v dA
 
-(``RigidTool.linearisation``, central differences of the tool's answers, at the
-nodes with g < 30 eps only, where the penalty acts; d = n, N = 0 elsewhere; the
-second term only with ``curvature=True``). For
+(``RigidTool.linearisation``, central differences of the tool's answers; for P1
+triangles at the nodes with g < 30 eps only, where the penalty acts, d = n and
+N = 0 elsewhere; for P2 sheets at every node; the second term only with
+``curvature=True``). For
 a signed distance (``Plane``, ``Sphere``, ``HeightField``, ...) d is the unit
 normal n. For a gap that is not a distance (``GraphTool``'s projected gap,
 ``Offset`` of it) d differs from n by O(gap x curvature), up to 17 % on the
@@ -141,7 +142,7 @@ class PenaltyContact:
     Parameters
     ----------
     sheet: a ``Sheet``; contact acts on its displacement ``sheet.u``.
-    tool: any ``RigidTool`` (``gap_and_normal(points)``).
+    tool: any ``RigidTool`` (``query(points)``, ``linearisation(points)``).
     smoothing: eps >= 0 (mm); eps > 0 replaces the ramp <-g> by the softplus
         eps ln(1 + exp(-g/eps)) (C-infinity; pressure k eps ln 2 at g = 0): for a
         sheet engaging a large tool over many Newton iterations (the forming scene),
@@ -165,8 +166,8 @@ class PenaltyContact:
     def __init__(self, sheet, tool, stiffness, smoothing: float = 0.0, curvature: bool = False):
         k = _check_stiffness(stiffness)
         self.smoothing = _check_number("contact smoothing", smoothing, "mm", positive=False)
-        if not hasattr(tool, "gap_and_normal"):
-            raise ValueError(f"tool must be a RigidTool (with gap_and_normal), got {tool!r}")
+        if not (hasattr(tool, "query") and hasattr(tool, "linearisation")):
+            raise ValueError(f"tool must be a RigidTool (with query and linearisation), got {tool!r}")
         self.sheet = sheet
         self.tool = tool
         self.curvature = bool(curvature)
@@ -175,6 +176,7 @@ class PenaltyContact:
         self.u = sheet.u
         self._k = dolfinx.fem.Constant(mesh, PETSc.ScalarType(k))
         lumped = sheet.degree == 1 and compat.cell_type_name(mesh) == "triangle"
+        self.lumped = lumped
         self.dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"}) \
             if lumped else ufl.dx(domain=mesh, metadata={"quadrature_degree": 2 * sheet.degree})
 
@@ -213,17 +215,17 @@ class PenaltyContact:
         self.u_k.x.array[:] = u.x.array
         self.points.interpolate(self._position)
         x = self.points.x.array.reshape(-1, 3)
-        g, n = self.tool.gap_and_normal(x)
-        n = np.asarray(n, dtype=float).reshape(-1, 3)
+        q = self.tool.query(x)
+        g = q.gap
+        n = np.asarray(q.normal, dtype=float).reshape(-1, 3)
         d = n.copy()
         N = np.zeros((len(n), 3, 3))
-        near = np.flatnonzero(g < 30.0 * self.smoothing)  # where the penalty acts (g < 0 unsmoothed)
-        if not self.curvature and getattr(self.tool, "gap_gradient_is_normal", False):
-            near = near[:0]  # d = n, N = 0: nothing to difference
+        # where the penalty acts (g < 0 unsmoothed): with the vertex rule (P1 triangles) the nodes
+        # themselves; else every node (interior quadrature points depend on all nodes of a cell)
+        near = np.flatnonzero(g < 30.0 * self.smoothing) if self.lumped else np.arange(len(g))
         if len(near):
-            d[near], N_near = self.tool.linearisation(x[near])
-            if self.curvature:
-                N[near] = N_near
+            d[near], N[near] = self.tool.linearisation(x[near], normal_gradient=self.curvature,
+                                                       query=q.subset(near))
         self.gap.x.array[:] = g
         self.normal.x.array[:] = n.reshape(-1)
         self.direction.x.array[:] = d.reshape(-1)

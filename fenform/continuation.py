@@ -145,6 +145,8 @@ class VolumeControl:
         self.rtol, self.atol, self.max_it = float(rtol), float(atol), int(max_it)
         self.check = check
         self.prefix = prefix
+        if not (isinstance(max_halvings, (int, np.integer)) and max_halvings >= 0):
+            raise ValueError(f"max_halvings must be a non-negative integer, got {max_halvings!r}")
         self.line_search, self.max_halvings = bool(line_search), int(max_halvings)
         self.halvings = 0  # line-search halvings over all solves
         V = sheet.V
@@ -267,61 +269,70 @@ class VolumeControl:
 
         def merit(rG, g):
             return float(np.hypot(rG, scale * g))
-        for it in range(self.max_it + 1):
-            rG, g = self._evaluate(V_target)
-            if self.line_search and step is not None:
-                du, dp, x_prev, p_prev, rG_prev, g_prev = step
-                phi_prev = merit(rG_prev, g_prev)
-                alpha = 1.0
-                for _ in range(self.max_halvings):
-                    if np.isfinite(rG) and np.isfinite(g) and merit(rG, g) < phi_prev:
-                        break
-                    alpha *= 0.5
-                    self.halvings += 1
-                    xu.waxpy(alpha, du, x_prev)  # x = x_prev + alpha du
-                    xu.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-                    self.p.value = p_prev + alpha * dp
-                    rG, g = self._evaluate(V_target)
-                    log.debug("    %sline search: step x %.4g, merit %.3e (before the step %.3e)", self.prefix,
-                              alpha, merit(rG, g), phi_prev)
-            fscale = abs(self.pressure) * self.b.norm()
-            log.debug("    %sNewton %d: |G| = %.3e (|p b| = %.3e), V - V_target = %.3e, p = %.6g",
-                      self.prefix, it, rG, fscale, g, self.pressure)
-            if not (np.isfinite(rG) and np.isfinite(g)):
-                raise SolverError(f"volume control at V = {V_target:.6g}: the residual became NaN or "
-                                  f"infinite at Newton iteration {it}")
-            if it > 0 and rG <= self.rtol * fscale + self.atol and abs(g) <= vtol:
-                break
-            if it == self.max_it:
-                raise SolverError(
-                    f"volume control at V = {V_target:.6g}: Newton did not converge in {self.max_it} "
-                    f"iterations (|G| = {rG:.3e} vs {self.rtol * fscale + self.atol:.3e}, "
-                    f"|V - V_target| = {abs(g):.3e} vs {vtol:.3e}, p = {self.pressure:.6g})")
-            self._assemble_matrix()
-            self.G.scale(-1.0)
-            self._linear_solve(self.G, self.w1, "K_eff w1 = -G")
-            self._linear_solve(self.b, self.w2, "K_eff w2 = dV")
-            bw2 = self.b.dot(self.w2)
-            if not np.isfinite(bw2) or bw2 == 0.0:
-                raise SolverError(f"volume control at V = {V_target:.6g}: the bordered system is singular "
-                                  f"(dV . K_eff^-1 dV = {bw2!r}) at Newton iteration {it}")
-            dp = -(g + self.b.dot(self.w1)) / bw2
-            if scale is None:
-                scale = self.b.norm() / abs(bw2)
-            if self.line_search:
-                du = self.w1.copy()
-                du.axpy(dp, self.w2)
-                if step is not None:
-                    step[0].destroy()
-                    step[2].destroy()
-                step = (du, dp, xu.copy(), self.pressure, rG, g)
-            xu.axpy(1.0, self.w1)
-            xu.axpy(dp, self.w2)
-            xu.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
-            self.p.value = self.pressure + dp
-        if step is not None:
-            step[0].destroy()
-            step[2].destroy()
+
+        def converged(it, rG, g):
+            return it > 0 and rG <= self.rtol * abs(self.pressure) * self.b.norm() + self.atol and abs(g) <= vtol
+        try:
+            for it in range(self.max_it + 1):
+                rG, g = self._evaluate(V_target)
+                if self.line_search and step is not None and not converged(it, rG, g):
+                    du, dp, x_prev, p_prev, rG_prev, g_prev = step
+                    phi_prev = merit(rG_prev, g_prev)
+                    alpha = 1.0
+                    for k in range(self.max_halvings + 1):
+                        if np.isfinite(rG) and np.isfinite(g) and merit(rG, g) < phi_prev:
+                            break
+                        if k == self.max_halvings:
+                            log.debug("    %sline search: no step down to x %.3g reduced the merit (%.3e); "
+                                      "keeping that one", self.prefix, alpha, phi_prev)
+                            break
+                        alpha *= 0.5
+                        self.halvings += 1
+                        xu.waxpy(alpha, du, x_prev)  # x = x_prev + alpha du
+                        xu.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+                        self.p.value = p_prev + alpha * dp
+                        rG, g = self._evaluate(V_target)
+                        log.debug("    %sline search: step x %.4g, merit %.3e (before the step %.3e)",
+                                  self.prefix, alpha, merit(rG, g), phi_prev)
+                fscale = abs(self.pressure) * self.b.norm()
+                log.debug("    %sNewton %d: |G| = %.3e (|p b| = %.3e), V - V_target = %.3e, p = %.6g",
+                          self.prefix, it, rG, fscale, g, self.pressure)
+                if not (np.isfinite(rG) and np.isfinite(g)):
+                    raise SolverError(f"volume control at V = {V_target:.6g}: the residual became NaN or "
+                                      f"infinite at Newton iteration {it}")
+                if converged(it, rG, g):
+                    break
+                if it == self.max_it:
+                    raise SolverError(
+                        f"volume control at V = {V_target:.6g}: Newton did not converge in {self.max_it} "
+                        f"iterations (|G| = {rG:.3e} vs {self.rtol * fscale + self.atol:.3e}, "
+                        f"|V - V_target| = {abs(g):.3e} vs {vtol:.3e}, p = {self.pressure:.6g})")
+                self._assemble_matrix()
+                self.G.scale(-1.0)
+                self._linear_solve(self.G, self.w1, "K_eff w1 = -G")
+                self._linear_solve(self.b, self.w2, "K_eff w2 = dV")
+                bw2 = self.b.dot(self.w2)
+                if not np.isfinite(bw2) or bw2 == 0.0:
+                    raise SolverError(f"volume control at V = {V_target:.6g}: the bordered system is singular "
+                                      f"(dV . K_eff^-1 dV = {bw2!r}) at Newton iteration {it}")
+                dp = -(g + self.b.dot(self.w1)) / bw2
+                if scale is None:
+                    scale = self.b.norm() / abs(bw2)
+                if self.line_search:
+                    du = self.w1.copy()
+                    du.axpy(dp, self.w2)
+                    if step is not None:
+                        step[0].destroy()
+                        step[2].destroy()
+                    step = (du, dp, xu.copy(), self.pressure, rG, g)
+                xu.axpy(1.0, self.w1)
+                xu.axpy(dp, self.w2)
+                xu.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+                self.p.value = self.pressure + dp
+        finally:
+            if step is not None:
+                step[0].destroy()
+                step[2].destroy()
         its = it
         self.total_iterations += its
         if not self.comm.allreduce(bool(np.all(np.isfinite(u.x.array))), op=MPI.LAND):

@@ -112,17 +112,25 @@ def _any_perpendicular(a: np.ndarray) -> np.ndarray:
 
 @dataclass
 class ToolQuery:
-    """Result of ``RigidTool.query``: signed gap (n,), outward unit normal (n, 3), closest point (n, 3)."""
+    """Result of ``RigidTool.query``: signed gap (n,), outward unit normal (n, 3), closest point (n, 3),
+    and ``distance`` (n,) bool: where the gap is a signed distance (its gradient is the normal)."""
 
     gap: np.ndarray
     normal: np.ndarray
     closest: np.ndarray
+    distance: np.ndarray | None = None
+
+    def subset(self, idx) -> "ToolQuery":
+        return ToolQuery(self.gap[idx], self.normal[idx], self.closest[idx],
+                         None if self.distance is None else self.distance[idx])
 
 
 # -------------------------------------------------------------------------------------- interface
 
 class RigidTool:
-    """Base class of every rigid tool. Subclasses implement ``_query(x) -> (gap, normal, closest)``.
+    """Base class of every rigid tool. Subclasses implement ``_query(x) -> (gap, normal, closest)``
+    (or ``(gap, normal, closest, distance)``, distance a bool mask: where the gap is a signed
+    distance, when that varies from point to point; else the class flag ``gap_gradient_is_normal``).
 
     ``gap`` > 0 outside (above) the tool, < 0 inside; |gap| is the distance to
     the closest point of the tool surface; ``normal`` is the outward unit normal
@@ -133,46 +141,56 @@ class RigidTool:
     name: str = "tool"
     #: True when the gap is a signed distance, whose gradient is the unit normal at the closest
     #: point: ``linearisation`` then returns the normal instead of differencing the gap.
-    gap_gradient_is_normal: bool = False
+    gap_gradient_is_normal: bool = False  # the default of ToolQuery.distance
 
     def _query(self, x: np.ndarray):  # pragma: no cover - abstract
         raise NotImplementedError
 
-    def linearisation(self, points, step: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    def linearisation(self, points, step: float = 1e-3, normal_gradient: bool = True,
+                      query: ToolQuery | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The gradients of the signed gap, (n, 3), and of the normal, (n, 3, 3) with
         [i, a, b] = d n_a / d x_b, at points (n, 3): what a penalty contact needs to
         linearise its force k <-g> n consistently (``PenaltyContact``).
 
-        Central differences over ``step`` (mm) in x, y and z: six queries per point, in one
-        call. For a signed distance (``gap_gradient_is_normal``) the gap's gradient is the
-        normal itself. For any other gap (the projected gap of ``GraphTool``, a blended normal
-        of ``MeshTool``, a union) it differs from the normal by O(gap x curvature): on the
-        twisted plate's steep skirt by up to 17 %, which made Newton converge linearly
-        (contraction ~0.8 per iteration) with the normal in its place. The default step,
-        1e-3 mm, balances truncation (step^2 x curvature^2) against round-off: the twisted
-        plate's skirt height has a noise of ~1e-10 mm (its gradient is itself differenced),
-        ~1e-7 in the differences.
+        Where the gap is a signed distance (``ToolQuery.distance``) its gradient is the normal.
+        Elsewhere (the projected gap of ``GraphTool``, a blended normal of ``MeshTool``, a
+        ``ToolUnion`` of such) it is differenced, and so is the normal where
+        ``normal_gradient`` (else grad n is returned as 0): central differences over ``step``
+        (mm) in x, y and z, six more queries per differenced point, in one call. The projected
+        gap's gradient differs from the normal by O(gap x curvature): on the twisted plate's
+        steep skirt by up to 17 %, which made Newton converge linearly (contraction ~0.8 per
+        iteration) with the normal in its place. The default step, 1e-3 mm, balances
+        truncation (step^2 x curvature^2) against round-off: the twisted plate's skirt height
+        has a noise of ~1e-10 mm (its gradient is itself differenced), ~1e-7 in the
+        differences. ``query``: this tool's answer at the points, if already at hand.
         """
         x = _as_points(points)
         n = len(x)
-        if n == 0:
-            return np.zeros((0, 3)), np.zeros((0, 3, 3))
         if not (np.isfinite(step) and step > 0):
             raise ValueError(f"linearisation: step must be positive (mm), got {step!r}")
-        shifts = step * np.vstack([np.eye(3), -np.eye(3)])  # (6, 3)
-        q = self.query((x[None, :, :] + shifts[:, None, :]).reshape(-1, 3))
-        g = q.gap.reshape(6, n)
-        nn = q.normal.reshape(6, n, 3)
-        grad_n = ((nn[:3] - nn[3:]) / (2.0 * step)).transpose(1, 2, 0)
-        grad_g = self.query(x).normal if self.gap_gradient_is_normal else ((g[:3] - g[3:]) / (2.0 * step)).T
+        q = self.query(x) if query is None else query
+        exact = q.distance if q.distance is not None else np.full(n, bool(self.gap_gradient_is_normal))
+        grad_g = np.array(q.normal, dtype=float).reshape(n, 3)
+        grad_n = np.zeros((n, 3, 3))
+        fd = np.flatnonzero(np.ones(n, bool) if normal_gradient else ~exact)
+        if len(fd):
+            shifts = step * np.vstack([np.eye(3), -np.eye(3)])  # (6, 3)
+            qs = self.query((x[fd][None, :, :] + shifts[:, None, :]).reshape(-1, 3))
+            g = qs.gap.reshape(6, len(fd))
+            if normal_gradient:
+                nn = qs.normal.reshape(6, len(fd), 3)
+                grad_n[fd] = ((nn[:3] - nn[3:]) / (2.0 * step)).transpose(1, 2, 0)
+            inexact = ~exact[fd]
+            grad_g[fd[inexact]] = ((g[:3, inexact] - g[3:, inexact]) / (2.0 * step)).T
         return grad_g, grad_n
 
     def query(self, points) -> ToolQuery:
         x = _as_points(points)
         if len(x) == 0:
-            return ToolQuery(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)))
-        g, n, c = self._query(x)
-        return ToolQuery(g, n, c)
+            return ToolQuery(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, bool))
+        res = self._query(x)
+        dist = res[3] if len(res) > 3 else np.full(len(x), bool(self.gap_gradient_is_normal))
+        return ToolQuery(res[0], res[1], res[2], dist)
 
     def gap_and_normal(self, points) -> tuple[np.ndarray, np.ndarray]:
         """Signed gap (n,) and outward unit normal (n, 3) for points (n, 3)."""
@@ -975,7 +993,8 @@ class ToolUnion(RigidTool):
         g = np.stack([q.gap for q in qs])
         j = np.argmin(g, axis=0)
         rows = np.arange(len(x))
-        return (g[j, rows], np.stack([q.normal for q in qs])[j, rows], np.stack([q.closest for q in qs])[j, rows])
+        return (g[j, rows], np.stack([q.normal for q in qs])[j, rows], np.stack([q.closest for q in qs])[j, rows],
+                np.stack([q.distance for q in qs])[j, rows])
 
 
 # ---------------------------------------------------------------------------------- test surfaces
@@ -1088,22 +1107,13 @@ class GraphTool(RigidTool):
         gap = (x[:, 2] - f) * n[:, 2]
         closest = x - gap[:, None] * n
         near = self._near(gap)
+        distance = np.zeros(len(x), bool)
         if len(near):
             # Newton from the foot on the tangent plane (O(kappa gap^2) from the closest point)
             gap[near], n[near], closest[near] = self._distance._query(
                 x[near], start=(closest[near, 0], closest[near, 1]))
-        return gap, n, closest
-
-    def linearisation(self, points, step: float = 1e-3):
-        """As ``RigidTool.linearisation``; at the points within ``distance_within`` the gap is a
-        distance and its gradient the normal."""
-        x = _as_points(points)
-        grad_g, grad_n = super().linearisation(x, step)
-        if self.distance_within is not None and len(x):
-            q = self.query(x)
-            near = self._near(q.gap)
-            grad_g[near] = q.normal[near]
-        return grad_g, grad_n
+            distance[near] = True
+        return gap, n, closest, distance
 
 
 class Offset(RigidTool):
@@ -1126,12 +1136,8 @@ class Offset(RigidTool):
 
     def _query(self, x):
         q = self.tool.query(x)
-        return q.gap - self.distance, q.normal, q.closest + self.distance * q.normal
+        return q.gap - self.distance, q.normal, q.closest + self.distance * q.normal, q.distance
 
     @property
     def gap_gradient_is_normal(self):
         return self.tool.gap_gradient_is_normal
-
-    def linearisation(self, points, step: float = 1e-3):
-        """That of the tool (the offset shifts the gap by a constant, keeps the normal)."""
-        return self.tool.linearisation(points, step)

@@ -206,6 +206,7 @@ def test_line_search_takes_one_volume_step_to_lambda_1_3():
         finally:
             vc.destroy()
     assert isinstance(results[False], SolverError)
+    assert not isinstance(results[True], SolverError), results[True]
     (p, its), halvings, c = results[True]
-    assert halvings > 0 and its <= 40
+    assert halvings > 0 and its <= 8
     assert abs(p / neo_hookean_balloon_pressure(1.3, MU, H, R) - c) < 3e-4

@@ -184,11 +184,11 @@ def test_flat_sheet_pressed_on_plane(comm, degree):
 
 # ----------------------------------------------------------------------------------- Taylor test
 
-def _taylor_setup(comm, tool):
+def _taylor_setup(comm, tool, degree=1):
     """A disc pressed partly into the tool (rim free), a smooth state with in-plane stretch."""
     md = meshing.disk(10.0, 1.5, comm)
     mesh = md.mesh
-    sheet = Sheet(mesh)
+    sheet = Sheet(mesh, degree=degree)
     contact = PenaltyContact(sheet, tool, 100.0)
     v = ufl.TestFunction(sheet.V)
     R_rest = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) - sheet.pressure_virtual_work(-0.01, v)
@@ -298,13 +298,14 @@ def _paraboloid(c=-0.05):
     return GraphTool(lambda x, y: (c * (x**2 + y**2), np.stack([2 * c * x, 2 * c * y], -1)), name="paraboloid")
 
 
-def test_taylor_partial_contact_graph_tool(comm):
+@pytest.mark.parametrize("degree", [1, 2])
+def test_taylor_partial_contact_graph_tool(comm, degree):
     """GraphTool's projected gap (z - f) n_z, offset by 2 mm, is not a distance: its gradient is
     n + (z - f) grad n_z, not n. Linearised along the differenced gradient, with the turning
     of the normal (curvature=True), the remainder is second order; along n (the earlier
     linearisation) it is first order and much larger."""
     tool = Offset(_paraboloid(), 2.0)
-    sheet, contact, R_rest, v = _taylor_setup(comm, tool)
+    sheet, contact, R_rest, v = _taylor_setup(comm, tool, degree)
     contact.curvature = True
     contact.update(sheet.u)
     dv = ufl.TrialFunction(sheet.V)
@@ -315,7 +316,7 @@ def test_taylor_partial_contact_graph_tool(comm):
     assert np.all(_rates(rem) > 1.8), _rates(rem)
     # the gap linearised along the normal instead
     exact = tool.linearisation
-    tool.linearisation = lambda x, step=1e-3: (tool.query(x).normal, exact(x, step)[1])
+    tool.linearisation = lambda x, **kw: (tool.query(x).normal, exact(x, **kw)[1])
     try:
         rem_n, _ = _taylor_remainders(sheet, contact, R_rest, v, J, EPS)
     finally:

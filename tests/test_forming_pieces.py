@@ -192,13 +192,14 @@ def test_tool_linearisation():
     dg, dn = ball.linearisation(p)
     n = p / np.linalg.norm(p, axis=1, keepdims=True)
     r = np.linalg.norm(p, axis=1)
-    assert np.array_equal(dg, ball.query(p).normal)
+    assert np.allclose(dg, n, atol=1e-14)
     assert np.allclose(dn, (np.eye(3) - n[:, :, None] * n[:, None, :]) / r[:, None, None], atol=1e-6)
+    assert np.array_equal(ball.linearisation(p, normal_gradient=False)[1], np.zeros((50, 3, 3)))
     # the paraboloid z = c r^2: g = (z - f) n_z with n_z = (1 + 4 c^2 r^2)^(-1/2)
     c = -0.05
     graph = GraphTool(lambda x, y: (c * (x**2 + y**2), np.stack([2 * c * x, 2 * c * y], -1)))
     x = np.column_stack([rng.uniform(-5, 5, (50, 2)), rng.uniform(-1, 3, 50)])
-    dg, _ = graph.linearisation(x)
+    dg, dn = graph.linearisation(x)
     rr2 = x[:, 0] ** 2 + x[:, 1] ** 2
     nz = 1 / np.sqrt(1 + 4 * c**2 * rr2)
     h = x[:, 2] - c * rr2
@@ -206,6 +207,15 @@ def test_tool_linearisation():
     exact = nz[:, None] * np.column_stack([-2 * c * x[:, 0], -2 * c * x[:, 1], np.ones(50)])
     exact[:, :2] += h[:, None] * grad_nz
     assert np.allclose(dg, exact, atol=1e-6)
+    # n = (-2c x, -2c y, 1) n_z depends on x, y only: dn[a, b] = d n_a / d x_b, not symmetric
+    m = np.column_stack([-2 * c * x[:, 0], -2 * c * x[:, 1], np.ones(50)])
+    dn_exact = np.zeros((50, 3, 3))
+    for b_ in range(2):
+        dm = np.zeros((50, 3))
+        dm[:, b_] = -2 * c
+        dn_exact[:, :, b_] = nz[:, None] * dm + m * grad_nz[:, b_:b_ + 1]
+    assert np.allclose(dn, dn_exact, atol=1e-6)
+    assert np.abs(dn[:, 2, :2]).max() > 1e-3 and np.array_equal(dn[:, :, 2], np.zeros((50, 3)))
     assert np.abs(dg - graph.query(x).normal).max() > 0.01  # not the normal
     assert np.allclose(Offset(graph, 1.0).linearisation(x)[0], dg)
 

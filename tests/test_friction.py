@@ -330,7 +330,8 @@ def run_capstan(h=2.0, slip_length=0.05, theta=THETA, mu=MU, R=20.0, L=10.0, W=4
     X = ufl.SpatialCoordinate(mesh)
     sheet = Sheet(mesh)
     mat = FibreMembrane()
-    contact = PenaltyContact(sheet, Cylinder(point=(0, 0, 0), axis=(0, 0, 1), radius=R), k)
+    contact = PenaltyContact(sheet, Cylinder(point=(0, 0, 0), axis=(0, 0, 1), radius=R), k,
+                             curvature=True)  # with the turning of the cylinder's normal
     friction = CoulombFriction.on_tool(contact, 0.0, slip_length)
     v, du = ufl.TestFunction(sheet.V), ufl.TrialFunction(sheet.V)
     T1 = line_tension * W
@@ -340,11 +341,7 @@ def run_capstan(h=2.0, slip_length=0.05, theta=THETA, mu=MU, R=20.0, L=10.0, W=4
         * ufl.dx(domain=mesh, metadata={"quadrature_degree": 1})
     R_rest = ufl.derivative(mat.energy(sheet) * sheet.dx, sheet.u, v) - load
     F = R_rest + contact.residual(v) + friction.residual(v)
-    n = contact.normal
-    # + the turning of the cylinder's normal, dn = (I - n n) du / (R + g), which PenaltyContact neglects
-    curvature = -contact.pressure_ufl() * ufl.dot((ufl.Identity(3) - ufl.outer(n, n)) * du, v) \
-        / (R + contact.gap) * contact.dx
-    J = ufl.derivative(R_rest, sheet.u, du) + contact.jacobian(du, v) + friction.jacobian(du, v) + curvature
+    J = ufl.derivative(R_rest, sheet.u, du) + contact.jacobian(du, v) + friction.jacobian(du, v)
     dofs = dolfinx.fem.locate_dofs_geometrical(sheet.V, lambda x: np.isclose(x[0], stot))
     uD = dolfinx.fem.Function(sheet.V)
     problem = NonlinearProblem(F, sheet.u, [dolfinx.fem.dirichletbc(uD, dofs)], J=J, prefix="capstan_",

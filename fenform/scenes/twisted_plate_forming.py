@@ -241,7 +241,7 @@ class TwistedPlateForming:
         def set_load(t):
             p.value = pmax * t
 
-        options = {**LINEAR_SOLVERS["lu"], "snes_linesearch_type": "bt", "snes_max_it": 25}
+        options = {**LINEAR_SOLVERS["lu"], "snes_linesearch_type": "basic", "snes_max_it": 25}
         checks = all_checks(sheet.degeneracy_check(), contact.penetration_check(v["max_penetration"]))
         p_switch = min(v["volume_control_from"], pmax)
         with out.stage("compile"):
