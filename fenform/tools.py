@@ -1052,9 +1052,13 @@ class GraphTool(RigidTool):
     the curvature times the height above the tool, up to 17 % on the plate's skirt
     at an offset of 1.1 mm, and Newton cycled between two states of the nodes
     there. The distance to a C1 graph has a continuous gradient (the normal at the
-    closest point). Cost: ~13x the projected gap per near point (2500 points:
-    140 ms against 11 ms), so only near points pay it; choose w above the largest
-    gap at which the contact acts (for an ``Offset``, the offset plus that).
+    closest point). Cost: ~7x the projected gap per near point (2500 points, 1500
+    near: 75 ms against 10 ms), so only near points pay it; choose w above the
+    largest gap at which the contact acts (for an ``Offset``, the offset plus that):
+    at |projected gap| = w the gap jumps (by O(kappa w^2)), harmless where no force
+    acts. The closest-point Newton starts at the foot on the tangent plane and does
+    not search for other minima (``HeightField(samples=0)``): in a concave fillet of
+    radius below w it may stop at a local one and overestimate the gap.
     """
 
     def __init__(self, evaluate: Callable, name: str = "graph", distance_within: float | None = None):

@@ -19,8 +19,12 @@ What this version models (see the README, "Scenes", for what it leaves out)
 * the tool: the stack's mid-surface is the preform's, so contact is with the
   tool grown by the thickness below that surface (``Offset``: lower diaphragm
   + half the preform); penalty contact, smoothed over ``contact_smoothing``,
-  with the analytic mould (``GraphTool``, the default) or its gmsh mesh
-  (``MeshTool``).
+  with the analytic mould (``GraphTool``, the default, with the true distance
+  within 5 mm of the offset surface) or its gmsh mesh (``MeshTool``). The gap is
+  linearised along its gradient and, from stage 2 on, with the turning of the
+  tool normal (``PenaltyContact(curvature=...)``): with the normal in place of
+  the gradient of the projected gap Newton converged linearly (0.8 per
+  iteration) and needed 15-25 iterations per volume step; now 6-8.
 * driver ``quasi-static``, in three stages, every reported step a static equilibrium:
   1. pressure control (``solvers.QuasiStatic``, fading pseudo-transient term) from the
      flat, unstressed stack to ``volume_control_from`` (0.002 MPa);
@@ -250,7 +254,8 @@ class TwistedPlateForming:
                                  describe=lambda t: f"net pressure {pmax * t:.4g} MPa (t = {t:.4g})",
                                  load_level=lambda t: pmax * t, dt0=0.25 * p_switch / pmax,
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
-                                 t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7, atol=1e-6)
+                                 t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7,
+                                 atol=1e-6)  # N: the differenced contact direction carries ~1e-7 of noise
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
             volume = VolumeControl(sheet, energy, [bc], x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
