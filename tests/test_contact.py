@@ -240,16 +240,33 @@ def _rates(rem):
     return np.log(rem[:-1] / rem[1:]) / np.log(EPS[:-1] / EPS[1:])
 
 
-def test_taylor_partial_contact_plane(comm):
-    """A (tilted) plane: n is constant, the contact tangent is exact: second-order remainder."""
-    tool = Plane(point=(0.0, 0.0, 0.0), normal=(0.1, -0.05, 1.0))
-    sheet, contact, R_rest, v = _taylor_setup(comm, tool)
+def _assert_jacobian_is_the_derivative(J, R_rest, contact, sheet, v, dv):
+    """The explicit jacobian (rest + ``contact.jacobian``) equals ufl.derivative of the linearised residual."""
+    J_auto = ufl.derivative(R_rest + contact.residual(v), sheet.u, dv)
+    A1 = dolfinx.fem.petsc.assemble_matrix(compat.form(J))
+    A2 = dolfinx.fem.petsc.assemble_matrix(compat.form(J_auto))
+    A1.assemble(), A2.assemble()
+    A1.axpy(-1.0, A2)
+    assert A1.norm() <= 1e-12 * A2.norm()
+    A1.destroy(), A2.destroy()
+
+
+def _second_order_with_contact_tangent(sheet, contact, R_rest, v):
+    """J = dR_rest + ``contact.jacobian``; asserts partial contact and a second-order Taylor remainder."""
     dv = ufl.TrialFunction(sheet.V)
     J = ufl.derivative(R_rest, sheet.u, dv) + contact.jacobian(dv, v)
     rem, n_active = _taylor_remainders(sheet, contact, R_rest, v, J, EPS)
     n_nodes = sheet.V.dofmap.index_map.size_global
     assert 10 <= n_active < 0.9 * n_nodes  # partial contact
     assert np.all(_rates(rem) > 1.8), _rates(rem)
+    return J, dv, rem
+
+
+def test_taylor_partial_contact_plane(comm):
+    """A (tilted) plane: n is constant, the contact tangent is exact: second-order remainder."""
+    tool = Plane(point=(0.0, 0.0, 0.0), normal=(0.1, -0.05, 1.0))
+    sheet, contact, R_rest, v = _taylor_setup(comm, tool)
+    J, dv, rem = _second_order_with_contact_tangent(sheet, contact, R_rest, v)
     # without the contact tangent: first order (the test can fail)
     rem_bad, _ = _taylor_remainders(sheet, contact, R_rest, v, ufl.derivative(R_rest, sheet.u, dv), EPS)
     assert np.all(_rates(rem_bad) < 1.2), _rates(rem_bad)
@@ -275,14 +292,7 @@ def test_taylor_partial_contact_sphere(comm):
     rem_bad, _ = _taylor_remainders(sheet, contact, R_rest, v, ufl.derivative(R_rest, sheet.u, dv), EPS)
     assert np.all(_rates(rem_bad) < 1.2)
     assert rem[-1] < 0.05 * rem_bad[-1], (rem, rem_bad)
-    # the explicit jacobian equals ufl.derivative of the linearised-gap residual
-    J_auto = ufl.derivative(R_rest + contact.residual(v), sheet.u, dv)
-    A1 = dolfinx.fem.petsc.assemble_matrix(compat.form(J))
-    A2 = dolfinx.fem.petsc.assemble_matrix(compat.form(J_auto))
-    A1.assemble(), A2.assemble()
-    A1.axpy(-1.0, A2)
-    assert A1.norm() <= 1e-12 * A2.norm()
-    A1.destroy(), A2.destroy()
+    _assert_jacobian_is_the_derivative(J, R_rest, contact, sheet, v, dv)
 
     # curvature=True: the contact's own tangent has that term (N = grad n by differences)
     contact.curvature = True
@@ -308,12 +318,7 @@ def test_taylor_partial_contact_graph_tool(comm, degree):
     sheet, contact, R_rest, v = _taylor_setup(comm, tool, degree)
     contact.curvature = True
     contact.update(sheet.u)
-    dv = ufl.TrialFunction(sheet.V)
-    J = ufl.derivative(R_rest, sheet.u, dv) + contact.jacobian(dv, v)
-    rem, n_active = _taylor_remainders(sheet, contact, R_rest, v, J, EPS)
-    n_nodes = sheet.V.dofmap.index_map.size_global
-    assert 10 <= n_active < 0.9 * n_nodes  # partial contact
-    assert np.all(_rates(rem) > 1.8), _rates(rem)
+    J, dv, rem = _second_order_with_contact_tangent(sheet, contact, R_rest, v)
     # the gap linearised along the normal instead
     exact = tool.linearisation
     tool.linearisation = lambda x, **kw: (tool.query(x).normal, exact(x, **kw)[1])
@@ -324,14 +329,7 @@ def test_taylor_partial_contact_graph_tool(comm, degree):
         contact.update(sheet.u)
     assert np.all(_rates(rem_n) < 1.3), _rates(rem_n)
     assert rem_n[-1] > 10 * rem[-1], (rem_n, rem)
-    # the explicit jacobian equals ufl.derivative of the linearised residual
-    J_auto = ufl.derivative(R_rest + contact.residual(v), sheet.u, dv)
-    A1 = dolfinx.fem.petsc.assemble_matrix(compat.form(J))
-    A2 = dolfinx.fem.petsc.assemble_matrix(compat.form(J_auto))
-    A1.assemble(), A2.assemble()
-    A1.axpy(-1.0, A2)
-    assert A1.norm() <= 1e-12 * A2.norm()
-    A1.destroy(), A2.destroy()
+    _assert_jacobian_is_the_derivative(J, R_rest, contact, sheet, v, dv)
 
 
 # ------------------------------------------------------------------------------ hard case (a)
