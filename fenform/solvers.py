@@ -438,10 +438,11 @@ class QuasiStatic:
     rtol, atol, energy_rtol: criteria of the final solve (above).
     pseudo_rtol: relative residual of a pseudo-step solve.
     final_max_it: Newton iteration limit of the final solve (default ``snes_max_it``).
-    final_max_step: a bound (in the units of u, e.g. mm) on the largest component of a Newton
-        step of the final solve; a longer step is scaled down to it (None: no bound). Without
-        the pseudo-transient term the tangent may be nearly singular (a sheet barely held): a
-        full Newton step of the forming scene then threw |R| from 1e-2 to 1e9.
+    max_step: a bound (in the units of u, e.g. mm) on the largest component of every Newton
+        step (pseudo-steps and final solve); a longer step is scaled down to it (None: no
+        bound). With a small or no pseudo-transient term the tangent may be nearly singular (a
+        sheet barely held): a full Newton step of the forming scene then threw |R| from 1e-2
+        to 1e9.
     safe_predictor: start from the last converged state when the prediction's residual is larger.
     fade_reference: ``"start"`` (R_0, default) or ``"restart"`` (R_ref) for the switch-off.
     check_pseudo_steps: run ``check`` on every pseudo-step too.
@@ -458,7 +459,7 @@ class QuasiStatic:
                  pseudo_max_it: int | None = None, final_attempts: int = 2, safe_predictor: bool = False,
                  fade_reference: str = "start", check_pseudo_steps: bool = False,
                  rtol: float = 1e-8, atol: float = 1e-10, energy_rtol: float = 1e-12, pseudo_rtol: float = 1e-4,
-                 final_max_it: int | None = None, final_max_step: float | None = None):
+                 final_max_it: int | None = None, max_step: float | None = None):
         for name, val in (("dt0", dt0), ("dt_min", dt_min), ("dt_max", dt_max), ("first_increment", first_increment),
                           ("fade", fade), ("rtol", rtol), ("energy_rtol", energy_rtol), ("pseudo_rtol", pseudo_rtol)):
             if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
@@ -496,10 +497,10 @@ class QuasiStatic:
         self._step_fraction = 1.0
         self.max_it = int(self.problem.options.get("snes_max_it", 25))
         self.final_max_it = self.max_it if final_max_it is None else int(final_max_it)
-        if final_max_step is not None and not (np.isfinite(final_max_step) and final_max_step > 0):
-            raise ValueError(f"final_max_step must be positive or None, got {final_max_step!r}")
-        self.final_max_step = final_max_step
-        self.limited_steps = 0  # final-solve Newton steps scaled down to final_max_step
+        if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
+            raise ValueError(f"max_step must be positive or None, got {max_step!r}")
+        self.max_step = max_step
+        self.limited_steps = 0  # Newton steps scaled down to max_step
         # mean nodal area (for the automatic c0)
         area = dolfinx.fem.assemble_scalar(compat.form(dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0)) * self.dA))
         self._mean_nodal_area = self.comm.allreduce(area, op=MPI.SUM) / u.function_space.dofmap.index_map.size_global
@@ -560,13 +561,13 @@ class QuasiStatic:
         return _DIVERGED_MAX_IT if it >= self.pseudo_max_it else _ITERATING
 
     def _precheck(self, x, y):
-        """Before the line search: the norm of the Newton direction (for the step fraction taken);
-        in the final solve a step longer than ``final_max_step`` is scaled down to it."""
+        """Before the line search: the norm of the Newton direction (for the step fraction taken: a
+        bounded step counts as a partial one); a step longer than ``max_step`` is scaled down to it."""
         self._direction_norm = y.norm()
-        if self._final and self.final_max_step is not None:
+        if self.max_step is not None:
             longest = y.norm(PETSc.NormType.INFINITY)
-            if longest > self.final_max_step:
-                y.scale(self.final_max_step / longest)
+            if longest > self.max_step:
+                y.scale(self.max_step / longest)
                 self.limited_steps += 1
                 return True
         return False

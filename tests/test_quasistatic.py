@@ -318,10 +318,10 @@ def test_history_records_are_json(stiff):
     assert [s[0] for s in r["on_step"]] == [q["t"] for q in recs]
 
 
-def test_final_step_bound_limits_newton_steps_and_keeps_the_answer(stiff):
-    """``final_max_step``: the final solves' Newton steps longer than the bound are scaled down to it
-    (counted in ``limited_steps``); the state reached is the same equilibrium."""
-    bounded = case_a(8.0, k=K_DEFAULT, final_max_step=1e-4, final_max_it=200)
+def test_step_bound_limits_newton_steps_and_keeps_the_answer(stiff):
+    """``max_step``: Newton steps longer than the bound are scaled down to it (counted in
+    ``limited_steps``); the state reached is the same equilibrium."""
+    bounded = case_a(8.0, k=K_DEFAULT, max_step=0.05, final_max_it=200)
     assert bounded["solver"].limited_steps > 0
     assert bounded["t_final"] == pytest.approx(1.0)
     # the same equilibrium: the unregularised residual to the driver's tolerance, and the state
@@ -329,5 +329,5 @@ def test_final_step_bound_limits_newton_steps_and_keeps_the_answer(stiff):
     assert bounded["residual"] < 1e-8 * bounded["load_norm"], (bounded["residual"], bounded["load_norm"])
     d = _max_diff(bounded["u"], stiff["qs_default"]["u"])
     assert d < 20 * max(bounded["residual"], stiff["qs_default"]["residual"]), d
-    with pytest.raises(ValueError, match="final_max_step"):
-        case_a(8.0, k=K_DEFAULT, final_max_step=0.0)
+    with pytest.raises(ValueError, match="max_step"):
+        case_a(8.0, k=K_DEFAULT, max_step=0.0)

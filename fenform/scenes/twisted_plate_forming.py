@@ -256,7 +256,7 @@ class TwistedPlateForming:
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
                                  t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7,
                                  atol=1e-6,  # N: the differenced contact direction carries ~1e-7 of noise
-                                 final_max_step=0.5 * h)
+                                 max_step=0.5 * h)
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
             volume = VolumeControl(sheet, energy, [bc], x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
