@@ -5,13 +5,15 @@
 
 SCENE is a built-in scene name or a TOML scene file (see fenform.config).
 Exit status: 0 on success, 2 for bad input (refused before any solve),
-1 when a solve fails (the output folder keeps every converged step).
+1 when a solve fails (the output folder keeps every converged step), 130 when
+interrupted (Ctrl-C or SIGTERM; summary.json status "interrupted").
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
 
 from mpi4py import MPI
@@ -54,14 +56,25 @@ def cmd_run(args) -> int:
         return 2
     out = RunOutput(args.out or f"results/{cls.name}", comm)
     log.info("fenform: scene %s on %d rank(s), output in %s", cls.name, comm.size, out.folder)
+    previous = signal.signal(signal.SIGTERM, _interrupt)  # a kill is recorded like Ctrl-C
     try:
         scenes.execute(cls, values, out)
     except SolverError as err:
         if comm.rank == 0:
             print(f"fenform: the solve failed: {err}\n  every converged step is in {out.folder}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        if comm.rank == 0:
+            print(f"fenform: interrupted; every converged step is in {out.folder}", file=sys.stderr)
+        return 130
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     log.info("fenform: done in %.1f s; summary in %s", out.summary["wall_time_s"]["total"], out.path("summary.json"))
     return 0
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def main(argv=None) -> int:

@@ -75,15 +75,20 @@ class RunOutput:
             dt = self.comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
             self.summary["wall_time_s"][name] = self.summary["wall_time_s"].get(name, 0.0) + dt
 
-    def write_summary(self):
-        """Write summary.json (collective: also records the peak memory over ranks)."""
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB -> MB on Linux
-        self.summary["peak_memory_MB_per_rank"] = self.comm.allreduce(peak, op=MPI.MAX)
+    def write_summary(self, collective: bool = True):
+        """Write summary.json (collective: also records the peak memory over ranks).
+
+        ``collective=False``: rank 0 writes what it has, no communication (after an interrupt,
+        when the other ranks may be anywhere)."""
+        if collective:
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB -> MB on Linux
+            self.summary["peak_memory_MB_per_rank"] = self.comm.allreduce(peak, op=MPI.MAX)
         if self.comm.rank == 0:
             tmp = self.path("summary.json.tmp")
             tmp.write_text(json.dumps(_jsonable(self.summary), indent=2) + "\n")
             os.replace(tmp, self.path("summary.json"))
-        self.comm.Barrier()
+        if collective:
+            self.comm.Barrier()
 
     def write_fields(self, name: str, functions, t: float):
         """Append first-order Lagrange Functions at time t to ``name``.xdmf (collective)."""

@@ -116,3 +116,38 @@ def test_failed_solve_keeps_converged_steps(tmp_path):
     p_reached = max(st["pressure_MPa"] for st in s["steps"])
     assert 0.0057021 * 0.95 < p_reached < 0.0057021 * 1.03
     assert (out / "inflation.xdmf").exists()
+
+
+class _Interrupted:
+    """A scene that is interrupted (Ctrl-C) in the middle of its run."""
+    name = "interrupted-test"
+    params = []
+
+    @staticmethod
+    def check(values):
+        pass
+
+    @staticmethod
+    def run(values, out):
+        out.summary["steps"] = [{"converged": 1}]
+        out.write_summary()
+        raise KeyboardInterrupt
+
+
+def test_interrupted_run_is_recorded(tmp_path):
+    """An interrupt leaves summary.json with status "interrupted" (written by rank 0 alone, no
+    collectives) and the converged steps, and is raised again."""
+    from fenform import scenes
+    from fenform.io import RunOutput
+
+    out = RunOutput(_shared_tmp(tmp_path) / "interrupted", MPI.COMM_WORLD)
+    with pytest.raises(KeyboardInterrupt):
+        scenes.execute(_Interrupted, {}, out)
+    MPI.COMM_WORLD.Barrier()
+    s = json.loads((out.folder / "summary.json").read_text())
+    assert s["status"] == "interrupted" and "interrupted" in s["error"] and s["steps"] == [{"converged": 1}]
+
+
+def test_sigterm_handler_raises_an_interrupt():
+    with pytest.raises(KeyboardInterrupt):
+        cli._interrupt(15, None)

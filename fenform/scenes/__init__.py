@@ -45,7 +45,9 @@ def run(name: str, out_dir, comm=None, **values) -> dict:
 def execute(cls, values: dict, out) -> dict:
     """Run a scene class with checked values into ``out``; the summary's status says how it ended.
 
-    A ``SolverError`` is recorded (status "failed", the message) and raised again.
+    A ``SolverError`` is recorded (status "failed", the message) and raised again; so is an
+    interrupt (``KeyboardInterrupt``: Ctrl-C, or SIGTERM under the ``fenform`` command), as status
+    "interrupted", written by rank 0 alone.
     """
     from ..solvers import SolverError
 
@@ -56,6 +58,11 @@ def execute(cls, values: dict, out) -> dict:
         out.summary["status"] = "failed"
         out.summary["error"] = str(err)
         out.write_summary()
+        raise
+    except KeyboardInterrupt:
+        out.summary["status"] = "interrupted"
+        out.summary["error"] = "interrupted (Ctrl-C or SIGTERM); the converged steps are written"
+        out.write_summary(collective=False)
         raise
     out.summary["status"] = "completed"
     out.write_summary()
