@@ -592,6 +592,7 @@ class Capstan:
         from fenform.dynamics import ExplicitDynamics
 
         self.pretension()
+        self.contact.curvature = False  # no tangent in explicit steps: nothing to difference
         sheet = self.sheet
         t0 = time.perf_counter()
         dyn = ExplicitDynamics(sheet, self.F, self.v, [self.bc], self.areal_density, stiffness=self.mat,
