@@ -18,7 +18,7 @@ setup:
 	@bash tools/setup.sh
 
 # the main job: double-diaphragm forming of the twisted plate at the scene's defaults (h = 8 mm;
-# about 5 minutes to its stall near 0.012 MPa on one core, see README "Scenes"); demo-inflation is the one-minute demo
+# it gives up at 0.0127 MPa after 14 min on one core, see README "Scenes"); demo-inflation is the one-minute demo
 demo: setup
 	$(VENV)/bin/fenform run twisted-plate-forming --out results/demo
 
