@@ -254,8 +254,11 @@ class PenaltyContact:
     def normal_ufl(self, u=None):
         """The linearised tool normal n_k + N_k (u - u_k) (exact at u = u_k)."""
         u = self.u if u is None else u
-        N = ufl.as_matrix([[self.normal_gradient[3 * a + b] for b in range(3)] for a in range(3)])
-        return self.normal + ufl.dot(N, u - self.u_k)
+        return self.normal + ufl.dot(self._N(), u - self.u_k)
+
+    def _N(self):
+        """grad n as a 3 x 3 UFL matrix (stored row by row in ``normal_gradient``)."""
+        return ufl.as_matrix([[self.normal_gradient[3 * a + b] for b in range(3)] for a in range(3)])
 
     def pressure_ufl(self, u=None):
         """k <-g> as UFL (the linearised gap); with ``smoothing`` = eps > 0 the smooth ramp
@@ -282,9 +285,8 @@ class PenaltyContact:
             active = ufl.conditional(ufl.lt(g, 0.0), 1.0 / (1.0 + e), e / (1.0 + e))
         else:
             active = ufl.conditional(ufl.lt(self.gap_ufl(), 0.0), 1.0, 0.0)
-        N = ufl.as_matrix([[self.normal_gradient[3 * a + b] for b in range(3)] for a in range(3)])
         return (self._k * active * ufl.dot(self.direction, du) * ufl.dot(self.normal, v)
-                - self.pressure_ufl() * ufl.dot(ufl.dot(N, du), v)) * self.dx
+                - self.pressure_ufl() * ufl.dot(ufl.dot(self._N(), du), v)) * self.dx
 
     def energy(self):
         """Penalty energy int k/2 <-g>^2 dA (a form; its derivative is ``residual`` where the gap is a

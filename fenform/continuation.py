@@ -29,7 +29,8 @@ singular point would lose digits; a continuation step never does in
 practice.
 
 ``VolumeControl.ramp`` steps V_target through a list of volumes with a secant
-predictor on (u, p) and cut-back on failure.
+predictor on (u, p) and cut-back on failure; ``VolumeControl.ramp_to_pressure``
+steps it adaptively until the pressure reaches a target.
 """
 
 from __future__ import annotations
@@ -362,14 +363,7 @@ class VolumeControl:
             while True:
                 Va = states[-1][0]
                 V_try = V_req if cut == 0 else Va + (V_req - Va) / 2 ** cut
-                if len(states) >= 2:
-                    (V1, u1, p1), (V2, u2, p2) = states[-2:]
-                    s = (V_try - V2) / (V2 - V1)
-                    u.x.array[:] = u2 + s * (u2 - u1)
-                    p_pred = p2 + s * (p2 - p1)
-                else:
-                    u.x.array[:] = states[-1][1]
-                    p_pred = states[-1][2]
+                p_pred = self._predict(states, V_try)
                 start = time.perf_counter()
                 try:
                     p, its = self.solve(V_try, p_pred)
@@ -394,6 +388,67 @@ class VolumeControl:
             if on_step is not None:
                 on_step(V_req, self.pressure, its)
         return self.history
+
+    def ramp_to_pressure(self, p_target: float, step: float,
+                         on_step: Callable[[float, float, int, int, float], None] | None = None,
+                         max_cutbacks: int = 8, easy_iterations: int = 20) -> float:
+        """Step the enclosed volume from the current (converged) state until the pressure reaches
+        ``p_target`` (from the side it starts on); returns the pressure reached.
+
+        The first volume increment is ``step`` (signed) x max(|V|, 1); it grows x1.5 after a
+        step of at most ``easy_iterations`` Newton iterations and is halved on failure
+        (SolverError after ``max_cutbacks`` halvings in a row). The predictor is the secant
+        of ``ramp``; where the secant puts p_target within the step, the step is shortened
+        to land on it. ``on_step(V, p, its, cutbacks, wall)`` after every converged step.
+        """
+        u = self.u
+        side = np.sign(p_target - self.pressure)
+        dV = step * max(abs(self.volume()), 1.0)
+        states = [(self.volume(), u.x.array.copy(), self.pressure)]
+        cut = 0
+        while side * (p_target - self.pressure) > 1e-9 * abs(p_target):
+            Vb, ub, pb = states[-1]
+            V_try = Vb + dV
+            if len(states) >= 2:
+                Va, _, pa = states[-2]
+                if pb != pa:  # aim at p_target if the secant says it lies within this step
+                    V_hit = Vb + (p_target - pb) * (Vb - Va) / (pb - pa)
+                    if (V_hit - Vb) * dV > 0 and abs(V_hit - Vb) < abs(dV):
+                        V_try = V_hit
+            p_pred = self._predict(states, V_try)
+            start = time.perf_counter()
+            try:
+                p, its = self.solve(V_try, p_pred)
+            except SolverError as err:
+                cut += 1
+                u.x.array[:] = ub
+                self.p.value = pb
+                dV *= 0.5
+                if cut > max_cutbacks or abs(dV) < 1e-7 * max(abs(Vb), 1.0):
+                    raise SolverError(f"volume control failed at V = {V_try:.6g} mm^3 (last converged: "
+                                      f"p = {pb:.5g} MPa): {err}") from err
+                log.info("  volume step to %.6g failed (%s); halving", V_try, err)
+                continue
+            wall = time.perf_counter() - start
+            states = (states + [(V_try, u.x.array.copy(), p)])[-2:]
+            self.history.append(VolumeStep(V_try, p, its, wall, cut))
+            if on_step is not None:
+                on_step(V_try, p, its, cut, wall)
+            cut = 0
+            if its <= easy_iterations:
+                dV *= 1.5
+        return self.pressure
+
+    def _predict(self, states, V_try) -> float:
+        """Put the secant prediction of u at ``V_try`` (from the last two converged states
+        (V, u, p); with one, that state) into u; return the predicted pressure."""
+        if len(states) >= 2:
+            (V1, u1, p1), (V2, u2, p2) = states[-2:]
+            s = (V_try - V2) / (V2 - V1)
+            self.u.x.array[:] = u2 + s * (u2 - u1)
+            return p2 + s * (p2 - p1)
+        self.u.x.array[:] = states[-1][1]
+        return states[-1][2]
 
     def destroy(self):
         for obj in (self.ksp, self.A, self.G, self.b, self.w1, self.w2, self.x):

@@ -1046,7 +1046,7 @@ class GraphTool(RigidTool):
 
     ``distance_within`` = w (mm): points whose projected gap is below w in
     magnitude get the true signed distance instead (``HeightField``'s closest-point
-    Newton from the vertical foot point, no sampling). The projected gap is not
+    Newton, started at the foot on the tangent plane, no sampling). The projected gap is not
     smooth where the curvature of the graph jumps (the twisted plate's regions meet
     with a C1 height): its gradient n + (z - f) grad n_z jumps there by the jump of
     the curvature times the height above the tool, up to 17 % on the plate's skirt

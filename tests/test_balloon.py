@@ -210,3 +210,23 @@ def test_line_search_takes_one_volume_step_to_lambda_1_3():
     (p, its), halvings, c = results[True]
     assert halvings > 0 and its <= 8
     assert abs(p / neo_hookean_balloon_pressure(1.3, MU, H, R) - c) < 3e-4
+
+
+def test_ramp_to_pressure_lands_on_the_target():
+    """``VolumeControl.ramp_to_pressure``: adaptive volume steps from the unstretched balloon until
+    p = P_MAX / 2 (the rising branch); the last step lands on the target, and the state is the
+    analytic one (|p / p_exact(lam) - c| < 3e-4 at the reached lam, as for ``ramp``)."""
+    comm = MPI.COMM_WORLD
+    sheet, W, bcs = _balloon()
+    vc = continuation.VolumeControl(sheet, W, bcs, prefix="balloon_rtp_")
+    V0 = vc.volume()
+    A0 = _assemble(1.0 * sheet.dx, comm)
+    seen = []
+    try:
+        p = vc.ramp_to_pressure(0.5 * P_MAX, 0.02, lambda V, p, its, cut, wall: seen.append((V, p)))
+        lam = (vc.volume() / V0) ** (1.0 / 3.0)
+    finally:
+        vc.destroy()
+    assert p == pytest.approx(0.5 * P_MAX, rel=1e-8)
+    assert len(seen) >= 3 and all(b[1] > a[1] for a, b in zip(seen, seen[1:]))
+    assert abs(p / neo_hookean_balloon_pressure(lam, MU, H, R) - R * A0 / (3.0 * V0)) < 3e-4

@@ -64,7 +64,7 @@ from ..kinematics import Sheet
 from ..materials import FibreMembrane, Ogden
 from ..mould import PART, PLATFORM, TwistedPlate
 from ..continuation import VolumeControl
-from ..solvers import QuasiStatic, SolverError
+from ..solvers import QuasiStatic
 from ..tools import GraphTool, MeshTool, Offset
 
 log = logging.getLogger("fenform")
@@ -305,7 +305,10 @@ class TwistedPlateForming:
             p_back = max(min(v["volume_control_to"], pmax), p_switch)
             contact.curvature = True  # the stack is taut now: the full contact tangent
             if p_back > p_switch:
-                _volume_ramp(volume, -p_switch, p_back, v["volume_step"], record)
+                # the volume falls (the stack goes down) and the pressure, pushing along +n, to -p_back
+                volume.p.value = -p_switch
+                volume.ramp_to_pressure(-p_back, -v["volume_step"],
+                                        lambda V, p, its, cut, wall: record("volume", -p, its, cut, wall))
             # 3. on to pmax under pressure control from the last volume state
             t_last = min(-volume.pressure / pmax, 1.0) if p_back > p_switch else p_switch / pmax
             if t_last < 1.0 - 1e-12:
@@ -344,55 +347,6 @@ class TwistedPlateForming:
         driver.destroy()
         volume.destroy()
         return out.summary
-
-
-def _volume_ramp(volume, p_start, pmax, step, record):
-    """Step the enclosed volume from the current state until the net pressure -p reaches pmax.
-
-    Secant predictor on (u, p) in V, step ``step`` x the current |V| to start, grown x1.5
-    after a step of at most 20 Newton iterations (a converged step here takes 12-25), halved on failure (SolverError after 8
-    halvings). The last step is shortened by secant interpolation so that -p lands on pmax.
-    """
-    u = volume.u
-    volume.p.value = p_start
-    V = volume.volume()
-    dV = -step * max(abs(V), 1.0)
-    states = [(V, u.x.array.copy(), volume.pressure)]
-    cut = 0
-    while -volume.pressure < pmax * (1 - 1e-9):
-        (Vb, ub, pb) = states[-1]
-        V_try = Vb + dV
-        if len(states) >= 2:
-            Va, ua, pa = states[-2]
-            # aim at p = -pmax if the secant says it lies within this step
-            if pb != pa:
-                V_hit = Vb + (-pmax - pb) * (Vb - Va) / (pb - pa)
-                if (V_hit - Vb) * dV > 0 and abs(V_hit - Vb) < abs(dV):
-                    V_try = V_hit
-            s = (V_try - Vb) / (Vb - Va)
-            u.x.array[:] = ub + s * (ub - ua)
-            p_pred = pb + s * (pb - pa)
-        else:
-            u.x.array[:] = ub
-            p_pred = pb
-        start = time.perf_counter()
-        try:
-            p, its = volume.solve(V_try, p_pred)
-        except SolverError as err:
-            cut += 1
-            u.x.array[:] = ub
-            volume.p.value = pb
-            dV *= 0.5
-            if cut > 8 or abs(dV) < 1e-7 * max(abs(Vb), 1.0):
-                raise SolverError(f"forming under volume control failed at V = {V_try:.6g} mm^3 (last converged: "
-                                  f"net pressure {-pb:.5g} MPa): {err}") from err
-            log.info("  volume step to %.6g failed (%s); halving", V_try, err)
-            continue
-        states = (states + [(V_try, u.x.array.copy(), p)])[-2:]
-        record("volume", -p, its, cut, time.perf_counter() - start)
-        cut = 0
-        if its <= 20:
-            dV *= 1.5
 
 
 def _preform_cells(md, tag):
