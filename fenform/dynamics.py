@@ -86,11 +86,13 @@ class GeneralizedAlpha:
 def mass_form(sheet, areal_density: float, a, v, lumped: bool = False):
     """int rho_A a.v dA (rho_A: mass per reference area, t/mm^2).
 
+    ``areal_density``: a positive number, or a UFL expression (e.g. a layer's density times
+    its thickness on a cell indicator; its positivity is the caller's).
     ``lumped``: vertex quadrature, a diagonal (row-sum) mass for P1 sheets.
     """
     if lumped and sheet.degree != 1:
         raise ValueError("lumped mass needs a P1 sheet (vertex quadrature gives no mass to P2 mid-side nodes)")
-    if not areal_density > 0:
+    if isinstance(areal_density, (int, float)) and not areal_density > 0:
         raise ValueError(f"areal_density must be positive, got {areal_density!r}")
     md = {"quadrature_rule": "vertex", "quadrature_degree": 1} if lumped else {"quadrature_degree": 2 * sheet.degree}
     return areal_density * ufl.dot(a, v) * ufl.dx(domain=sheet.mesh, metadata=md)
@@ -106,14 +108,26 @@ class Dynamic:
     ``update(u)``: an optional refresh hook run at every Newton iterate (e.g.
     ``PenaltyContact.update``); it is called with ``sheet.u`` temporarily holding
     u_{n+1-alpha_f}, the point where the residual is evaluated. ``check``: as
-    for ``NonlinearProblem``.
+    for ``NonlinearProblem``, and ``max_step`` (its bound on every Newton step).
+
+    ``predictor``: the first Newton iterate of a step, ``"acceleration"`` (constant
+    acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion) or ``"velocity"``
+    (u_n + dt v_n). With contact the acceleration jumps where a node lands and the
+    constant-acceleration guess throws it deep into the tool (the forming scene's first
+    residual rose to 7e6 N); the constant-velocity guess does not extrapolate the jump.
     """
+
+    PREDICTORS = ("acceleration", "velocity")
 
     def __init__(self, sheet, residual, v_test, bcs, areal_density: float, dt: float, rho_inf: float = 1.0,
                  lumped: bool = False, rayleigh: tuple[float, float] = (0.0, 0.0), prefix: str = "dynamic_",
-                 options: dict | None = None, update=None, check=None):
+                 options: dict | None = None, update=None, check=None, max_step: float | None = None,
+                 predictor: str = "acceleration"):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
+        if predictor not in self.PREDICTORS:
+            raise ValueError(f"predictor must be one of {self.PREDICTORS}, got {predictor!r}")
+        self.predictor = predictor
         self.sheet, self.scheme = sheet, GeneralizedAlpha(rho_inf)
         self.rho = areal_density
         V = sheet.V
@@ -141,7 +155,8 @@ class Dynamic:
             F += aK * ufl.replace(ufl.derivative(residual, u, v_f), {u: u_f})
         self._update_user = update
         self.problem = NonlinearProblem(F, u, bcs, prefix=prefix, options=options, check=check,
-                                        update=self._update_at_alpha if update is not None else None)
+                                        update=self._update_at_alpha if update is not None else None,
+                                        max_step=max_step)
         self._residual, self._v_test, self._bcs, self._lumped = residual, v_test, bcs, lumped
         # nodal values of a_{n+1}, v_{n+1} after a step (Lagrange: exact at the nodes)
         self._a_expr, self._v_expr = compat.expression(a_new, V), compat.expression(v_new, V)
@@ -185,9 +200,10 @@ class Dynamic:
             self.dt.value = dt
         u = self.sheet.u
         self.u_n.x.array[:] = u.x.array
-        # predictor: constant acceleration
         dtv = float(self.dt.value)
-        u.x.array[:] = self.u_n.x.array + dtv * self.v.x.array + 0.5 * dtv**2 * self.a.x.array
+        u.x.array[:] = self.u_n.x.array + dtv * self.v.x.array
+        if self.predictor == "acceleration":
+            u.x.array[:] += 0.5 * dtv**2 * self.a.x.array
         its = self.problem.solve()
         self._a_tmp.interpolate(self._a_expr)  # both from the old a, v
         self._v_tmp.interpolate(self._v_expr)

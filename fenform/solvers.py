@@ -86,13 +86,24 @@ class NonlinearProblem:
     update: optional callable ``update(u)`` run at every new iterate before
         the residual is assembled (e.g. to refresh contact gaps and normals
         that enter the forms as coefficients).
+    max_step: a bound (in the units of u, e.g. mm) on the largest component of
+        every Newton step; a longer step is scaled down to it before the line
+        search (None: no bound). Counted in ``limited_steps``; ``direction_norm``
+        is the 2-norm of the last Newton direction before the scaling. With a
+        nearly singular tangent (a sheet barely held, contact just made) a full
+        Newton step of the forming scene threw |R| from 1e-2 to 1e9.
     """
 
     def __init__(self, F, u, bcs=None, J=None, prefix: str = "fenform_", options: dict | None = None,
                  check: Callable | None = None, jit_options: dict | None = None,
-                 update: Callable | None = None):
+                 update: Callable | None = None, max_step: float | None = None):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
+        if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
+            raise ValueError(f"max_step must be positive or None, got {max_step!r}")
+        self.max_step = max_step
+        self.limited_steps = 0
+        self.direction_norm = 0.0
         self.u = u
         self.bcs = list(bcs) if bcs is not None else []
         if J is None:
@@ -117,6 +128,7 @@ class NonlinearProblem:
             snes.setFromOptions()
             snes.getKSP().setFromOptions()
         snes.setMonitor(self._monitor)
+        snes.setLineSearchPreCheck(self._precheck)
         self.snes = snes
 
     @contextlib.contextmanager
@@ -139,6 +151,18 @@ class NonlinearProblem:
         log.debug("    %sNewton %d: |F| = %.3e", self.prefix, it, norm)
 
     # -- callbacks ---------------------------------------------------------------------
+    def _precheck(self, x, y):
+        """Before the line search: the Newton direction's norm; a step longer than ``max_step``
+        is scaled down to it."""
+        self.direction_norm = y.norm()
+        if self.max_step is not None:
+            longest = y.norm(PETSc.NormType.INFINITY)
+            if longest > self.max_step:
+                y.scale(self.max_step / longest)
+                self.limited_steps += 1
+                return True
+        return False
+
     def _update_u(self, x):
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         x.copy(compat.petsc_vec(self.u))
@@ -438,11 +462,8 @@ class QuasiStatic:
     rtol, atol, energy_rtol: criteria of the final solve (above).
     pseudo_rtol: relative residual of a pseudo-step solve.
     final_max_it: Newton iteration limit of the final solve (default ``snes_max_it``).
-    max_step: a bound (in the units of u, e.g. mm) on the largest component of every Newton
-        step (pseudo-steps and final solve); a longer step is scaled down to it (None: no
-        bound). With a small or no pseudo-transient term the tangent may be nearly singular (a
-        sheet barely held): a full Newton step of the forming scene then threw |R| from 1e-2
-        to 1e9.
+    max_step: the bound of ``NonlinearProblem`` on every Newton step (pseudo-steps and final
+        solve; a bounded step counts as a partial one for ``stall``).
     safe_predictor: start from the last converged state when the prediction's residual is larger.
     fade_reference: ``"start"`` (R_0, default) or ``"restart"`` (R_ref) for the switch-off.
     check_pseudo_steps: run ``check`` on every pseudo-step too.
@@ -490,17 +511,11 @@ class QuasiStatic:
         self.check_pseudo_steps = bool(check_pseudo_steps)
         self.problem = NonlinearProblem(F_c, u, self.bcs, J=J_c, prefix=prefix, options=options,
                                         check=check if check_pseudo_steps else None,
-                                        jit_options=jit_options, update=update)
+                                        jit_options=jit_options, update=update, max_step=max_step)
         self.problem.snes.setConvergenceTest(self._converged)
-        self.problem.snes.setLineSearchPreCheck(self._precheck)
-        self._direction_norm = 0.0
         self._step_fraction = 1.0
         self.max_it = int(self.problem.options.get("snes_max_it", 25))
         self.final_max_it = self.max_it if final_max_it is None else int(final_max_it)
-        if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
-            raise ValueError(f"max_step must be positive or None, got {max_step!r}")
-        self.max_step = max_step
-        self.limited_steps = 0  # Newton steps scaled down to max_step
         # mean nodal area (for the automatic c0)
         area = dolfinx.fem.assemble_scalar(compat.form(dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0)) * self.dA))
         self._mean_nodal_area = self.comm.allreduce(area, op=MPI.SUM) / u.function_space.dofmap.index_map.size_global
@@ -543,7 +558,8 @@ class QuasiStatic:
             return _ITERATING
         # the correction just taken (line search included) against the residual it was solved from
         self._prev_x.axpy(-1.0, x)
-        self._step_fraction = self._prev_x.norm() / self._direction_norm if self._direction_norm > 0 else 1.0
+        d = self.problem.direction_norm
+        self._step_fraction = self._prev_x.norm() / d if d > 0 else 1.0
         e = abs(self._prev_x.dot(self._prev_F))
         if self._e_ref is None:
             self._e_ref = max(e, 1e-300)
@@ -560,19 +576,12 @@ class QuasiStatic:
             return _CONVERGED
         return _DIVERGED_MAX_IT if it >= self.pseudo_max_it else _ITERATING
 
-    def _precheck(self, x, y):
-        """Before the line search: the norm of the Newton direction (for the step fraction taken: a
-        bounded step counts as a partial one); a step longer than ``max_step`` is scaled down to it."""
-        self._direction_norm = y.norm()
-        if self.max_step is not None:
-            longest = y.norm(PETSc.NormType.INFINITY)
-            if longest > self.max_step:
-                y.scale(self.max_step / longest)
-                self.limited_steps += 1
-                return True
-        return False
-
     # -- pieces ----------------------------------------------------------------------------------
+    @property
+    def limited_steps(self) -> int:
+        """Newton steps scaled down to ``max_step``."""
+        return self.problem.limited_steps
+
     def residual_norm(self) -> float:
         """|R(u)| of the user's residual (no regularisation) at the current u (contact refreshed)."""
         c = float(self.c.value)
@@ -742,6 +751,24 @@ class QuasiStatic:
             if rec.newton_iterations <= self.easy_iterations:
                 dt = min(dt * self.growth, self.dt_max)
         return self.history
+
+    def equilibrate(self, t: float) -> QuasiStaticRecord:
+        """The static equilibrium at load level t from the current u (e.g. the end of a dynamic run):
+        one load step of ``run`` (pseudo-steps, final solve, check) with the current u as its start
+        and prediction, appended to the history. Raises SolverError (u back at the start then)."""
+        start = self.u.x.array.copy()
+        self.set_load(t)
+        try:
+            rec = self._step(t, 0, start)
+        except SolverError as err:
+            self.u.x.array[:] = start
+            self.c.value = 0.0
+            raise SolverError(f"no static equilibrium found from the current state at {self.describe(t)}: "
+                              f"{err}") from err
+        self.history.append(rec)
+        log.info("equilibrium at %s: %d pseudo-steps, %d Newton iterations, |R| = %.2e, %.2f s", rec.level,
+                 rec.pseudo_steps, rec.newton_iterations, rec.residual, rec.wall_time)
+        return rec
 
     def history_records(self) -> list[dict]:
         """The per-step history as plain dicts (JSON-serialisable), for summary.json."""

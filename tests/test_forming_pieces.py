@@ -326,7 +326,7 @@ def _values(**kw):
     ({"preform_margin": 23.0}, "corners"),
     ({"volume_control_to": 0.001}, "volume_control_to"),
     ({"interface": "coulomb"}, "interface"),
-    ({"driver": "dynamic"}, "driver"),
+    ({"driver": "explicit"}, "driver"),
     ({"alpha": "3.0"}, "diaphragm material"),
     ({"E1": -1.0}, "E1"),
     ({"wrinkling": "tension"}, "wrinkling"),

@@ -64,8 +64,9 @@ from ..kinematics import Sheet
 from ..materials import FibreMembrane, Ogden
 from ..mould import PART, PLATFORM, TwistedPlate
 from ..continuation import VolumeControl
+from ..dynamics import Dynamic
 from ..solvers import QuasiStatic
-from ..tools import GraphTool, MeshTool, Offset
+from ..tools import GraphTool, MeshTool, Offset, Plane, ToolUnion
 
 log = logging.getLogger("fenform")
 
@@ -132,6 +133,15 @@ class TwistedPlateForming:
               min=0.0, min_inclusive=False),
         Param("interface", "tied", "", "preform-diaphragm interface model", kind="str", choices=("tied", "coulomb")),
         Param("driver", "quasi-static", "", "solution driver", kind="str", choices=("quasi-static", "dynamic")),
+        Param("ramp_time", 1.0, "s", "dynamic driver: time over which the net pressure rises to the forming "
+              "pressure", min=0.0, min_inclusive=False),
+        Param("time_steps", 100, "", "dynamic driver: time steps over the ramp (a failing step is halved)",
+              kind="int", min=1),
+        Param("mass_damping", 300.0, "1/s", "dynamic driver: mass-proportional (Rayleigh) damping a_M", min=0.0),
+        Param("diaphragm_density", 1.15e-9, "t/mm^3", "diaphragm density (dynamic driver)", min=0.0,
+              min_inclusive=False),
+        Param("preform_density", 1.55e-9, "t/mm^3", "preform density (dynamic driver)", min=0.0,
+              min_inclusive=False),
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
@@ -157,8 +167,6 @@ class TwistedPlateForming:
         if v["interface"] != "tied":
             raise ConfigError("parameter 'interface': only 'tied' is available in this version "
                               "(the 'coulomb' interface is not implemented yet)")
-        if v["driver"] != "quasi-static":
-            raise ConfigError("parameter 'driver': only 'quasi-static' is available for this scene in this version")
         if v["forming_pressure"] > v["compaction_pressure"]:
             raise ConfigError(f"parameter 'forming_pressure': {v['forming_pressure']} MPa is larger than the "
                               f"compaction pressure {v['compaction_pressure']} MPa (the lower diaphragm would "
@@ -210,6 +218,13 @@ class TwistedPlateForming:
             else:
                 base = MeshTool.from_meshdata(plate.build(comm, h))
             tool = Offset(base, offset, name="tool + lower diaphragm")
+            # the lower chamber's walls below the rim: without them the stack's corners, hanging
+            # between rim and floor, ballooned out of the chamber (150 mm at 0.0144 MPa, measured).
+            # One penalty per wall (not a union: a node pressed into a corner feels both, and no
+            # normal jumps between them)
+            xmin, xmax, ymin, ymax = plate.chamber_bounds
+            walls = [Plane((xmin, 0, 0), (1, 0, 0), "wall x-"), Plane((xmax, 0, 0), (-1, 0, 0), "wall x+"),
+                     Plane((0, ymin, 0), (0, 1, 0), "wall y-"), Plane((0, ymax, 0), (0, -1, 0), "wall y+")]
         mesh = md.mesh
         preform_tag = md.names["inset"]
         sheet = Sheet(mesh, degree=1, fibre=math.pi / 2)  # UD along the span (y)
@@ -226,12 +241,21 @@ class TwistedPlateForming:
         p = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
         vt = ufl.TestFunction(sheet.V)
         contact = PenaltyContact(sheet, tool, v["contact_stiffness"], smoothing=v["contact_smoothing"])
+        wall_contacts = [PenaltyContact(sheet, w, v["contact_stiffness"], smoothing=v["contact_smoothing"])
+                         for w in walls]
+        contacts = [contact, *wall_contacts]
+        contact_terms = sum((c.residual(vt) for c in contacts[1:]), contacts[0].residual(vt))
+
+        def update_contacts(u):
+            for c in contacts:
+                c.update(u)
+
         # the net pressure pushes down (-N0): the upper chamber's pressure exceeds the lower's
-        residual = ufl.derivative(energy, sheet.u, vt) - sheet.pressure_virtual_work(-p, vt) + contact.residual(vt)
+        residual = ufl.derivative(energy, sheet.u, vt) - sheet.pressure_virtual_work(-p, vt) + contact_terms
         rim = md.facet_tags.indices[md.facet_tags.values == md.names["rim"]]
         bc = sheet.clamp(rim, np.array([0.0, 0.0, z_rim]))
         sheet.u.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], np.full_like(x[0], z_rim)]))
-        contact.update(sheet.u)
+        update_contacts(sheet.u)
 
         ncell = mesh.topology.index_map(2).size_global
         dofs = compat.num_global_dofs(sheet.V)
@@ -246,11 +270,11 @@ class TwistedPlateForming:
             p.value = pmax * t
 
         options = {**LINEAR_SOLVERS["lu"], "snes_linesearch_type": "basic", "snes_max_it": 25}
-        checks = all_checks(sheet.degeneracy_check(), contact.penetration_check(v["max_penetration"]))
+        checks = all_checks(sheet.degeneracy_check(), *(c.penetration_check(v["max_penetration"]) for c in contacts))
         p_switch = min(v["volume_control_from"], pmax)
         with out.stage("compile"):
             driver = QuasiStatic(residual, sheet.u, [bc], set_load, options=options, prefix="forming_",
-                                 update=contact.update, check=checks,
+                                 update=update_contacts, check=checks,
                                  describe=lambda t: f"net pressure {pmax * t:.4g} MPa (t = {t:.4g})",
                                  load_level=lambda t: pmax * t, dt0=0.25 * p_switch / pmax,
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
@@ -260,8 +284,18 @@ class TwistedPlateForming:
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
             volume = VolumeControl(sheet, energy, [bc], x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
-                                   residual_terms=contact.residual(vt), update=contact.update, check=checks,
+                                   residual_terms=contact_terms, update=update_contacts, check=checks,
                                    rtol=1e-7, atol=1e-5, max_it=25)
+            if v["driver"] == "dynamic":
+                # mass per reference area: both diaphragms everywhere, the preform on its region
+                rho_a = 2 * t_d * v["diaphragm_density"] + in_preform * t_p * v["preform_density"]
+                dynamic = Dynamic(sheet, residual, vt, [bc], rho_a, v["ramp_time"] / v["time_steps"],
+                                  rho_inf=0.5, lumped=True, rayleigh=(v["mass_damping"], 0.0), predictor="velocity",
+                                  max_step=0.5 * h,
+                                  prefix="forming_dynamic_", update=update_contacts, check=checks,
+                                  # N: the differenced contact direction leaves a noise of ~1e-9
+                                  options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9})
+                kinetic = compat.form(dynamic.kinetic_energy_form())
 
         # output: fields on P1, the diaphragm history in one binary file
         u_out = post.nodal(sheet.u, mesh, (3,), name="displacement")
@@ -298,26 +332,10 @@ class TwistedPlateForming:
 
         with out.stage("solve"):
             t0 = time.perf_counter()
-            # 1. pressure control while the stack is far from its limit pressure
-            driver.run(on_pressure_step, converged_start=sheet.u.x.array.copy())
-            # 2. volume control through the soft range (an inflated Ogden sheet's p(V) is nearly
-            #    flat there: a limit point under pressure control) until the pressure reaches pmax
-            p_back = max(min(v["volume_control_to"], pmax), p_switch)
-            contact.curvature = True  # the stack is taut now: the full contact tangent
-            if p_back > p_switch:
-                # the volume falls (the stack goes down) and the pressure, pushing along +n, to -p_back
-                volume.p.value = -p_switch
-                volume.ramp_to_pressure(-p_back, -v["volume_step"],
-                                        lambda V, p, its, cut, wall: record("volume", -p, its, cut, wall))
-            # 3. on to pmax under pressure control from the last volume state
-            t_last = min(-volume.pressure / pmax, 1.0) if p_back > p_switch else p_switch / pmax
-            if t_last < 1.0 - 1e-12:
-                # dt_min: a stall (see the README) is reported after Delta p = 1e-4 MPa, not hours later
-                driver.t0, driver.t_end, driver.dt0, driver.dt_max = t_last, 1.0, 0.05, 0.25
-                driver.dt_min = 0.005
-                set_load(t_last)
-                driver.history.clear()
-                driver.run(on_pressure_step, converged_start=sheet.u.x.array.copy())
+            if v["driver"] == "dynamic":
+                _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record)
+            else:
+                _quasi_static_forming(v, driver, volume, contact, set_load, record, on_pressure_step, p_switch)
             solve_time = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
         steps = out.summary["steps"]
         out.summary["load_steps"] = len(steps)
@@ -327,6 +345,7 @@ class TwistedPlateForming:
 
         with out.stage("evaluate"):
             out.summary["formed"] = _formed_figures(plate, sheet, contact, on_part, t_d + 0.5 * t_p)
+            out.summary["formed"]["max_wall_penetration_mm"] = max(c.max_penetration() for c in wall_contacts)
             from ..io import read_history
 
             start = time.perf_counter()
@@ -347,6 +366,53 @@ class TwistedPlateForming:
         driver.destroy()
         volume.destroy()
         return out.summary
+
+
+def _quasi_static_forming(v, driver, volume, contact, set_load, record, on_pressure_step, p_switch):
+    """Driver ``quasi-static``: pressure control, volume control, pressure control (module docstring)."""
+    sheet_u = driver.u
+    pmax = v["forming_pressure"]
+    # 1. pressure control while the stack is far from its limit pressure
+    driver.run(on_pressure_step, converged_start=sheet_u.x.array.copy())
+    # 2. volume control through the soft range (an inflated Ogden sheet's p(V) is nearly
+    #    flat there: a limit point under pressure control) until the pressure reaches pmax
+    p_back = max(min(v["volume_control_to"], pmax), p_switch)
+    contact.curvature = True  # the stack is taut now: the full contact tangent
+    if p_back > p_switch:
+        # the volume falls (the stack goes down) and the pressure, pushing along +n, to -p_back
+        volume.p.value = -p_switch
+        volume.ramp_to_pressure(-p_back, -v["volume_step"],
+                                lambda V, p, its, cut, wall: record("volume", -p, its, cut, wall))
+    # 3. on to pmax under pressure control from the last volume state
+    t_last = min(-volume.pressure / pmax, 1.0) if p_back > p_switch else p_switch / pmax
+    if t_last < 1.0 - 1e-12:
+        # dt_min: a stall (see the README) is reported after Delta p = 1e-4 MPa, not hours later
+        driver.t0, driver.t_end, driver.dt0, driver.dt_max = t_last, 1.0, 0.05, 0.25
+        driver.dt_min = 0.005
+        set_load(t_last)
+        driver.history.clear()
+        driver.run(on_pressure_step, converged_start=sheet_u.x.array.copy())
+
+
+def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
+    """Driver ``dynamic``: the net pressure ramped linearly over ``ramp_time`` from rest
+    (generalized-alpha, rho_inf = 0.5, lumped mass, mass damping), then the static
+    equilibrium at the forming pressure from the last dynamic state (``QuasiStatic.equilibrate``):
+    the reported end state is a static equilibrium whatever the inertia did on the way."""
+    comm = driver.comm
+    T, n, pmax = v["ramp_time"], v["time_steps"], v["forming_pressure"]
+    dt = T / n
+    ramp = lambda t: set_load(min(t / T, 1.0))  # noqa: E731
+    contact.curvature = True
+    while dynamic.time < T * (1 - 1e-9):
+        start = time.perf_counter()
+        its, cut = dynamic.advance(min(dt, T - dynamic.time), ramp, max_halvings=6)
+        ke = comm.allreduce(dolfinx.fem.assemble_scalar(kinetic), op=MPI.SUM)
+        record("dynamic", pmax * min(dynamic.time / T, 1.0), its, cut, time.perf_counter() - start,
+               time_s=dynamic.time, kinetic_energy_mJ=ke)
+    rec = driver.equilibrate(1.0)
+    record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
+           final_newton_iterations=rec.final_newton_iterations)
 
 
 def _preform_cells(md, tag):
