@@ -36,7 +36,7 @@ from fenform.contact import PenaltyContact
 from fenform.dynamics import Dynamic, ExplicitDynamics
 from fenform.kinematics import Sheet
 from fenform.materials import Ogden
-from fenform.solvers import LoadStepper, NonlinearProblem
+from fenform.solvers import LoadStepper, NonlinearProblem, QuasiStatic
 from fenform.tools import Sphere
 
 RHO = 1.2e-9  # t/mm^3, a rubber diaphragm
@@ -113,7 +113,8 @@ class CaseA:
         return P_FINAL * s * s * (3.0 - 2.0 * s)
 
     # -- generalized-alpha -----------------------------------------------------------------
-    def generalized_alpha(self, t_ramp=0.1, t_hold=0.1, dt=2e-3, rho_inf=0.7, damping=300.0) -> dict:
+    def generalized_alpha(self, t_ramp=0.1, t_hold=0.1, dt=2e-3, rho_inf=0.7, damping=300.0,
+                          **dynamic_args) -> dict:
         sheet = self.sheet
         sheet.u.x.array[:] = 0.0
         self.p.value = 0.0
@@ -121,7 +122,7 @@ class CaseA:
         updates0 = self.contact.updates
         dyn = Dynamic(sheet, self.R, self.v, [self.bc], self.areal_density, dt, rho_inf=rho_inf,
                       rayleigh=(damping, 0.0), update=self.contact.update, prefix="case_g_alpha_",
-                      options=DYN_OPTIONS)
+                      options=DYN_OPTIONS, **dynamic_args)
         n_steps = int(round((t_ramp + t_hold) / dt))
         newton = cutbacks = 0
         t0 = time.perf_counter()
@@ -189,9 +190,11 @@ def test_quasi_static_reference_is_case_a(case8):
         assert qs[key] == pytest.approx(ref[key], rel=1e-6), key
 
 
-def test_generalized_alpha_slow_loading_reaches_the_quasi_static_state(case8):
+@pytest.mark.parametrize("predictor", ["acceleration", "velocity"])
+def test_generalized_alpha_slow_loading_reaches_the_quasi_static_state(case8, predictor):
+    """Both predictors (the first Newton iterate of a step) end at the quasi-static state."""
     case, qs = case8
-    dyn = case.generalized_alpha()
+    dyn = case.generalized_alpha(predictor=predictor)
     print(f"generalized-alpha: {dyn['steps']} steps, {dyn['newton']} Newton its, {dyn['cutbacks']} cut-backs, "
           f"{dyn['wall']:.2f} s; kinetic energy at the end {dyn['kinetic_energy']:.2e} N mm")
     assert dyn["time"] == pytest.approx(0.2)
@@ -214,3 +217,34 @@ def test_explicit_slow_loading_reaches_the_quasi_static_state(case8):
     print(f"explicit: {dyn['steps']} steps of {dyn['dt']:.3g} s, {dyn['wall']:.2f} s, energy {dyn['energy']}")
     assert dyn["contact_updates"] >= dyn["steps"]  # refreshed every step
     _compare(dyn, qs, case.h)
+
+
+def test_generalized_alpha_refuses_an_unknown_predictor(case8):
+    case, _ = case8
+    with pytest.raises(ValueError, match="predictor"):
+        Dynamic(case.sheet, case.R, case.v, [case.bc], case.areal_density, 1e-3, predictor="linear")
+
+
+def test_equilibrate_after_a_short_dynamic_run_is_the_quasi_static_state(case8):
+    """``QuasiStatic.equilibrate``: after a fast ramp (0.02 s, stopped when it ends) the sheet
+    is 2.4 % off the equilibrium and moving; equilibrated at the final pressure it is the
+    quasi-static state. The tolerance, 5e-6, is the reference's: the LoadStepper state and this
+    one differ by 2.3e-6 in apex deflection whatever the start (measured from this state and
+    from the end of the slow run, and unchanged with rtol 1e-8 -> 1e-11 here)."""
+    case, qs = case8
+    moving = case.generalized_alpha(t_ramp=0.02, t_hold=0.0)
+    assert moving["kinetic_energy"] > 1e-6  # still moving
+    assert abs(moving["apex_deflection"] / qs["apex_deflection"] - 1) > 1e-2  # and far from the answer
+
+    def set_load(t):
+        case.p.value = P_FINAL * t
+
+    solver = QuasiStatic(case.R, case.sheet.u, [case.bc], set_load, prefix="case_g_eq_",
+                         options={"snes_max_it": 50}, update=case.contact.update)
+    rec = solver.equilibrate(1.0)
+    assert solver.history == [rec] and rec.load == pytest.approx(1.0) and rec.residual <= rec.residual_tolerance
+    res = case.results()
+    for key in ("apex_deflection", "max_deflection", "footprint_radius"):
+        assert res[key] == pytest.approx(qs[key], rel=5e-6), key
+    assert res["max_penetration"] == pytest.approx(qs["max_penetration"], rel=1e-4)
+    solver.destroy()

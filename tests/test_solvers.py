@@ -64,6 +64,33 @@ def test_newton_converges_quadratically(bar):
     prob.destroy()
 
 
+def test_step_bound(bar):
+    """``max_step``: every Newton step is scaled to at most the bound on its largest component
+    (counted); the solution is the unbounded one."""
+    mesh, u, F, f, bc = bar
+    opts = {"snes_rtol": 1e-12, "snes_atol": 1e-14, "snes_linesearch_type": "basic", "snes_max_it": 60}
+    f.value = 20.0
+    free = NonlinearProblem(F, u, [bc], prefix="free_", options=opts)
+    u.x.array[:] = 0.0
+    free.solve()
+    reference, peak = u.x.array.copy(), mesh.comm.allreduce(float(np.abs(u.x.array).max()), op=MPI.MAX)
+    bound = 0.1 * peak
+    steps = []
+    bounded = NonlinearProblem(F, u, [bc], prefix="bounded_", options=opts, max_step=bound)
+    bounded.snes.setMonitor(lambda snes, it, norm: steps.append(snes.getSolution().copy()))
+    u.x.array[:] = 0.0
+    bounded.solve()
+    assert bounded.limited_steps >= 9  # the peak is 10 bounds away from the start
+    lengths = [np.abs(b.array - a.array).max() for a, b in zip(steps, steps[1:])]
+    assert mesh.comm.allreduce(max(lengths), op=MPI.MAX) <= bound * (1 + 1e-12)
+    assert np.abs(u.x.array - reference).max() < 1e-10 * peak
+    with pytest.raises(ValueError, match="max_step"):
+        NonlinearProblem(F, u, [bc], prefix="bad_", max_step=-1.0)
+    for x in steps:
+        x.destroy()
+    free.destroy(), bounded.destroy()
+
+
 def test_load_stepper_cuts_back_and_reports_level(bar):
     """Newton limited to 2 iterations cannot take the full step: the stepper must cut back,
     reach the end, and with dt_min too large fail with a message naming the load level."""
