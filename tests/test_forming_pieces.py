@@ -397,15 +397,24 @@ def test_volume_control_extra_terms_assembled_apart(comm):
     vc.destroy()
 
 
-@pytest.mark.slow
-def test_forming_scene_runs_through_volume_control(tmp_path_factory, comm):
-    """A coarse forming run to 0.004 MPa: pressure control, then volume control past the
-    soft range; every step converged, the history file reads back, the figures are finite."""
+def _coarse_forming(tmp_path_factory, comm, **kw):
     from fenform.scenes import run
 
     folder = comm.bcast(str(tmp_path_factory.mktemp("forming")) if comm.rank == 0 else None, root=0)
-    s = run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004, pictures=False,
-            fields=False)
+    return folder, run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004,
+                       pictures=False, fields=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def coarse_quasi_static(tmp_path_factory, comm):
+    return _coarse_forming(tmp_path_factory, comm, driver="quasi-static")
+
+
+@pytest.mark.slow
+def test_forming_scene_runs_through_volume_control(coarse_quasi_static, comm):
+    """A coarse forming run to 0.004 MPa: pressure control, then volume control past the
+    soft range; every step converged, the history file reads back, the figures are finite."""
+    folder, s = coarse_quasi_static
     assert s["status"] == "completed"
     stages = [r["stage"] for r in s["steps"]]
     assert stages[0] == "pressure" and "volume" in stages
@@ -419,3 +428,22 @@ def test_forming_scene_runs_through_volume_control(tmp_path_factory, comm):
     f = s["formed"]
     assert f["max_penetration_mm"] < 0.1
     assert np.isfinite(f["fibre_angle_deg"]["mean"])
+
+
+@pytest.mark.slow
+def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(tmp_path_factory, coarse_quasi_static, comm):
+    """The dynamic driver (pressure ramped over 10 steps, generalized-alpha, mass damping, then
+    ``QuasiStatic.equilibrate``) ends at the static equilibrium the quasi-static driver reaches
+    at 0.004 MPa: the same enclosed volume and conformity, whatever inertia did on the way."""
+    _, qs = coarse_quasi_static
+    _, dyn = _coarse_forming(tmp_path_factory, comm, driver="dynamic", time_steps=10, ramp_time=0.1)
+    assert dyn["status"] == "completed"
+    stages = [r["stage"] for r in dyn["steps"]]
+    assert stages == ["dynamic"] * 10 + ["equilibrium"]
+    assert [r["time_s"] for r in dyn["steps"][:10]] == pytest.approx(np.linspace(0.01, 0.1, 10))
+    assert all(np.isfinite(r["kinetic_energy_mJ"]) and r["kinetic_energy_mJ"] >= 0 for r in dyn["steps"][:10])
+    end_q, end_d = qs["steps"][-1], dyn["steps"][-1]
+    assert end_d["net_pressure_MPa"] == pytest.approx(0.004, rel=1e-12)
+    assert end_d["enclosed_volume_mm3"] == pytest.approx(end_q["enclosed_volume_mm3"], rel=1e-6)
+    for key in ("distance_to_part_max_mm", "distance_to_part_mean_mm", "max_penetration_mm"):
+        assert dyn["formed"][key] == pytest.approx(qs["formed"][key], rel=1e-4, abs=1e-6), key
