@@ -42,6 +42,7 @@ initial kinetic energy) detects an unstable run; it and NaN raise
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -230,6 +231,48 @@ class Dynamic:
         its2, c2 = self.advance(0.5 * dt, set_load, max_halvings - 1)
         self.dt.value = dt
         return its1 + its2, 1 + c1 + c2
+
+    def run(self, t_end: float, dt_max: float, set_load: Callable[[float], None] | None = None,
+            on_step: Callable[[float, int, int, float], None] | None = None, dt_min: float | None = None,
+            growth: float = 1.5, easy_iterations: int = 8) -> list[tuple]:
+        """Step from ``self.time`` to ``t_end`` with an adaptive step: a step whose Newton fails is
+        retried from the last state with half the step (down to ``dt_min``, default dt_max/64);
+        after a step of at most ``easy_iterations`` Newton iterations the step grows by ``growth``
+        (up to ``dt_max``). A failed step is not retried at the size that failed: with the
+        fixed-step ``advance`` the forming scene spent half its Newton iterations on failures,
+        each followed by another full step. ``set_load(t)`` as for ``advance``;
+        ``on_step(t, newton_iterations, cutbacks, wall_time)`` after every step. Returns the steps
+        as (t, dt, Newton iterations, cut-backs, wall time); raises SolverError naming the time."""
+        if not (dt_max > 0 and t_end > self.time):
+            raise ValueError(f"run needs dt_max > 0 and t_end > the current time {self.time}, got "
+                             f"dt_max = {dt_max!r}, t_end = {t_end!r}")
+        dt_min = dt_max / 64 if dt_min is None else dt_min
+        dt, steps = dt_max, []
+        while self.time < t_end * (1 - 1e-12):
+            start, cutbacks = time.perf_counter(), 0
+            while True:
+                h = min(dt, t_end - self.time)
+                if t_end - self.time - h < 0.2 * h:  # no sliver at the end
+                    h = t_end - self.time
+                if set_load is not None:
+                    set_load(self.time + (1 - self.scheme.alpha_f) * h)
+                try:
+                    its = self.step(h)
+                    break
+                except SolverError as err:
+                    self.sheet.u.x.array[:] = self.u_n.x.array
+                    cutbacks += 1
+                    dt = 0.5 * h
+                    if dt < dt_min:
+                        raise SolverError(f"generalized-alpha step from t = {self.time:.6g} s failed with the "
+                                          f"step down to {h:.3g} s (dt_min = {dt_min:.3g} s): {err}") from err
+            wall = time.perf_counter() - start
+            steps.append((self.time, h, its, cutbacks, wall))
+            if on_step is not None:
+                on_step(self.time, its, cutbacks, wall)
+            if its <= easy_iterations:
+                dt = min(dt * growth, dt_max)
+        return steps
 
     def kinetic_energy_form(self):
         return 0.5 * self.rho * ufl.dot(self.v, self.v) * ufl.dx(domain=self.sheet.mesh,

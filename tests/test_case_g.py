@@ -113,8 +113,9 @@ class CaseA:
         return P_FINAL * s * s * (3.0 - 2.0 * s)
 
     # -- generalized-alpha -----------------------------------------------------------------
-    def generalized_alpha(self, t_ramp=0.1, t_hold=0.1, dt=2e-3, rho_inf=0.7, damping=300.0,
-                          **dynamic_args) -> dict:
+    def generalized_alpha(self, t_ramp=0.1, t_hold=0.1, dt=2e-3, rho_inf=0.7, damping=300.0, adaptive=False,
+                          options=None, **dynamic_args) -> dict:
+        """Fixed steps of ``dt`` (``advance``), or ``adaptive``: ``Dynamic.run`` with dt_max = dt."""
         sheet = self.sheet
         sheet.u.x.array[:] = 0.0
         self.p.value = 0.0
@@ -122,7 +123,7 @@ class CaseA:
         updates0 = self.contact.updates
         dyn = Dynamic(sheet, self.R, self.v, [self.bc], self.areal_density, dt, rho_inf=rho_inf,
                       rayleigh=(damping, 0.0), update=self.contact.update, prefix="case_g_alpha_",
-                      options=DYN_OPTIONS, **dynamic_args)
+                      options={**DYN_OPTIONS, **(options or {})}, **dynamic_args)
         n_steps = int(round((t_ramp + t_hold) / dt))
         newton = cutbacks = 0
         t0 = time.perf_counter()
@@ -130,10 +131,14 @@ class CaseA:
         def set_load(t):
             self.p.value = self.load(t, t_ramp)
 
-        for _ in range(n_steps):
-            its, cuts = dyn.advance(dt, set_load)
-            newton += its
-            cutbacks += cuts
+        if adaptive:
+            steps = dyn.run(t_ramp + t_hold, dt, set_load)
+            n_steps, newton, cutbacks = len(steps), sum(s[2] for s in steps), sum(s[3] for s in steps)
+        else:
+            for _ in range(n_steps):
+                its, cuts = dyn.advance(dt, set_load)
+                newton += its
+                cutbacks += cuts
         wall = time.perf_counter() - t0
         res = {**self.results(), "steps": n_steps, "newton": newton, "cutbacks": cutbacks, "wall": wall,
                "time": dyn.time, "contact_updates": self.contact.updates - updates0,
@@ -201,6 +206,18 @@ def test_generalized_alpha_slow_loading_reaches_the_quasi_static_state(case8, pr
     assert dyn["contact_updates"] >= dyn["newton"]  # refreshed at every iterate
     assert dyn["kinetic_energy"] < 1e-8
     _compare(dyn, qs, case.h)
+
+
+def test_adaptive_steps_halve_failures_and_reach_the_quasi_static_state(case8):
+    """``Dynamic.run``: with 5 times the step and Newton limited to 20 iterations the large
+    steps fail and are halved (then grown again); the run ends at t_end exactly, at the
+    quasi-static state."""
+    case, qs = case8
+    dyn = case.generalized_alpha(dt=1e-2, adaptive=True, options={"snes_max_it": 20})
+    print(f"adaptive: {dyn['steps']} steps, {dyn['newton']} Newton its, {dyn['cutbacks']} cut-backs")
+    assert dyn["cutbacks"] > 0 and dyn["steps"] > 20  # 20 steps of dt_max would do without failures
+    assert dyn["time"] == pytest.approx(0.2, rel=1e-12)
+    _compare(dyn, qs, case.h)  # the state (apex, footprint, penetration): settled on the answer
 
 
 @pytest.mark.slow

@@ -439,9 +439,11 @@ def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(tmp_path_fa
     _, dyn = _coarse_forming(tmp_path_factory, comm, driver="dynamic", time_steps=10, ramp_time=0.1)
     assert dyn["status"] == "completed"
     stages = [r["stage"] for r in dyn["steps"]]
-    assert stages == ["dynamic"] * 10 + ["equilibrium"]
-    assert [r["time_s"] for r in dyn["steps"][:10]] == pytest.approx(np.linspace(0.01, 0.1, 10))
-    assert all(np.isfinite(r["kinetic_energy_mJ"]) and r["kinetic_energy_mJ"] >= 0 for r in dyn["steps"][:10])
+    n = len(stages) - 1
+    assert n >= 10 and stages == ["dynamic"] * n + ["equilibrium"]
+    times = [r["time_s"] for r in dyn["steps"][:n]]
+    assert all(b > a for a, b in zip(times, times[1:])) and times[-1] == pytest.approx(0.1, rel=1e-12)
+    assert all(np.isfinite(r["kinetic_energy_mJ"]) and r["kinetic_energy_mJ"] >= 0 for r in dyn["steps"][:n])
     end_q, end_d = qs["steps"][-1], dyn["steps"][-1]
     assert end_d["net_pressure_MPa"] == pytest.approx(0.004, rel=1e-12)
     assert end_d["enclosed_volume_mm3"] == pytest.approx(end_q["enclosed_volume_mm3"], rel=1e-6)

@@ -294,7 +294,8 @@ class TwistedPlateForming:
                                   max_step=0.5 * h,
                                   prefix="forming_dynamic_", update=update_contacts, check=checks,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
-                                  options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9})
+                                  # a step not converged in 15 iterations is better halved
+                                  options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9, "snes_max_it": 15})
                 kinetic = compat.form(dynamic.kinetic_energy_form())
 
         # output: fields on P1, the diaphragm history in one binary file
@@ -401,15 +402,13 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
     the reported end state is a static equilibrium whatever the inertia did on the way."""
     comm = driver.comm
     T, n, pmax = v["ramp_time"], v["time_steps"], v["forming_pressure"]
-    dt = T / n
-    ramp = lambda t: set_load(min(t / T, 1.0))  # noqa: E731
     contact.curvature = True
-    while dynamic.time < T * (1 - 1e-9):
-        start = time.perf_counter()
-        its, cut = dynamic.advance(min(dt, T - dynamic.time), ramp, max_halvings=6)
+
+    def on_step(t, its, cut, wall):
         ke = comm.allreduce(dolfinx.fem.assemble_scalar(kinetic), op=MPI.SUM)
-        record("dynamic", pmax * min(dynamic.time / T, 1.0), its, cut, time.perf_counter() - start,
-               time_s=dynamic.time, kinetic_energy_mJ=ke)
+        record("dynamic", pmax * min(t / T, 1.0), its, cut, wall, time_s=t, kinetic_energy_mJ=ke)
+
+    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), on_step)
     rec = driver.equilibrate(1.0)
     record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
            final_newton_iterations=rec.final_newton_iterations)
