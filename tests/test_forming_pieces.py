@@ -17,7 +17,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import dolfinx.fem
 import dolfinx.mesh
@@ -449,3 +451,24 @@ def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(tmp_path_fa
     assert end_d["enclosed_volume_mm3"] == pytest.approx(end_q["enclosed_volume_mm3"], rel=1e-6)
     for key in ("distance_to_part_max_mm", "distance_to_part_mean_mm", "max_penetration_mm"):
         assert dyn["formed"][key] == pytest.approx(qs["formed"][key], rel=1e-4, abs=1e-6), key
+
+
+@pytest.mark.slow
+def test_forming_failure_keeps_the_last_converged_state(tmp_path_factory, comm):
+    """A run that fails (here: a penetration bound of 1 um that contact breaks) reports status
+    "failed", keeps its converged steps, and still writes the figures and pictures of the last
+    converged state, marked as such."""
+    from fenform.scenes import run
+    from fenform.solvers import SolverError
+
+    folder = comm.bcast(str(tmp_path_factory.mktemp("failing")) if comm.rank == 0 else None, root=0)
+    with pytest.raises(SolverError, match="penetrat"):
+        run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004, driver="dynamic",
+            time_steps=10, ramp_time=0.1, max_penetration=1e-3, fields=False)
+    s = json.loads((Path(folder) / "summary.json").read_text())
+    assert s["status"] == "failed" and "penetrat" in s["error"]
+    assert 0 < len(s["steps"]) < 10 and s["steps"][-1]["stage"] == "dynamic"
+    assert s["formed"]["state"].startswith("the last converged step")
+    assert s["formed"]["max_penetration_mm"] <= 1e-3  # the last converged state passed the check
+    for name in ("formed_fibre_angle.png", "diaphragm_stretch.png"):
+        assert (Path(folder) / name).stat().st_size > 10_000

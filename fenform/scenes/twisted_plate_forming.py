@@ -65,7 +65,7 @@ from ..materials import FibreMembrane, Ogden
 from ..mould import PART, PLATFORM, TwistedPlate
 from ..continuation import VolumeControl
 from ..dynamics import Dynamic
-from ..solvers import QuasiStatic
+from ..solvers import QuasiStatic, SolverError
 from ..tools import GraphTool, MeshTool, Offset, Plane, ToolUnion
 
 log = logging.getLogger("fenform")
@@ -319,7 +319,9 @@ class TwistedPlateForming:
                 if v["fields"]:
                     fibre_out.interpolate(fibre_interp)
                     pc, gap = contact.output_fields()
-                    out.write_fields("forming", [u_out, fibre_out, pc, gap], pressure)
+                    # XDMF time = the step number (pressures repeat: the dynamic run's last step and
+                    # the equilibrium after it); the step's pressure and time are in summary.json
+                    out.write_fields("forming", [u_out, fibre_out, pc, gap], float(k))
             out.summary["diaphragm_history"] = {"file": history.bin.name, "frames": len(history.times),
                                                 "write_time_s": history.write_time}
             out.write_summary()
@@ -331,12 +333,19 @@ class TwistedPlateForming:
             record("pressure", pmax * t, its, rec.cutbacks, rec.wall_time, regularisation=rec.regularisation_initial,
                    final_newton_iterations=rec.final_newton_iterations)
 
+        failure = None
         with out.stage("solve"):
             t0 = time.perf_counter()
-            if v["driver"] == "dynamic":
-                _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record)
-            else:
-                _quasi_static_forming(v, driver, volume, contact, set_load, record, on_pressure_step, p_switch)
+            try:
+                if v["driver"] == "dynamic":
+                    _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record)
+                else:
+                    _quasi_static_forming(v, driver, volume, contact, set_load, record, on_pressure_step, p_switch)
+            except SolverError as err:
+                # every driver leaves the last converged state in sheet.u: its figures and pictures
+                # are written below (marked), then the failure is raised (status "failed")
+                failure = err
+                update_contacts(sheet.u)
             solve_time = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
         steps = out.summary["steps"]
         out.summary["load_steps"] = len(steps)
@@ -347,6 +356,9 @@ class TwistedPlateForming:
         with out.stage("evaluate"):
             out.summary["formed"] = _formed_figures(plate, sheet, contact, on_part, t_d + 0.5 * t_p)
             out.summary["formed"]["max_wall_penetration_mm"] = max(c.max_penetration() for c in wall_contacts)
+            if failure is not None:
+                last = steps[-1]["net_pressure_MPa"] if steps else 0.0
+                out.summary["formed"]["state"] = f"the last converged step (net pressure {last:.5g} MPa): the run failed"
             from ..io import read_history
 
             start = time.perf_counter()
@@ -357,15 +369,21 @@ class TwistedPlateForming:
 
         if v["pictures"]:
             with out.stage("pictures"):
+                when = "" if failure is None else f" (failed: last converged step, {steps[-1]['net_pressure_MPa']:.4g} MPa)" \
+                    if steps else " (failed before the first step)"
                 angle = _fibre_angle_cells(plate, sheet)
                 plot.surface(out.path("formed_fibre_angle.png"), sheet.u, angle, "fibre angle to the span (deg)",
-                             title="formed stack coloured by the preform's fibre angle", cmap="coolwarm",
+                             title="formed stack coloured by the preform's fibre angle" + when, cmap="coolwarm",
                              elev=35, azim=-125)
                 stretch = post.cellwise(post.max_principal_stretch(sheet.C()), mesh, "max_stretch")
                 plot.surface(out.path("diaphragm_stretch.png"), sheet.u, stretch, "largest principal stretch",
-                             title="diaphragm stretch after forming", elev=35, azim=-125)
+                             title="diaphragm stretch after forming" + when, elev=35, azim=-125)
         driver.destroy()
         volume.destroy()
+        if v["driver"] == "dynamic":
+            dynamic.problem.destroy()
+        if failure is not None:
+            raise failure
         return out.summary
 
 
