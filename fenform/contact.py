@@ -298,9 +298,13 @@ class PenaltyContact:
         return 0.5 * self._k * ufl.max_value(-self.gap_ufl(), 0.0) ** 2 * self.dx
 
     # -- results -----------------------------------------------------------------------------
-    def max_penetration(self) -> float:
-        """max <-g> over the nodes (mm, all ranks), at the last update."""
+    def max_penetration(self, where=None) -> float:
+        """max <-g> over the nodes (mm, all ranks), at the last update; ``where``: a callable
+        taking the nodes' current positions (n, 3) and returning a bool mask of the nodes to
+        count (e.g. those over the part region)."""
         g = self.gap.x.array[: self.num_owned]
+        if where is not None:
+            g = g[np.asarray(where(self.points.x.array.reshape(-1, 3)[: self.num_owned]), bool)]
         local = float(np.max(-g)) if len(g) else -np.inf
         return max(self.mesh.comm.allreduce(local, op=MPI.MAX), 0.0)
 

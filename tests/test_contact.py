@@ -176,6 +176,8 @@ def test_flat_sheet_pressed_on_plane(comm, degree):
     n = contact.num_owned
     assert np.allclose(contact.pressure.x.array[:n], pz, rtol=1e-10, atol=0)
     assert contact.max_penetration() == pytest.approx(pz / k, rel=1e-10)
+    assert contact.max_penetration(where=lambda x: x[:, 0] < 5.0) == pytest.approx(pz / k, rel=1e-10)
+    assert contact.max_penetration(where=lambda x: x[:, 0] > 100.0) == 0.0  # no node there
     assert contact.contact_force() == pytest.approx([0.0, 0.0, pz * 50.0], rel=1e-10, abs=1e-12)
     p1, g1 = contact.output_fields()
     assert np.allclose(p1.x.array, pz, rtol=1e-10) and np.allclose(g1.x.array, -pz / k, rtol=1e-10)

@@ -25,6 +25,19 @@ What this version models (see the README, "Scenes", for what it leaves out)
   tool normal (``PenaltyContact(curvature=...)``): with the normal in place of
   the gradient of the projected gap Newton converged linearly (0.8 per
   iteration) and needed 15-25 iterations per volume step; now 6-8.
+* the lower chamber's walls: one penalty contact per wall (planes at the rim's edges).
+  Without them the stack's corners, hanging between the rim and the floor, ballooned out
+  of the chamber (150 mm beyond the rim at 0.0144 MPa under the dynamic driver, measured);
+  the quasi-static driver stalled at 0.011-0.013 MPa without them (at 0.015 with them).
+* driver ``dynamic`` (the default; the paper's forming is Abaqus/Explicit): the net
+  pressure ramps linearly from the flat, unstressed stack over ``ramp_time``;
+  generalized-alpha (rho_inf = 0.5), lumped mass of both diaphragms and the preform,
+  mass-proportional damping ``mass_damping``, adaptive steps (``Dynamic.run``: a failed
+  step is halved). Inertia carries the stack through the pressure limit point of the
+  inflated sheet and through the local snaps where it lands on the tool. At the end,
+  ``QuasiStatic.equilibrate`` finds the static equilibrium at the forming pressure from
+  the last dynamic state: the reported state is static, whatever inertia did on the way
+  (at 0.004 MPa it is the quasi-static driver's to 1e-6 in volume, tested).
 * driver ``quasi-static``, in three stages, every reported step a static equilibrium:
   1. pressure control (``solvers.QuasiStatic``, fading pseudo-transient term) from the
      flat, unstressed stack to ``volume_control_from`` (0.002 MPa);
@@ -36,9 +49,13 @@ What this version models (see the README, "Scenes", for what it leaves out)
      pressure control that stalled every earlier attempt; evacuating the lower chamber
      is in fact volume-driven;
   3. pressure control again to the forming pressure, the stack now held by the tool.
+  It stalls near 0.015 MPa at h = 12 mm (Newton cycles with period 2 in stage 3,
+  measured): use it for the early, smooth part of forming and for checks.
 
-Not yet: the ``coulomb`` interface and the dynamic driver (refused with a
-message), preform bending (the tied stack is held by the diaphragms' tension).
+A failed run writes the figures and pictures of its last converged state (marked as
+such in summary.json and the pictures' titles) and then reports the failure.
+
+Not yet: the ``coulomb`` interface (refused with a message), preform bending (the tied stack is held by the diaphragms' tension).
 ``wrinkling = "relaxed"`` (tension-field diaphragms) and ``compression_factor < 1``
 exist but are not the default: their tangents jump where a cell changes branch and
 Newton cycles there (measured: volume control stalls at 0.00476 MPa with them).
@@ -132,7 +149,9 @@ class TwistedPlateForming:
         Param("forming_pressure", 0.02, "MPa", "net forming pressure (compaction less the lower chamber's)",
               min=0.0, min_inclusive=False),
         Param("interface", "tied", "", "preform-diaphragm interface model", kind="str", choices=("tied", "coulomb")),
-        Param("driver", "quasi-static", "", "solution driver", kind="str", choices=("quasi-static", "dynamic")),
+        Param("driver", "dynamic", "", "solution driver: damped generalized-alpha pressure ramp, then the static "
+              "equilibrium; or quasi-static (pressure, volume, pressure control)", kind="str",
+              choices=("dynamic", "quasi-static")),
         Param("ramp_time", 1.0, "s", "dynamic driver: time over which the net pressure rises to the forming "
               "pressure", min=0.0, min_inclusive=False),
         Param("time_steps", 100, "", "dynamic driver: time steps over the ramp (a failing step is halved)",
@@ -495,6 +514,8 @@ def _formed_figures(plate, sheet, contact, preform_cells, offset):
         "distance_to_part_max_mm": red(np.abs(d), np.max, 0.0),
         "distance_to_part_mean_mm": mean_d,
         "max_penetration_mm": contact.max_penetration(),
+        "max_penetration_part_mm": contact.max_penetration(
+            where=lambda p: plate.evaluate(p[:, 0], p[:, 1])[1] == PART),
         "fibre_angle_deg": {"mean": mean_a, "mean_abs": mean_abs_a, "std": math.sqrt(var_a),
                             "min": red(ang, np.min, 0.0), "max": red(ang, np.max, 0.0)},
     }
