@@ -12,7 +12,7 @@ export OMP_NUM_THREADS := 1
 MPIRUN ?= mpirun -n 2
 PYTEST_ARGS ?=
 
-.PHONY: setup demo demo-inflation test test-serial test-mpi test-fast bench clean
+.PHONY: setup demo demo-inflation test test-serial test-mpi test-fast bench bench-forming clean
 
 setup:
 	@bash tools/setup.sh
@@ -41,6 +41,11 @@ bench: setup
 	$(PY) benchmarks/bench_dynamics.py
 	$(PY) benchmarks/bench_dynamic_cases.py
 	$(PY) benchmarks/bench_quasistatic.py
+
+# the forming scene at h = 16, 12, 8 mm serially and 8 mm on 2 ranks (about 40 minutes)
+bench-forming: setup
+	$(PY) benchmarks/bench_forming.py --h 16 12 8 --ranks 1
+	$(PY) benchmarks/bench_forming.py --h 8 --ranks 2 --out results/bench/forming-2ranks
 
 clean:
 	rm -rf results .pytest_cache

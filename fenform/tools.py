@@ -1097,6 +1097,55 @@ class GraphTool(RigidTool):
             return z, g
         return cls(evaluate, name=name or type(mould).__name__, distance_within=distance_within)
 
+    def linearisation(self, points, step: float = 1e-3, normal_gradient: bool = True,
+                      query: ToolQuery | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``RigidTool.linearisation``; where the gap is the true distance (within
+        ``distance_within``) grad n is closed-form instead of differenced (six more distance
+        Newton solves per point; they were 70 % of the forming scene's time):
+
+            grad n = L (I + g L)^-1 P,     L = [n_u, n_v] G^-1 [t_u, t_v]^T,
+
+        the Weingarten map L of the graph at the foot point (u, v) (tangents t_u = (1, 0, f_u),
+        t_v = (0, 1, f_v), metric G = [t_i . t_j], n_u, n_v the derivatives of the unit normal
+        from the Hessian of f), carried to the point at distance g along n (P = I - n n):
+        for a sphere of radius R, P / (R + g)."""
+        if self.distance_within is None or not normal_gradient:
+            return super().linearisation(points, step, normal_gradient, query)
+        x = _as_points(points)
+        q = self.query(x) if query is None else query
+        exact = np.asarray(q.distance, bool)
+        grad_g, grad_n = np.array(q.normal, dtype=float).reshape(-1, 3), np.zeros((len(x), 3, 3))
+        if np.any(~exact):
+            rest = np.flatnonzero(~exact)
+            grad_g[rest], grad_n[rest] = super().linearisation(x[rest], step, normal_gradient, q.subset(rest))
+        e = np.flatnonzero(exact)
+        if len(e):
+            grad_n[e] = self._distance_hessian(q.closest[e], q.gap[e], q.normal[e])
+        return grad_g, grad_n
+
+    def _distance_hessian(self, closest, gap, normal):
+        """grad n (m, 3, 3) at distance ``gap`` along ``normal`` from the foot points ``closest``."""
+        u, v = closest[:, 0].copy(), closest[:, 1].copy()
+        hf = self._distance
+        gx, gy = hf._grad(u, v)
+        hxx, hxy, hyy = hf._hess(u, v, gx, gy)
+        m = len(u)
+        w = np.sqrt(1.0 + gx * gx + gy * gy)
+        n = np.column_stack([-gx, -gy, np.ones(m)]) / w[:, None]
+        # derivatives of the unit normal along u and v: d(m/w) = dm/w - n (dw/w)
+        dwu, dwv = (gx * hxx + gy * hxy) / w, (gx * hxy + gy * hyy) / w
+        n_u = np.column_stack([-hxx, -hxy, np.zeros(m)]) / w[:, None] - n * (dwu / w)[:, None]
+        n_v = np.column_stack([-hxy, -hyy, np.zeros(m)]) / w[:, None] - n * (dwv / w)[:, None]
+        T = np.stack([np.column_stack([np.ones(m), np.zeros(m), gx]),
+                      np.column_stack([np.zeros(m), np.ones(m), gy])], axis=2)  # (m, 3, 2)
+        Nd = np.stack([n_u, n_v], axis=2)  # (m, 3, 2)
+        G = np.einsum("mai,maj->mij", T, T)
+        L = Nd @ np.linalg.solve(G, np.transpose(T, (0, 2, 1)))  # (m, 3, 3)
+        P = np.eye(3) - np.einsum("ma,mb->mab", normal, normal)
+        M = np.eye(3) + gap[:, None, None] * L
+        # grad n = L M^-1 P  (row form: solve M^T X^T = L^T)
+        return np.transpose(np.linalg.solve(np.transpose(M, (0, 2, 1)), np.transpose(L, (0, 2, 1))), (0, 2, 1)) @ P
+
     def _near(self, gap):
         if self.distance_within is None:
             return np.zeros(0, dtype=np.int64)
@@ -1141,6 +1190,13 @@ class Offset(RigidTool):
     def _query(self, x):
         q = self.tool.query(x)
         return q.gap - self.distance, q.normal, q.closest + self.distance * q.normal, q.distance
+
+    def linearisation(self, points, step: float = 1e-3, normal_gradient: bool = True,
+                      query: ToolQuery | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The tool's own: the gap's and normal's gradients do not change with the offset."""
+        inner = None if query is None else ToolQuery(
+            query.gap + self.distance, query.normal, query.closest - self.distance * query.normal, query.distance)
+        return self.tool.linearisation(points, step, normal_gradient, inner)
 
     @property
     def gap_gradient_is_normal(self):

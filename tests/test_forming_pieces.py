@@ -222,6 +222,44 @@ def test_tool_linearisation():
     assert np.allclose(Offset(graph, 1.0).linearisation(x)[0], dg)
 
 
+def test_graph_tool_closed_form_normal_gradient():
+    """Within ``distance_within`` a GraphTool's grad n is closed-form (the Weingarten map
+    carried along the normal): for a spherical cap z = sqrt(R^2 - r^2) it is (I - n n)/|x|,
+    exactly; on a saddle it is the six-query difference of the generic linearisation; through
+    an Offset it is the tool's own."""
+    from fenform.tools import RigidTool
+
+    rng = np.random.default_rng(7)
+    R = 20.0
+
+    def cap(x, y):
+        z = np.sqrt(R**2 - x**2 - y**2)
+        return z, np.stack([-x / z, -y / z], -1)
+
+    tool = GraphTool(cap, distance_within=3.0)
+    p = rng.normal(size=(60, 3))
+    p[:, 2] = np.abs(p[:, 2]) + 3.0  # upper half, away from the cap's rim
+    p *= (R + rng.uniform(-2, 2, 60))[:, None] / np.linalg.norm(p, axis=1, keepdims=True)
+    q = tool.query(p)
+    assert q.distance.all()
+    dg, dn = tool.linearisation(p, query=q)
+    n = p / np.linalg.norm(p, axis=1, keepdims=True)
+    exact = (np.eye(3) - n[:, :, None] * n[:, None, :]) / np.linalg.norm(p, axis=1)[:, None, None]
+    assert np.allclose(dg, n, atol=1e-9)
+    assert np.abs(dn - exact).max() < 1e-6 * np.abs(exact).max()
+    # a saddle with the true distance: the closed form against the differenced normals
+    saddle = GraphTool(lambda x, y: (0.02 * (x**2 - y**2), np.stack([0.04 * x, -0.04 * y], -1)),
+                       distance_within=3.0)
+    x = np.column_stack([rng.uniform(-10, 10, (40, 2)), rng.uniform(-2, 2, 40)])
+    x[:, 2] += 0.02 * (x[:, 0] ** 2 - x[:, 1] ** 2)
+    _, dn_closed = saddle.linearisation(x)
+    _, dn_fd = RigidTool.linearisation(saddle, x)
+    assert np.abs(dn_closed).max() > 0.01
+    assert np.abs(dn_closed - dn_fd).max() < 1e-5, np.abs(dn_closed - dn_fd).max()
+    _, dn_off = Offset(saddle, 1.0).linearisation(x)
+    assert np.allclose(dn_off, dn_closed, atol=1e-12)
+
+
 def test_graph_tool_distance_within():
     """``distance_within``: the true signed distance (and its normal, the gap's gradient) near the
     graph, the projected gap beyond."""
