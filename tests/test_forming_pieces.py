@@ -476,14 +476,17 @@ def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(tmp_path_fa
     ``QuasiStatic.equilibrate``) ends at the static equilibrium the quasi-static driver reaches
     at 0.004 MPa: the same enclosed volume and conformity, whatever inertia did on the way."""
     _, qs = coarse_quasi_static
-    _, dyn = _coarse_forming(tmp_path_factory, comm, driver="dynamic", time_steps=10, ramp_time=0.1)
+    _, dyn = _coarse_forming(tmp_path_factory, comm, driver="dynamic", time_steps=10, ramp_time=0.1,
+                             hold_time=0.02)
     assert dyn["status"] == "completed"
     stages = [r["stage"] for r in dyn["steps"]]
-    n = len(stages) - 1
-    assert n >= 10 and stages == ["dynamic"] * n + ["equilibrium"]
-    times = [r["time_s"] for r in dyn["steps"][:n]]
-    assert all(b > a for a, b in zip(times, times[1:])) and times[-1] == pytest.approx(0.1, rel=1e-12)
-    assert all(np.isfinite(r["kinetic_energy_mJ"]) and r["kinetic_energy_mJ"] >= 0 for r in dyn["steps"][:n])
+    n, m = stages.count("dynamic"), stages.count("hold")
+    assert n >= 10 and m >= 2 and stages == ["dynamic"] * n + ["hold"] * m + ["equilibrium"]
+    times = [r["time_s"] for r in dyn["steps"][:n + m]]
+    assert all(b > a for a, b in zip(times, times[1:]))
+    assert times[n - 1] == pytest.approx(0.1, rel=1e-12) and times[-1] == pytest.approx(0.12, rel=1e-12)
+    assert all(r["net_pressure_MPa"] == pytest.approx(0.004, rel=1e-12) for r in dyn["steps"][n:])
+    assert all(np.isfinite(r["kinetic_energy_mJ"]) and r["kinetic_energy_mJ"] >= 0 for r in dyn["steps"][:n + m])
     end_q, end_d = qs["steps"][-1], dyn["steps"][-1]
     assert end_d["net_pressure_MPa"] == pytest.approx(0.004, rel=1e-12)
     assert end_d["enclosed_volume_mm3"] == pytest.approx(end_q["enclosed_volume_mm3"], rel=1e-6)
@@ -502,7 +505,7 @@ def test_forming_failure_keeps_the_last_converged_state(tmp_path_factory, comm):
     folder = comm.bcast(str(tmp_path_factory.mktemp("failing")) if comm.rank == 0 else None, root=0)
     with pytest.raises(SolverError, match="penetrat"):
         run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004, driver="dynamic",
-            time_steps=10, ramp_time=0.1, max_penetration=1e-3, fields=False)
+            time_steps=10, ramp_time=0.1, hold_time=0.0, max_penetration=1e-3, fields=False)
     s = json.loads((Path(folder) / "summary.json").read_text())
     assert s["status"] == "failed" and "penetrat" in s["error"]
     assert 0 < len(s["steps"]) < 10 and s["steps"][-1]["stage"] == "dynamic"

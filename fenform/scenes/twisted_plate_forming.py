@@ -156,6 +156,8 @@ class TwistedPlateForming:
               "pressure", min=0.0, min_inclusive=False),
         Param("time_steps", 100, "", "dynamic driver: time steps over the ramp (a failing step is halved)",
               kind="int", min=1),
+        Param("hold_time", 0.1, "s", "dynamic driver: the forming pressure held after the ramp before the static "
+              "equilibrium is sought", min=0.0),
         Param("mass_damping", 300.0, "1/s", "dynamic driver: mass-proportional (Rayleigh) damping a_M", min=0.0),
         Param("diaphragm_density", 1.15e-9, "t/mm^3", "diaphragm density (dynamic driver)", min=0.0,
               min_inclusive=False),
@@ -434,18 +436,23 @@ def _quasi_static_forming(v, driver, volume, contact, set_load, record, on_press
 
 def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
     """Driver ``dynamic``: the net pressure ramped linearly over ``ramp_time`` from rest
-    (generalized-alpha, rho_inf = 0.5, lumped mass, mass damping), then the static
-    equilibrium at the forming pressure from the last dynamic state (``QuasiStatic.equilibrate``):
-    the reported end state is a static equilibrium whatever the inertia did on the way."""
+    (generalized-alpha, rho_inf = 0.5, lumped mass, mass damping), held for ``hold_time``,
+    then the static equilibrium at the forming pressure from the last dynamic state
+    (``QuasiStatic.equilibrate``): the reported end state is a static equilibrium whatever
+    the inertia did on the way."""
     comm = driver.comm
     T, n, pmax = v["ramp_time"], v["time_steps"], v["forming_pressure"]
     contact.curvature = True
 
-    def on_step(t, its, cut, wall):
-        ke = comm.allreduce(dolfinx.fem.assemble_scalar(kinetic), op=MPI.SUM)
-        record("dynamic", pmax * min(t / T, 1.0), its, cut, wall, time_s=t, kinetic_energy_mJ=ke)
+    def recorder(stage):
+        def on_step(t, its, cut, wall):
+            ke = comm.allreduce(dolfinx.fem.assemble_scalar(kinetic), op=MPI.SUM)
+            record(stage, pmax * min(t / T, 1.0), its, cut, wall, time_s=t, kinetic_energy_mJ=ke)
+        return on_step
 
-    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), on_step)
+    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"))
+    if v["hold_time"] > 0:  # the forming pressure held: the motion the ramp left dies out
+        dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"))
     rec = driver.equilibrate(1.0)
     record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
            final_newton_iterations=rec.final_newton_iterations)
