@@ -291,7 +291,8 @@ class TwistedPlateForming:
             p.value = pmax * t
 
         options = {**LINEAR_SOLVERS["lu"], "snes_linesearch_type": "basic", "snes_max_it": 25}
-        checks = all_checks(sheet.degeneracy_check(), *(c.penetration_check(v["max_penetration"]) for c in contacts))
+        checks = all_checks(sheet.degeneracy_check(), *(c.penetration_check(v["max_penetration"]) for c in contacts),
+                            _below_rim_check(sheet.u, z_rim + 0.5 * h))
         p_switch = min(v["volume_control_from"], pmax)
         with out.stage("compile"):
             driver = QuasiStatic(residual, sheet.u, [bc], set_load, options=options, prefix="forming_",
@@ -456,6 +457,24 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
     rec = driver.equilibrate(1.0)
     record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
            final_newton_iterations=rec.final_newton_iterations)
+
+
+def _below_rim_check(u, z_max):
+    """A ``check(u)``: the stack must stay below the rim (it starts flat at the rim and is pushed
+    down). A membrane without self-contact can fold over on itself; the net pressure then inflates
+    the inverted pocket upwards (measured at h = 4 mm with plain Ogden diaphragms: folds up to
+    190 mm high, 80 mm above the rim, kinetic energy rising without bound)."""
+    comm = u.function_space.mesh.comm
+    n = u.function_space.dofmap.index_map.size_local
+
+    def check(u_):
+        z = u_.x.array.reshape(-1, 3)[:n, 2]
+        top = comm.allreduce(float(z.max()) if n else -np.inf, op=MPI.MAX)
+        if top > z_max:
+            return (f"the stack rose to z = {top:.1f} mm, above the rim ({z_max:.1f} mm): a fold of the "
+                    "membrane turned over on itself (no self-contact); try wrinkling = 'relaxed'")
+        return None
+    return check
 
 
 def _preform_cells(md, tag):
