@@ -462,8 +462,9 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
 def _below_rim_check(u, z_max):
     """A ``check(u)``: the stack must stay below the rim (it starts flat at the rim and is pushed
     down). A membrane without self-contact can fold over on itself; the net pressure then inflates
-    the inverted pocket upwards (measured at h = 4 mm with plain Ogden diaphragms: folds up to
-    190 mm high, 80 mm above the rim, kinetic energy rising without bound)."""
+    the inverted pocket upwards (measured: a fold of the diaphragms between the part and the x+
+    wall toppled over the part, at h = 4 mm with plain diaphragms and at h = 8 mm with tension-field
+    ones, nodes up to 200 mm high, the kinetic energy rising without bound)."""
     comm = u.function_space.mesh.comm
     n = u.function_space.dofmap.index_map.size_local
 
@@ -472,7 +473,7 @@ def _below_rim_check(u, z_max):
         top = comm.allreduce(float(z.max()) if n else -np.inf, op=MPI.MAX)
         if top > z_max:
             return (f"the stack rose to z = {top:.1f} mm, above the rim ({z_max:.1f} mm): a fold of the "
-                    "membrane turned over on itself (no self-contact); try wrinkling = 'relaxed'")
+                    "diaphragms turned over on itself (the model has no self-contact; see the README)")
         return None
     return check
 
