@@ -138,6 +138,15 @@ class Sheet:
         """Deformed unit normal (same side as the reference normal N0)."""
         return _normalize(self.area_normal(u))
 
+    def overhang_energy(self, stiffness, up=(0.0, 0.0, 1.0), u=None):
+        """Energy density (per reference area) 1/2 k <-n . e>^2 of a sheet facing away from ``up``
+        (e): zero wherever the deformed normal n has n . e >= 0. A sheet draped over a height field
+        from above never overhangs; without self-contact a fold can turn over, and a pressure then
+        inflates the inverted pocket (the forming scene's diaphragms did): this penalises it.
+        ``stiffness``: k (N/mm), a number or a Constant."""
+        e = ufl.as_vector([float(c) for c in up])
+        return 0.5 * stiffness * ufl.max_value(-ufl.dot(self.normal(u), e), 0.0) ** 2
+
     def fibre(self, u=None):
         """Current fibre direction a = F a0 / |F a0| (unit 3-vector)."""
         return _normalize(self.F(u) * self.a0)

@@ -55,6 +55,12 @@ What this version models (see the README, "Scenes", for what it leaves out)
 A failed run writes the figures and pictures of its last converged state (marked as
 such in summary.json and the pictures' titles) and then reports the failure.
 
+The limit: the stack has no self-contact. Between the part and the x+ wall the
+diaphragms gather into a fold; where its walls pass through each other the net
+pressure inflates the inverted pocket and the fold topples over the part (measured at
+h = 4 mm, and at 8 mm with tension-field diaphragms). A step that lifts the stack more
+than h/2 above the rim fails with a message naming this.
+
 Not yet: the ``coulomb`` interface (refused with a message), preform bending (the tied stack is held by the diaphragms' tension).
 ``wrinkling = "relaxed"`` (tension-field diaphragms) and ``compression_factor < 1``
 exist but are not the default: their tangents jump where a cell changes branch and
@@ -163,6 +169,8 @@ class TwistedPlateForming:
               min_inclusive=False),
         Param("preform_density", 1.55e-9, "t/mm^3", "preform density (dynamic driver)", min=0.0,
               min_inclusive=False),
+        Param("overhang_stiffness", 10.0, "N/mm", "energy 1/2 k <-n_z>^2 per area of a stack that faces downwards "
+              "(a fold turning over; the model has no self-contact); 0: off", min=0.0),
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
@@ -259,6 +267,12 @@ class TwistedPlateForming:
         preform = FibreMembrane(E1=v["E1"], E2=v["E2"], G12=v["G12"], nu12=v["nu12"], thickness=t_p,
                                 compression_factor=v["compression_factor"])
         energy = (diaphragms.energy(sheet) + in_preform * preform.energy(sheet)) * sheet.dx
+        if v["overhang_stiffness"] > 0:
+            # the stack drapes a height field from above: no part of it may face downwards. Without
+            # self-contact a fold of the diaphragms otherwise turns over and the net pressure inflates
+            # the inverted pocket (measured); 1/2 k <-n_z>^2 per reference area stops it
+            k_o = dolfinx.fem.Constant(mesh, PETSc.ScalarType(v["overhang_stiffness"]))
+            energy += sheet.overhang_energy(k_o) * sheet.dx
         p = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
         vt = ufl.TestFunction(sheet.V)
         contact = PenaltyContact(sheet, tool, v["contact_stiffness"], smoothing=v["contact_smoothing"])
