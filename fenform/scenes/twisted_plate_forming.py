@@ -169,8 +169,8 @@ class TwistedPlateForming:
               min_inclusive=False),
         Param("preform_density", 1.55e-9, "t/mm^3", "preform density (dynamic driver)", min=0.0,
               min_inclusive=False),
-        Param("overhang_stiffness", 10.0, "N/mm", "energy 1/2 k <-n_z>^2 per area of a stack that faces downwards "
-              "(a fold turning over; the model has no self-contact); 0: off", min=0.0),
+        Param("overhang_stiffness", 0.0, "N/mm", "energy 1/2 k <-n_z>^2 per area of a stack that faces downwards "
+              "(a fold turning over; the model has no self-contact); experimental, 0: off", min=0.0),
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
@@ -268,9 +268,10 @@ class TwistedPlateForming:
                                 compression_factor=v["compression_factor"])
         energy = (diaphragms.energy(sheet) + in_preform * preform.energy(sheet)) * sheet.dx
         if v["overhang_stiffness"] > 0:
-            # the stack drapes a height field from above: no part of it may face downwards. Without
-            # self-contact a fold of the diaphragms otherwise turns over and the net pressure inflates
-            # the inverted pocket (measured); 1/2 k <-n_z>^2 per reference area stops it
+            # experimental, off by default: the stack drapes a height field from above, so almost
+            # nothing of it faces downwards; a fold of the diaphragms that turns over (no self-contact)
+            # does. At k = 10 N/mm it pushed the stack into the y- wall at a chamber corner instead
+            # (h = 8 mm, 2 ranks, 0.013 MPa: a legit stack bulging against a wall overhangs a little)
             k_o = dolfinx.fem.Constant(mesh, PETSc.ScalarType(v["overhang_stiffness"]))
             energy += sheet.overhang_energy(k_o) * sheet.dx
         p = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
