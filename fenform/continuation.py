@@ -363,21 +363,16 @@ class VolumeControl:
             while True:
                 Va = states[-1][0]
                 V_try = V_req if cut == 0 else Va + (V_req - Va) / 2 ** cut
-                p_pred = self._predict(states, V_try)
-                start = time.perf_counter()
                 try:
-                    p, its = self.solve(V_try, p_pred)
+                    p, its, wall = self._step_from(states, V_try)
                 except SolverError as err:
                     cut += 1
-                    u.x.array[:] = states[-1][1]
-                    self.p.value = states[-1][2]
                     if cut > max_cutbacks:
                         raise SolverError(f"volume ramp failed at V = {V_req:.6g} (last converged: "
                                           f"V = {states[-1][0]:.6g}, p = {states[-1][2]:.6g}, after "
                                           f"{max_cutbacks} cut-backs): {err}") from err
                     log.info("  volume step to %.6g failed (%s); cutting back", V_try, err)
                     continue
-                wall = time.perf_counter() - start
                 states = (states + [(V_try, u.x.array.copy(), p)])[-2:]
                 self.history.append(VolumeStep(V_try, p, its, wall, cut))
                 log.info("volume step %d: V = %.6g, p = %.6g, %d Newton iterations, %.2f s",
@@ -407,7 +402,7 @@ class VolumeControl:
         states = [(self.volume(), u.x.array.copy(), self.pressure)]
         cut = 0
         while side * (p_target - self.pressure) > 1e-9 * abs(p_target):
-            Vb, ub, pb = states[-1]
+            Vb, _, pb = states[-1]
             V_try = Vb + dV
             if len(states) >= 2:
                 Va, _, pa = states[-2]
@@ -415,21 +410,16 @@ class VolumeControl:
                     V_hit = Vb + (p_target - pb) * (Vb - Va) / (pb - pa)
                     if (V_hit - Vb) * dV > 0 and abs(V_hit - Vb) < abs(dV):
                         V_try = V_hit
-            p_pred = self._predict(states, V_try)
-            start = time.perf_counter()
             try:
-                p, its = self.solve(V_try, p_pred)
+                p, its, wall = self._step_from(states, V_try)
             except SolverError as err:
                 cut += 1
-                u.x.array[:] = ub
-                self.p.value = pb
                 dV *= 0.5
                 if cut > max_cutbacks or abs(dV) < 1e-7 * max(abs(Vb), 1.0):
                     raise SolverError(f"volume control failed at V = {V_try:.6g} mm^3 (last converged: "
                                       f"p = {pb:.5g} MPa): {err}") from err
                 log.info("  volume step to %.6g failed (%s); halving", V_try, err)
                 continue
-            wall = time.perf_counter() - start
             states = (states + [(V_try, u.x.array.copy(), p)])[-2:]
             self.history.append(VolumeStep(V_try, p, its, wall, cut))
             if on_step is not None:
@@ -438,6 +428,19 @@ class VolumeControl:
             if its <= easy_iterations:
                 dV *= 1.5
         return self.pressure
+
+    def _step_from(self, states, V_try) -> tuple[float, int, float]:
+        """One volume step to ``V_try`` from the secant prediction of the converged ``states``:
+        (pressure, Newton iterations, wall time). On failure u and p are put back at the last
+        converged state and the SolverError is raised again."""
+        start = time.perf_counter()
+        try:
+            p, its = self.solve(V_try, self._predict(states, V_try))
+        except SolverError:
+            self.u.x.array[:] = states[-1][1]
+            self.p.value = states[-1][2]
+            raise
+        return p, its, time.perf_counter() - start
 
     def _predict(self, states, V_try) -> float:
         """Put the secant prediction of u at ``V_try`` (from the last two converged states

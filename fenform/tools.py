@@ -1120,11 +1120,11 @@ class GraphTool(RigidTool):
             grad_g[rest], grad_n[rest] = super().linearisation(x[rest], step, normal_gradient, q.subset(rest))
         e = np.flatnonzero(exact)
         if len(e):
-            grad_n[e] = self._distance_hessian(q.closest[e], q.gap[e], q.normal[e])
+            grad_n[e] = self._distance_hessian(q.closest[e], q.gap[e])
         return grad_g, grad_n
 
-    def _distance_hessian(self, closest, gap, normal):
-        """grad n (m, 3, 3) at distance ``gap`` along ``normal`` from the foot points ``closest``."""
+    def _distance_hessian(self, closest, gap):
+        """grad n (m, 3, 3) at distance ``gap`` along the normal from the foot points ``closest``."""
         u, v = closest[:, 0].copy(), closest[:, 1].copy()
         hf = self._distance
         gx, gy = hf._grad(u, v)
@@ -1141,7 +1141,7 @@ class GraphTool(RigidTool):
         Nd = np.stack([n_u, n_v], axis=2)  # (m, 3, 2)
         G = np.einsum("mai,maj->mij", T, T)
         L = Nd @ np.linalg.solve(G, np.transpose(T, (0, 2, 1)))  # (m, 3, 3)
-        P = np.eye(3) - np.einsum("ma,mb->mab", normal, normal)
+        P = np.eye(3) - np.einsum("ma,mb->mab", n, n)
         M = np.eye(3) + gap[:, None, None] * L
         # grad n = L M^-1 P  (row form: solve M^T X^T = L^T)
         return np.transpose(np.linalg.solve(np.transpose(M, (0, 2, 1)), np.transpose(L, (0, 2, 1))), (0, 2, 1)) @ P

@@ -61,10 +61,12 @@ pressure inflates the inverted pocket and the fold topples over the part (measur
 h = 4 mm, and at 8 mm with tension-field diaphragms). A step that lifts the stack more
 than h/2 above the rim fails with a message naming this.
 
-Not yet: the ``coulomb`` interface (refused with a message), preform bending (the tied stack is held by the diaphragms' tension).
-``wrinkling = "relaxed"`` (tension-field diaphragms) and ``compression_factor < 1``
-exist but are not the default: their tangents jump where a cell changes branch and
-Newton cycles there (measured: volume control stalls at 0.00476 MPa with them).
+Not yet: the ``coulomb`` interface (refused with a message), preform bending (the
+tied stack is held by the diaphragms' tension). ``wrinkling = "relaxed"``
+(tension-field diaphragms) and ``compression_factor < 1`` exist but are not the
+default: their tangents jump where a cell changes branch, and under the quasi-static
+driver Newton cycles there (volume control stalls at 0.00476 MPa with them); the
+dynamic driver runs them (h = 12 mm, measured).
 """
 
 from __future__ import annotations
@@ -89,7 +91,7 @@ from ..mould import PART, PLATFORM, TwistedPlate
 from ..continuation import VolumeControl
 from ..dynamics import Dynamic
 from ..solvers import QuasiStatic, SolverError
-from ..tools import GraphTool, MeshTool, Offset, Plane, ToolUnion
+from ..tools import GraphTool, MeshTool, Offset, Plane
 
 log = logging.getLogger("fenform")
 
