@@ -103,6 +103,32 @@ history is the DG_p interpolant read at the points of the degree-2p rule.
 ``commit()`` after each converged step stores t and slip and accumulates the
 sliding (irreversible) part of the slip increment, |g_T + (t - (I - n n) t_n)/k_t|,
 into ``slip`` (zero while sticking).
+Self-contact of a sheet (``SelfContact``)
+-----------------------------------------
+A membrane has no thickness and no bending stiffness, so nothing stops a fold's two walls
+from passing through each other; under a pressure the inverted pocket then inflates (the
+forming scene's diaphragm folds did, measured). ``SelfContact`` is a node-to-node penalty:
+nodes i, j of the sheet that were at least ``exclude`` contact distances apart in the
+reference configuration (not neighbours) and have come closer than the contact distance
+r_ij = (r_i + r_j)/2, r_i = max(thickness, reach x h_i) (h_i the mean reference length of the
+edges at node i), push each other apart. Node i carries, per unit reference area,
+
+    f_i = sum_j k ramp((r_ij - d_ij)/2) n_ij,      n_ij = (x_i - x_j)/d_ij,  d_ij = |x_i - x_j|,
+
+each node pressed against the *midpoint* of the pair (a plane halfway between them), with
+ramp the C1 penalty ramp (quadratic over the first ``smoothing`` mm of penetration, then
+linear: ramp(s) = s^2/(2 eps) below eps, s - eps/2 above). With reach >= 1 every point of a
+triangle is within r of one of its vertices (its circumradius is below h/sqrt(3) for
+the near-equilateral triangles of gmsh): a node cannot pass between the nodes of the
+other wall; the walls of a closed fold stay about r apart (a mesh-size gap, not the
+stack's thickness, unless the mesh is finer than the thickness). The pairs are found at every
+``update`` from all nodes' current positions (gathered on every rank: a few 10^4 nodes) with a
+k-d tree; the residual is exact at each iterate. Its tangent is node-wise: node i's own
+motion with the pair's midpoint held (K_i = sum_j [-k ramp' n n + p (I - n n)/s], s = d/2),
+exact when the two walls move symmetrically and a factor 1/2 short (linear convergence at
+1/2) when the partner is held; the coupling of i and j would need matrix entries outside
+the mesh's sparsity. The term is the UFL form - (f + K (u - u_k)) . v over the vertex rule,
+so it goes wherever ``PenaltyContact.residual`` does (dynamic and quasi-static drivers).
 """
 
 from __future__ import annotations
@@ -110,6 +136,7 @@ from __future__ import annotations
 import math
 
 import dolfinx.fem
+import dolfinx.fem.petsc
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -117,7 +144,7 @@ from petsc4py import PETSc
 
 from . import compat
 
-__all__ = ["PenaltyContact", "CoulombFriction", "all_checks"]
+__all__ = ["PenaltyContact", "SelfContact", "CoulombFriction", "all_checks"]
 
 
 def _check_number(name: str, value, unit: str, positive: bool) -> float:
@@ -370,6 +397,219 @@ class PenaltyContact:
             return None
 
         return check
+
+
+def _ramp(s, eps):
+    """The C1 penalty ramp and its derivative: 0 below 0, s^2/(2 eps) up to eps, s - eps/2 above."""
+    if eps <= 0:
+        return np.maximum(s, 0.0), (s > 0).astype(float)
+    r = np.where(s <= 0, 0.0, np.where(s < eps, 0.5 * s * s / eps, s - 0.5 * eps))
+    dr = np.clip(s / eps, 0.0, 1.0)
+    return r, dr
+
+
+class SelfContact:
+    """Node-to-node penalty self-contact of a P1 triangle sheet (module docstring).
+
+    Parameters
+    ----------
+    sheet: a ``Sheet`` of degree 1 on triangles; contact acts on ``sheet.u``.
+    stiffness: k > 0 (N/mm^3): the pair pressure k ramp((r - d)/2) per unit reference area.
+    reach: the contact distance as a multiple of the local node spacing h_i (>= 1 keeps a node
+        from passing between the other wall's nodes).
+    thickness: the smallest contact distance (mm), e.g. the sheet's physical thickness.
+    exclude: nodes closer than ``exclude`` x r_ij in the reference configuration never interact
+        (the sheet's own neighbours; > 1).
+    smoothing: eps >= 0 (mm), the length of the quadratic start of the ramp.
+
+    Pass ``add_jacobian`` as ``NonlinearProblem(jacobian_terms=...)`` (``Dynamic`` and
+    ``QuasiStatic`` take it too) for the consistent tangent: the UFL term carries the
+    node-wise tangent with the pair's midpoint held; ``add_jacobian`` turns it into the exact
+    one, adding the coupling of the two nodes of every pair to the matrix (entries outside the
+    mesh's sparsity, allocated as pairs appear). Without it Newton still converges, linearly:
+    by 1/2 per iteration where the partner is held (the patch test: 40 iterations), and
+    hardly at all where both nodes of a pair move together.
+
+    After ``update(u)``: ``force`` (nodal f, MPa), ``stiffness_matrix`` (nodal K = df/dx with the
+    midpoint held, row by row), ``pairs`` (interacting pairs of the owned nodes),
+    ``max_overlap()``, ``nodes_in_contact()``.
+    """
+
+    def __init__(self, sheet, stiffness, reach: float = 1.0, thickness: float = 0.0, exclude: float = 1.6,
+                 smoothing: float = 0.0):
+        from scipy.spatial import cKDTree  # noqa: F401 (fail here, not at the first update)
+
+        if sheet.degree != 1 or compat.cell_type_name(sheet.mesh) != "triangle":
+            raise ValueError("SelfContact: P1 triangle sheets only (the node-wise vertex rule)")
+        self._k = dolfinx.fem.Constant(sheet.mesh, PETSc.ScalarType(_check_stiffness(stiffness)))
+        self.reach = _check_number("self-contact reach", reach, "x node spacing", positive=True)
+        self.thickness = _check_number("self-contact thickness", thickness, "mm", positive=False)
+        self.exclude = _check_number("self-contact exclude", exclude, "x contact distance", positive=True)
+        if not self.exclude > 1.0:
+            raise ValueError(f"self-contact exclude must be above 1 (x contact distance), got {exclude!r}")
+        self.smoothing = _check_number("self-contact smoothing", smoothing, "mm", positive=False)
+        self.sheet, self.mesh, self.u = sheet, sheet.mesh, sheet.u
+        comm = self.mesh.comm
+        V = sheet.V
+        self.dx = ufl.dx(domain=self.mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+        self.force = dolfinx.fem.Function(V, name="self_contact_force")
+        Q9 = compat.function_space(self.mesh, "Lagrange", 1, (9,))
+        self.stiffness_matrix = dolfinx.fem.Function(Q9, name="self_contact_stiffness")
+        self.points = dolfinx.fem.Function(V, name="self_contact_points")
+        self.u_k = dolfinx.fem.Function(V, name="u_at_self_contact_update")
+        self._position = compat.expression(sheet.position(), V)
+        # nodes are V's blocks; the 9-component field has its own numbering
+        vdofs, qdofs = compat.dofmap_array(V), compat.dofmap_array(Q9)
+        imap = V.dofmap.index_map
+        self.num_owned = imap.size_local
+        nloc = imap.size_local + imap.num_ghosts
+        self._to_q9 = np.empty(nloc, dtype=np.int64)
+        self._to_q9[vdofs.ravel()] = qdofs.ravel()
+        self._global = np.asarray(imap.local_to_global(np.arange(nloc, dtype=np.int32)), dtype=np.int64)
+        n_global = imap.size_global
+        # the reference positions and the mean reference edge length at every node, on every rank
+        # (from the owned cells of all ranks: the same numbers serially and in parallel)
+        X = V.tabulate_dof_coordinates()[:nloc]
+        ncell = self.mesh.topology.index_map(2).size_local
+        local_cells = vdofs[:ncell]
+        cells = self._global[local_cells]
+        edges = np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]])  # (3 ncell, 2)
+        Xc = X[local_cells]
+        length = np.linalg.norm(Xc[:, [0, 1, 2]] - Xc[:, [1, 2, 0]], axis=2).T.reshape(-1)  # same order
+        edges = np.concatenate(comm.allgather(edges))
+        length = np.concatenate(comm.allgather(length))
+        total = np.bincount(edges.ravel(), weights=np.repeat(length, 2), minlength=n_global)
+        count = np.bincount(edges.ravel(), minlength=n_global)
+        spacing = total / np.maximum(count, 1)  # every edge twice over its two cells: the mean is unchanged
+        self.radius_all = np.maximum(self.thickness, self.reach * spacing)  # r_i, by global node index
+        self.X_all = self._gather_owned(X)
+        # the vertex rule's nodal areas A_i (the weight of node i's force)
+        area = dolfinx.fem.petsc.assemble_vector(compat.form(ufl.dot(ufl.TestFunction(V), ufl.as_vector(
+            [1.0, 0.0, 0.0])) * self.dx))
+        area.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        self._area = area.getArray()[0::3].copy()  # owned nodes
+        area.destroy()
+        self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
+        self._constrained = {}
+        self.pairs = 0
+        self.updates = 0
+        self.update(self.u)
+
+    def _gather_owned(self, values):
+        """(n_global, 3) array of the owned rows of every rank, by global node index (on every rank)."""
+        comm = self.mesh.comm
+        n = self.num_owned
+        ids = np.concatenate(comm.allgather(self._global[:n]))
+        vals = np.concatenate(comm.allgather(np.ascontiguousarray(values[:n])))
+        out = np.empty((self.sheet.V.dofmap.index_map.size_global, values.shape[1]))
+        out[ids] = vals
+        return out
+
+    @property
+    def stiffness(self) -> float:
+        return float(self._k.value)
+
+    @stiffness.setter
+    def stiffness(self, value):
+        self._k.value = _check_stiffness(value)
+
+    def update(self, u=None):
+        """Pairs, forces and node-wise tangent at the current nodes x = X + u; stores u_k = u."""
+        from scipy.spatial import cKDTree
+
+        u = self.u if u is None else u
+        if u is not self.u:
+            raise ValueError("SelfContact.update: u must be the sheet's displacement Function")
+        self.u_k.x.array[:] = u.x.array
+        self.points.interpolate(self._position)
+        x = self.points.x.array.reshape(-1, 3)
+        x_all = self._gather_owned(x)
+        n_loc = len(x)
+        r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
+        f = np.zeros((n_loc, 3))
+        K = np.zeros((n_loc, 3, 3))
+        near = cKDTree(x).sparse_distance_matrix(cKDTree(x_all), r_max, output_type="ndarray")
+        i, j, d = near["i"], near["j"], near["v"]
+        gi = self._global[i]
+        r_ij = 0.5 * (self.radius_all[gi] + self.radius_all[j])
+        keep = (gi != j) & (d < r_ij) & (d > 0) & \
+            (np.linalg.norm(self.X_all[gi] - self.X_all[j], axis=1) >= self.exclude * r_ij)
+        i, j, d, r_ij = i[keep], j[keep], d[keep], r_ij[keep]
+        k = self.stiffness
+        n = (x[i] - x_all[j]) / d[:, None]
+        ramp, dramp = _ramp(0.5 * (r_ij - d), self.smoothing)
+        p = k * ramp
+        nn = n[:, :, None] * n[:, None, :]
+        # df_i/dx_i of the pair with x_j held: the midpoint-held tangent is twice it
+        K_pair = -0.5 * k * dramp[:, None, None] * nn + (p / d)[:, None, None] * (np.eye(3) - nn)
+        np.add.at(f, i, p[:, None] * n)
+        np.add.at(K, i, 2.0 * K_pair)
+        owned = i < self.num_owned
+        self._pairs = (i[owned], j[owned], K_pair[owned])
+        self.pairs = int(np.count_nonzero(owned))
+        self.force.x.array[:] = f.reshape(-1)
+        self.stiffness_matrix.x.array.reshape(-1, 9)[self._to_q9] = K.reshape(-1, 9)
+        self.updates += 1
+
+    def _K(self):
+        return ufl.as_matrix([[self.stiffness_matrix[3 * a + b] for b in range(3)] for a in range(3)])
+
+    def residual(self, v):
+        """The term to add to R(u; v): - int (f + K (u - u_k)) . v dA (exact at u = u_k)."""
+        return -ufl.dot(self.force + ufl.dot(self._K(), self.u - self.u_k), v) * self.dx
+
+    def jacobian(self, du, v):
+        """Its node-wise tangent (midpoints held) - int (K du) . v dA; = ufl.derivative(residual(v), u, du)."""
+        return -ufl.dot(ufl.dot(self._K(), du), v) * self.dx
+
+    def add_jacobian(self, A, scale: float = 1.0, bcs=()):
+        """Make the assembled tangent ``A`` (of ``residual`` times ``scale``) exact: for every pair
+        (i, j) of the last update, B = scale A_i df_i/dx_i (x_j held) added at (i, i) and (i, j)
+        (the residual -f_i A_i depends on x_i - x_j). Rows of the dofs of ``bcs`` are left alone."""
+        i, j, K_pair = self._pairs
+        if not len(i):
+            return
+        key = tuple(id(bc) for bc in bcs)
+        if key not in self._constrained:
+            mask = np.zeros(3 * len(self._global), bool)
+            for bc in bcs:
+                mask[compat.bc_dofs(bc)] = True
+            self._constrained[key] = mask
+        free = ~self._constrained[key]
+        B = scale * self._area[i][:, None, None] * K_pair
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        A.assemblyBegin(PETSc.Mat.AssemblyType.FLUSH)
+        A.assemblyEnd(PETSc.Mat.AssemblyType.FLUSH)
+        idx = PETSc.IntType
+        comp = np.arange(3, dtype=idx)
+        for q in range(len(i)):
+            keep = free[3 * i[q] + comp]
+            if not keep.any():
+                continue
+            rows = (3 * self._global[i[q]] + comp)[keep].astype(idx)
+            cols = np.concatenate([3 * self._global[i[q]] + comp, 3 * j[q] + comp]).astype(idx)
+            block = B[q][keep]
+            A.setValues(rows, cols, np.hstack([block, block]), addv=PETSc.InsertMode.ADD_VALUES)
+
+    def max_overlap(self) -> float:
+        """The largest nodal self-contact pressure |f| (MPa) over all ranks, at the last update."""
+        f = self.force.x.array.reshape(-1, 3)[: self.num_owned]
+        local = float(np.linalg.norm(f, axis=1).max()) if len(f) else 0.0
+        return self.mesh.comm.allreduce(local, op=MPI.MAX)
+
+    def nodes_in_contact(self) -> int:
+        """Number of nodes (all ranks) pushed by at least one pair, at the last update."""
+        f = self.force.x.array.reshape(-1, 3)[: self.num_owned]
+        return self.mesh.comm.allreduce(int(np.count_nonzero(np.any(f != 0, axis=1))), op=MPI.SUM)
+
+    def output_fields(self):
+        """The P1 Function ``self_contact_pressure`` |f| (MPa) for XDMF (refreshed on each call)."""
+        if not hasattr(self, "_out"):
+            out = dolfinx.fem.Function(compat.function_space(self.mesh, "Lagrange", 1), name="self_contact_pressure")
+            self._out = (out, compat.expression(ufl.sqrt(ufl.dot(self.force, self.force)), out.function_space))
+        out, expr = self._out
+        out.interpolate(expr)
+        return out
 
 
 def _check_nonnegative(name, value, unit) -> float:

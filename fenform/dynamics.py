@@ -109,7 +109,9 @@ class Dynamic:
     ``update(u)``: an optional refresh hook run at every Newton iterate (e.g.
     ``PenaltyContact.update``); it is called with ``sheet.u`` temporarily holding
     u_{n+1-alpha_f}, the point where the residual is evaluated. ``check``: as
-    for ``NonlinearProblem``, and ``max_step`` (its bound on every Newton step).
+    for ``NonlinearProblem``, and ``max_step`` (its bound on every Newton step);
+    ``jacobian_terms(A, scale, bcs)``: entries added to the assembled tangent of ``residual``
+    (``SelfContact.add_jacobian``), called with scale = 1 - alpha_f.
 
     ``predictor``: the first Newton iterate of a step, ``"acceleration"`` (constant
     acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion) or ``"velocity"``
@@ -123,11 +125,13 @@ class Dynamic:
     def __init__(self, sheet, residual, v_test, bcs, areal_density: float, dt: float, rho_inf: float = 1.0,
                  lumped: bool = False, rayleigh: tuple[float, float] = (0.0, 0.0), prefix: str = "dynamic_",
                  options: dict | None = None, update=None, check=None, max_step: float | None = None,
-                 predictor: str = "acceleration"):
+                 predictor: str = "acceleration", jacobian_terms=None):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
         if predictor not in self.PREDICTORS:
             raise ValueError(f"predictor must be one of {self.PREDICTORS}, got {predictor!r}")
+        if jacobian_terms is not None and rayleigh[1]:
+            raise ValueError("jacobian_terms with stiffness-proportional damping (rayleigh[1]) is not supported")
         self.predictor = predictor
         self.sheet, self.scheme = sheet, GeneralizedAlpha(rho_inf)
         self.rho = areal_density
@@ -157,7 +161,10 @@ class Dynamic:
         self._update_user = update
         self.problem = NonlinearProblem(F, u, bcs, prefix=prefix, options=options, check=check,
                                         update=self._update_at_alpha if update is not None else None,
-                                        max_step=max_step)
+                                        max_step=max_step, jacobian_terms=jacobian_terms)
+        # terms added to the assembled tangent of R (e.g. ``SelfContact.add_jacobian``) enter
+        # d R(u_{n+1-alpha_f}) / d u_{n+1} scaled by 1 - alpha_f
+        self.problem.jacobian_scale = 1.0 - g.alpha_f
         self._residual, self._v_test, self._bcs, self._lumped = residual, v_test, bcs, lumped
         # nodal values of a_{n+1}, v_{n+1} after a step (Lagrange: exact at the nodes)
         self._a_expr, self._v_expr = compat.expression(a_new, V), compat.expression(v_new, V)

@@ -92,11 +92,16 @@ class NonlinearProblem:
         is the 2-norm of the last Newton direction before the scaling. With a
         nearly singular tangent (a sheet barely held, contact just made) a full
         Newton step of the forming scene threw |R| from 1e-2 to 1e9.
+    jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
+        assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
+        outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets
+        1 - alpha_f), and rows of the ``bcs``' dofs must be left alone.
     """
 
     def __init__(self, F, u, bcs=None, J=None, prefix: str = "fenform_", options: dict | None = None,
                  check: Callable | None = None, jit_options: dict | None = None,
-                 update: Callable | None = None, max_step: float | None = None):
+                 update: Callable | None = None, max_step: float | None = None,
+                 jacobian_terms: Callable | None = None):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
         if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
@@ -115,6 +120,8 @@ class NonlinearProblem:
         self.x = compat.petsc_vec(u).copy()
         self.check = check
         self.update = update
+        self.jacobian_terms = jacobian_terms
+        self.jacobian_scale = 1.0
         self.prefix = prefix
         self.options = {**DEFAULT_OPTIONS, **(options or {})}
         self.residual_evaluations = 0
@@ -183,6 +190,8 @@ class NonlinearProblem:
     def _jacobian(self, snes, x, A, P):
         A.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(A, self.J_form, bcs=self.bcs)
+        if self.jacobian_terms is not None:
+            self.jacobian_terms(A, self.jacobian_scale, self.bcs)
         A.assemble()
 
     # -- solve -------------------------------------------------------------------------
@@ -480,7 +489,8 @@ class QuasiStatic:
                  pseudo_max_it: int | None = None, final_attempts: int = 2, safe_predictor: bool = False,
                  fade_reference: str = "start", check_pseudo_steps: bool = False,
                  rtol: float = 1e-8, atol: float = 1e-10, energy_rtol: float = 1e-12, pseudo_rtol: float = 1e-4,
-                 final_max_it: int | None = None, max_step: float | None = None):
+                 final_max_it: int | None = None, max_step: float | None = None,
+                 jacobian_terms: Callable | None = None):
         for name, val in (("dt0", dt0), ("dt_min", dt_min), ("dt_max", dt_max), ("first_increment", first_increment),
                           ("fade", fade), ("rtol", rtol), ("energy_rtol", energy_rtol), ("pseudo_rtol", pseudo_rtol)):
             if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
@@ -511,7 +521,8 @@ class QuasiStatic:
         self.check_pseudo_steps = bool(check_pseudo_steps)
         self.problem = NonlinearProblem(F_c, u, self.bcs, J=J_c, prefix=prefix, options=options,
                                         check=check if check_pseudo_steps else None,
-                                        jit_options=jit_options, update=update, max_step=max_step)
+                                        jit_options=jit_options, update=update, max_step=max_step,
+                                        jacobian_terms=jacobian_terms)
         self.problem.snes.setConvergenceTest(self._converged)
         self._step_fraction = 1.0
         self.max_it = int(self.problem.options.get("snes_max_it", 25))

@@ -83,7 +83,7 @@ from petsc4py import PETSc
 
 from .. import compat, meshing, plot, post
 from ..config import ConfigError, Param
-from ..contact import PenaltyContact, all_checks
+from ..contact import PenaltyContact, SelfContact, all_checks
 from ..io import BinaryHistory
 from ..kinematics import Sheet
 from ..materials import FibreMembrane, Ogden
@@ -173,6 +173,10 @@ class TwistedPlateForming:
               min_inclusive=False),
         Param("overhang_stiffness", 0.0, "N/mm", "energy 1/2 k <-n_z>^2 per area of a stack that faces downwards "
               "(a fold turning over; the model has no self-contact); experimental, 0: off", min=0.0),
+        Param("self_contact", True, "", "node-to-node self-contact of the stack (keeps a diaphragm fold's walls "
+              "from passing through each other)", kind="bool"),
+        Param("self_contact_reach", 1.0, "", "self-contact distance as a multiple of the local node spacing "
+              "(at least the stack's thickness)", min=0.0, min_inclusive=False),
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
@@ -283,10 +287,22 @@ class TwistedPlateForming:
                          for w in walls]
         contacts = [contact, *wall_contacts]
         contact_terms = sum((c.residual(vt) for c in contacts[1:]), contacts[0].residual(vt))
+        self_contact = None
+        if v["self_contact"]:
+            # a diaphragm fold's walls must not pass through each other: without this the net
+            # pressure inflated the inverted pocket and the fold toppled over the part (measured)
+            self_contact = SelfContact(sheet, v["contact_stiffness"], reach=v["self_contact_reach"],
+                                       thickness=2 * t_d + t_p, smoothing=v["contact_smoothing"])
+            contact_terms += self_contact.residual(vt)
 
         def update_contacts(u):
             for c in contacts:
                 c.update(u)
+            if self_contact is not None:
+                self_contact.update(u)
+
+        # the exact tangent of the self-contact pairs (their coupling, outside the mesh's sparsity)
+        pair_terms = None if self_contact is None else self_contact.add_jacobian
 
         # the net pressure pushes down (-N0): the upper chamber's pressure exceeds the lower's
         residual = ufl.derivative(energy, sheet.u, vt) - sheet.pressure_virtual_work(-p, vt) + contact_terms
@@ -319,7 +335,7 @@ class TwistedPlateForming:
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
                                  t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7,
                                  atol=1e-6,  # N: the differenced contact direction carries ~1e-7 of noise
-                                 max_step=0.5 * h)
+                                 max_step=0.5 * h, jacobian_terms=pair_terms)
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
             volume = VolumeControl(sheet, energy, [bc], x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
@@ -330,7 +346,7 @@ class TwistedPlateForming:
                 rho_a = 2 * t_d * v["diaphragm_density"] + in_preform * t_p * v["preform_density"]
                 dynamic = Dynamic(sheet, residual, vt, [bc], rho_a, v["ramp_time"] / v["time_steps"],
                                   rho_inf=0.5, lumped=True, rayleigh=(v["mass_damping"], 0.0), predictor="velocity",
-                                  max_step=0.5 * h,
+                                  max_step=0.5 * h, jacobian_terms=pair_terms,
                                   prefix="forming_dynamic_", update=update_contacts, check=checks,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
@@ -348,6 +364,8 @@ class TwistedPlateForming:
         on_part = _preform_cells(md, preform_tag)
 
         def record(stage, pressure, its, cutbacks, wall, **extra):
+            if self_contact is not None:
+                extra["self_contact_nodes"] = self_contact.nodes_in_contact()
             out.summary["steps"].append({"stage": stage, "net_pressure_MPa": pressure, "newton_iterations": its,
                                          "cutbacks": cutbacks, "wall_time_s": wall,
                                          "enclosed_volume_mm3": volume.volume(), **extra})
@@ -360,7 +378,8 @@ class TwistedPlateForming:
                     pc, gap = contact.output_fields()
                     # XDMF time = the step number (pressures repeat: the dynamic run's last step and
                     # the equilibrium after it); the step's pressure and time are in summary.json
-                    out.write_fields("forming", [u_out, fibre_out, pc, gap], float(k))
+                    extra_fields = [] if self_contact is None else [self_contact.output_fields()]
+                    out.write_fields("forming", [u_out, fibre_out, pc, gap, *extra_fields], float(k))
             out.summary["diaphragm_history"] = {"file": history.bin.name, "frames": len(history.times),
                                                 "write_time_s": history.write_time}
             out.write_summary()
@@ -395,6 +414,9 @@ class TwistedPlateForming:
         with out.stage("evaluate"):
             out.summary["formed"] = _formed_figures(plate, sheet, contact, on_part, t_d + 0.5 * t_p)
             out.summary["formed"]["max_wall_penetration_mm"] = max(c.max_penetration() for c in wall_contacts)
+            if self_contact is not None:
+                out.summary["formed"]["self_contact"] = {"nodes": self_contact.nodes_in_contact(),
+                                                         "max_pressure_MPa": self_contact.max_overlap()}
             if failure is not None:
                 last = steps[-1]["net_pressure_MPa"] if steps else 0.0
                 out.summary["formed"]["state"] = f"the last converged step (net pressure {last:.5g} MPa): the run failed"

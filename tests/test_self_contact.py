@@ -1,0 +1,193 @@
+"""Self-contact of a sheet (fenform.contact.SelfContact): a patch test with a closed form,
+the tangent against differences, the exclusion of the sheet's own neighbours, bad input.
+
+The patch: one flat mesh of two identical square patches 10 mm apart (not neighbours), the
+second moved onto the first, 0.59 mm above it (a fold's two walls). The lower is clamped; the upper, held in its plane, is pushed down by a dead
+load q per area. Every upper node then rests on the node below it (no other node within the
+contact distance r), and the pair pressure k ramp((r - d)/2) balances q: d = r - 2 s with
+ramp(s) = q/k, s = q/k + eps/2 (the ramp's linear branch), at every node exactly.
+"""
+
+from __future__ import annotations
+
+import dolfinx.fem
+import dolfinx.mesh
+import numpy as np
+import pytest
+import ufl
+from petsc4py import PETSc
+
+from fenform import compat
+from fenform.contact import SelfContact
+from fenform.kinematics import Sheet
+from fenform.materials import Ogden
+from fenform.solvers import NonlinearProblem
+
+N, SHIFT, GAP0 = 4, 10.0, 0.59  # cells per side (unit spacing), patch offset, initial gap (mm)
+
+
+def _two_patches(comm):
+    """Two N x N patches of unit cells (right triangles) side by side in the plane, SHIFT apart
+    (one flat mesh, as the forming scene's stack)."""
+    if comm.rank == 0:
+        g = np.arange(N + 1, dtype=float)
+        X, Y = np.meshgrid(g, g, indexing="ij")
+        plane = np.column_stack([X.ravel(), Y.ravel()])
+        idx = np.arange((N + 1) ** 2).reshape(N + 1, N + 1)
+        a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+        tri = np.vstack([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+        m = len(plane)
+        points = np.vstack([plane, plane + [SHIFT, 0.0]])
+        cells = np.vstack([tri, tri + m])
+    else:
+        points, cells = np.zeros((0, 2)), np.zeros((0, 3), dtype=np.int64)
+    return compat.create_triangle_mesh(comm, cells, points)
+
+
+@pytest.fixture(scope="module")
+def patches(comm):
+    return _two_patches(comm)
+
+
+def _fold(mesh):
+    """A sheet on the two patches, the second moved onto the first, GAP0 above it."""
+    sheet = Sheet(mesh)
+    second = lambda x: x[0] > 0.5 * SHIFT  # noqa: E731
+    sheet.u.interpolate(lambda x: np.vstack([np.where(second(x), -SHIFT, 0.0), 0 * x[0],
+                                             np.where(second(x), GAP0, 0.0)]))
+    return sheet
+
+
+def _bcs(sheet):
+    """Lower patch clamped; upper patch held in its plane (free along z; u_x = -SHIFT)."""
+    mesh = sheet.mesh
+    mesh.topology.create_connectivity(0, 2)
+    low = dolfinx.mesh.locate_entities(mesh, 0, lambda x: x[0] < 0.5 * SHIFT)
+    up = dolfinx.mesh.locate_entities(mesh, 0, lambda x: x[0] > 0.5 * SHIFT)
+    bcs = []
+    for i in range(3):
+        bcs.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(0.0), dolfinx.fem.locate_dofs_topological(sheet.V.sub(i), 0, low),
+                                           sheet.V.sub(i)))
+    for i, value in ((0, -SHIFT), (1, 0.0)):
+        bcs.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(value),
+                                           dolfinx.fem.locate_dofs_topological(sheet.V.sub(i), 0, up), sheet.V.sub(i)))
+    return bcs
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test_patch_rests_on_the_other_wall_at_the_closed_form_gap(patches, exact):
+    sheet = _fold(patches)
+    r, k, eps, q = 0.6, 10.0, 0.004, 0.05
+    # reach x spacing (about 0.1 mm) is below the thickness: r = 0.6 mm at every node
+    contact = SelfContact(sheet, k, reach=0.1, thickness=r, smoothing=eps)
+    assert contact.nodes_in_contact() == 2 * (N + 1) ** 2  # 0.59 < r: every node of both patches
+    v = ufl.TestFunction(sheet.V)
+    load = ufl.as_vector([0.0, 0.0, -q])
+    F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) - ufl.dot(load, v) * sheet.dx \
+        + contact.residual(v)
+    problem = NonlinearProblem(F, sheet.u, _bcs(sheet), prefix="self_contact_patch_", update=contact.update,
+                               jacobian_terms=contact.add_jacobian if exact else None,
+                               options={"snes_atol": 1e-13, "snes_rtol": 0.0, "snes_max_it": 60})
+    its = problem.solve()
+    if exact:  # the pair coupling in the matrix: Newton, quadratic (the ramp's quadratic start, then linear)
+        assert its <= 4
+    else:  # the lower wall is held: the midpoint tangent is twice the true one, Newton contracts by 1/2
+        assert 30 <= its <= 45  # 40 measured
+    x = contact.points.x.array.reshape(-1, 3)[: contact.num_owned]
+    top = x[:, 2] > 0.25
+    d_exact = r - 2 * (q / k + eps / 2)
+    assert np.allclose(x[top, 2], d_exact, rtol=0, atol=1e-11)
+    assert np.allclose(x[~top, 2], 0.0, atol=1e-14)
+    # the upper nodes' pressure is q; the lower ones carry the same (their Dirichlet rows drop it)
+    f = contact.force.x.array.reshape(-1, 3)[: contact.num_owned]
+    assert np.allclose(f[top], [0.0, 0.0, q], rtol=0, atol=1e-11)
+    assert np.allclose(f[~top], [0.0, 0.0, -q], rtol=0, atol=1e-11)
+    assert contact.max_overlap() == pytest.approx(q, rel=1e-9)
+    assert np.allclose(contact.output_fields().x.array[: contact.num_owned], q, rtol=1e-9)
+    problem.destroy()
+
+
+@pytest.mark.parametrize("shift", [(0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.3, -0.7, 0.2)])
+def test_nodewise_tangent_is_the_derivative_with_the_midpoints_held(patches, shift):
+    """Both walls moved symmetrically (+delta e up, -delta e down) keep every pair's midpoint:
+    then f(delta) - f(-delta) = 2 K delta e to O(delta^3), normal and sliding directions."""
+    sheet = _fold(patches)
+    contact = SelfContact(sheet, 10.0, reach=0.1, thickness=0.6, smoothing=0.004)
+    e = np.asarray(shift) / np.linalg.norm(shift)
+    X = contact.points.x.array.reshape(-1, 3)
+    sign = np.where(X[:, 2] > 0.25, 1.0, -1.0)
+
+    u0 = sheet.u.x.array.copy()
+
+    def f_at(delta):
+        sheet.u.x.array[:] = u0 + (sign[:, None] * delta * e[None, :]).reshape(-1)
+        contact.update(sheet.u)
+        return contact.force.x.array.reshape(-1, 3).copy(), contact.stiffness_matrix.x.array.reshape(-1, 3, 3).copy()
+
+    f0, K0 = f_at(0.0)
+    for delta in (1e-4, 1e-5):
+        fp, _ = f_at(delta)
+        fm, _ = f_at(-delta)
+        df = (fp - fm) / (2 * delta)
+        Ke = np.einsum("nab,b->na", K0, e) * sign[:, None]
+        assert np.max(np.abs(df - Ke)) < 1e-6 * max(np.max(np.abs(Ke)), 1.0)
+
+
+@pytest.mark.parametrize("c, touches", [(1.0, False), (0.7, False), (0.5, True)])
+def test_a_compressed_sheet_touches_itself_below_one_over_exclude(comm, c, touches):
+    """A flat sheet compressed uniformly by c: nodes at least exclude x r apart in the reference
+    (here 1.6 x 1.5 mm on a 1 mm grid) come within r only where c < 1/1.6; its own neighbours,
+    within r from the start, never count."""
+    mesh = dolfinx.mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([6.0, 6.0])], [6, 6])
+    sheet = Sheet(mesh)
+    sheet.u.interpolate(lambda x: np.vstack([(c - 1) * x[0], (c - 1) * x[1], 0 * x[0]]))
+    contact = SelfContact(sheet, 1.0, thickness=1.5, exclude=1.6)
+    assert (contact.nodes_in_contact() > 0) == touches
+
+
+@pytest.mark.parametrize("kw, word", [({"stiffness": 0.0}, "stiffness"), ({"reach": -1.0}, "reach"),
+                                      ({"exclude": 0.9}, "exclude"), ({"thickness": -0.1}, "thickness"),
+                                      ({"smoothing": float("nan")}, "smoothing")])
+def test_bad_parameters_are_refused_by_name(unit_square, kw, word):
+    args = {"stiffness": 1.0, **kw}
+    with pytest.raises(ValueError, match=word):
+        SelfContact(Sheet(unit_square), **args)
+
+
+def test_p2_sheets_are_refused(unit_square):
+    with pytest.raises(ValueError, match="P1"):
+        SelfContact(Sheet(unit_square, degree=2), 1.0)
+
+
+def test_assembled_tangent_with_the_pair_coupling_is_the_derivative(patches):
+    """Both walls free, moved by a random field: J du = (R(u + t du) - R(u - t du)) / 2t to O(t^2).
+    Every pair stays on the ramp's smooth quadratic start (overlap 0.005 +- 0.002 mm, eps = 0.02)."""
+    sheet = _fold(patches)
+    contact = SelfContact(sheet, 10.0, reach=0.1, thickness=0.6, smoothing=0.02)
+    v = ufl.TestFunction(sheet.V)
+    F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) + contact.residual(v)
+    problem = NonlinearProblem(F, sheet.u, [], prefix="self_contact_taylor_", update=contact.update,
+                               jacobian_terms=contact.add_jacobian)
+    rng = np.random.default_rng(7)
+    sheet.u.x.array[:] += 5e-4 * rng.standard_normal(sheet.u.x.array.shape)  # a generic overlap
+    sheet.u.x.scatter_forward()
+    x0 = compat.petsc_vec(sheet.u).copy()
+    du = x0.duplicate()
+    du.setArray(rng.standard_normal(du.getLocalSize()))
+    du.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+    problem._residual(problem.snes, x0, problem.b)
+    problem._jacobian(problem.snes, x0, problem.A, problem.A)
+    Jdu = x0.duplicate()
+    problem.A.mult(du, Jdu)
+    errors = []
+    for t in (1e-4, 5e-5):
+        res = []
+        for sgn in (1, -1):
+            x = x0.copy()
+            x.axpy(sgn * t, du)
+            problem._residual(problem.snes, x, problem.b)
+            res.append(problem.b.copy())
+        diff = (res[0] - res[1]) / (2 * t)
+        errors.append((diff - Jdu).norm() / Jdu.norm())
+    assert errors[0] < 1e-5 and errors[1] < errors[0] / 3, errors  # measured 2.5e-6, 6.2e-7  # second order, no pair left out
+    problem.destroy()
