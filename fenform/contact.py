@@ -566,6 +566,10 @@ class SelfContact:
         """Make the assembled tangent ``A`` (of ``residual`` times ``scale``) exact: for every pair
         (i, j) of the last update, B = scale A_i df_i/dx_i (x_j held) added at (i, i) and (i, j)
         (the residual -f_i A_i depends on x_i - x_j). Rows of the dofs of ``bcs`` are left alone."""
+        # the flush is collective: every rank takes part, with pairs or without
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        A.assemblyBegin(PETSc.Mat.AssemblyType.FLUSH)
+        A.assemblyEnd(PETSc.Mat.AssemblyType.FLUSH)
         i, j, K_pair = self._pairs
         if not len(i):
             return
@@ -577,9 +581,6 @@ class SelfContact:
             self._constrained[key] = mask
         free = ~self._constrained[key]
         B = scale * self._area[i][:, None, None] * K_pair
-        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
-        A.assemblyBegin(PETSc.Mat.AssemblyType.FLUSH)
-        A.assemblyEnd(PETSc.Mat.AssemblyType.FLUSH)
         idx = PETSc.IntType
         comp = np.arange(3, dtype=idx)
         for q in range(len(i)):

@@ -191,3 +191,19 @@ def test_assembled_tangent_with_the_pair_coupling_is_the_derivative(patches):
         errors.append((diff - Jdu).norm() / Jdu.norm())
     assert errors[0] < 1e-5 and errors[1] < errors[0] / 3, errors  # measured 2.5e-6, 6.2e-7  # second order, no pair left out
     problem.destroy()
+
+
+def test_the_coupling_is_added_when_only_some_ranks_have_pairs(patches, comm):
+    """add_jacobian takes part in the matrix's collective flush on every rank (a rank without
+    pairs used to return early and the other hung, found in the forming scene on 2 ranks)."""
+    sheet = _fold(patches)
+    contact = SelfContact(sheet, 10.0, reach=0.1, thickness=0.6)
+    v = ufl.TestFunction(sheet.V)
+    problem = NonlinearProblem(contact.residual(v), sheet.u, _bcs(sheet), prefix="self_contact_ranks_",
+                               update=contact.update, jacobian_terms=contact.add_jacobian)
+    x = compat.petsc_vec(sheet.u).copy()
+    if comm.rank > 0:
+        contact._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
+    problem._jacobian(problem.snes, x, problem.A, problem.A)
+    assert problem.A.norm() > 0
+    problem.destroy()

@@ -55,11 +55,14 @@ What this version models (see the README, "Scenes", for what it leaves out)
 A failed run writes the figures and pictures of its last converged state (marked as
 such in summary.json and the pictures' titles) and then reports the failure.
 
-The limit: the stack has no self-contact. Between the part and the x+ wall the
-diaphragms gather into a fold; where its walls pass through each other the net
-pressure inflates the inverted pocket and the fold topples over the part (measured at
-h = 4 mm, and at 8 mm with tension-field diaphragms). A step that lifts the stack more
-than h/2 above the rim fails with a message naming this.
+* self-contact of the stack (``SelfContact``, on by default): between the part and the
+  x+ wall the diaphragms gather into a fold. Without self-contact its walls passed through
+  each other, the net pressure inflated the inverted pocket and the fold toppled over the
+  part (measured at h = 4 mm, and at 8 mm on 2 ranks and with tension-field diaphragms).
+  Nodes of the stack that were not neighbours and come within the contact distance
+  (``self_contact_reach`` x the local node spacing, at least the stack's thickness) push
+  each other apart; the fold's walls then stay about one node spacing apart. A step that
+  lifts the stack more than h/2 above the rim still fails, with a message naming the fold.
 
 Not yet: the ``coulomb`` interface (refused with a message), preform bending (the
 tied stack is held by the diaphragms' tension). ``wrinkling = "relaxed"``
@@ -172,7 +175,7 @@ class TwistedPlateForming:
         Param("preform_density", 1.55e-9, "t/mm^3", "preform density (dynamic driver)", min=0.0,
               min_inclusive=False),
         Param("overhang_stiffness", 0.0, "N/mm", "energy 1/2 k <-n_z>^2 per area of a stack that faces downwards "
-              "(a fold turning over; the model has no self-contact); experimental, 0: off", min=0.0),
+              "(a fold turning over; tried before self-contact); experimental, 0: off", min=0.0),
         Param("self_contact", True, "", "node-to-node self-contact of the stack (keeps a diaphragm fold's walls "
               "from passing through each other)", kind="bool"),
         Param("self_contact_reach", 1.0, "", "self-contact distance as a multiple of the local node spacing "
@@ -501,9 +504,10 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
 def _below_rim_check(u, z_max):
     """A ``check(u)``: the stack must stay below the rim (it starts flat at the rim and is pushed
     down). A membrane without self-contact can fold over on itself; the net pressure then inflates
-    the inverted pocket upwards (measured: a fold of the diaphragms between the part and the x+
-    wall toppled over the part, at h = 4 mm with plain diaphragms and at h = 8 mm with tension-field
-    ones, nodes up to 200 mm high, the kinetic energy rising without bound)."""
+    the inverted pocket upwards (measured with ``self_contact=false``: a fold of the diaphragms
+    between the part and the x+ wall toppled over the part, at h = 4 mm with plain diaphragms and
+    at h = 8 mm with tension-field ones, nodes up to 200 mm high, the kinetic energy rising
+    without bound)."""
     comm = u.function_space.mesh.comm
     n = u.function_space.dofmap.index_map.size_local
 
@@ -512,7 +516,7 @@ def _below_rim_check(u, z_max):
         top = comm.allreduce(float(z.max()) if n else -np.inf, op=MPI.MAX)
         if top > z_max:
             return (f"the stack rose to z = {top:.1f} mm, above the rim ({z_max:.1f} mm): a fold of the "
-                    "diaphragms turned over on itself (the model has no self-contact; see the README)")
+                    "diaphragms turned over on itself (is self_contact on? see the README)")
         return None
     return check
 
