@@ -180,6 +180,8 @@ class TwistedPlateForming:
               "from passing through each other)", kind="bool"),
         Param("self_contact_reach", 1.0, "", "self-contact distance as a multiple of the local node spacing "
               "(at least the stack's thickness)", min=0.0, min_inclusive=False),
+        Param("self_contact_smoothing", 0.25, "", "length of the self-contact ramp's quadratic start, as a "
+              "multiple of h (a smooth onset: the fold's walls meet without a jump in stiffness)", min=0.0),
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
@@ -295,7 +297,7 @@ class TwistedPlateForming:
             # a diaphragm fold's walls must not pass through each other: without this the net
             # pressure inflated the inverted pocket and the fold toppled over the part (measured)
             self_contact = SelfContact(sheet, v["contact_stiffness"], reach=v["self_contact_reach"],
-                                       thickness=2 * t_d + t_p, smoothing=v["contact_smoothing"])
+                                       thickness=2 * t_d + t_p, smoothing=v["self_contact_smoothing"] * h)
             contact_terms += self_contact.residual(vt)
 
         def update_contacts(u):
