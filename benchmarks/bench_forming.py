@@ -33,6 +33,7 @@ def row(h: float, ranks: int, extra: list[str]) -> dict:
         "dist_mean_mm": f["distance_to_part_mean_mm"], "pen_part_mm": f["max_penetration_part_mm"],
         "pen_max_mm": f["max_penetration_mm"], "angle_mean_deg": a["mean"],
         "angle_absmax_deg": max(abs(a["min"]), abs(a["max"])),
+        "self_contact_nodes": f.get("self_contact", {}).get("nodes", 0),
     }
 
 
@@ -65,6 +66,7 @@ def main():
         "penetration part / anywhere (mm)": ("pen", "{}"),
         "fibre angle mean (deg)": ("angle_mean_deg", "{:.2f}"),
         "max abs (deg)": ("angle_absmax_deg", "{:.1f}"),
+        "self-contact nodes": ("self_contact_nodes", "{}"),
         "mean - finest (deg)": ("angle_mean_change_deg", "{:+.2f}"),
     })
     print(f"wrote {out.with_suffix('.md')}")

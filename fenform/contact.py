@@ -603,6 +603,17 @@ class SelfContact:
         f = self.force.x.array.reshape(-1, 3)[: self.num_owned]
         return self.mesh.comm.allreduce(int(np.count_nonzero(np.any(f != 0, axis=1))), op=MPI.SUM)
 
+    def region(self):
+        """The bounding box (xmin, xmax, ymin, ymax, zmin, zmax) of the current positions of the
+        nodes in self-contact (all ranks), or None if there are none: where the folds are."""
+        n = self.num_owned
+        x = self.points.x.array.reshape(-1, 3)[:n][np.any(self.force.x.array.reshape(-1, 3)[:n] != 0, axis=1)]
+        lo = self.mesh.comm.allreduce(x.min(axis=0) if len(x) else np.full(3, np.inf), op=MPI.MIN)
+        hi = self.mesh.comm.allreduce(x.max(axis=0) if len(x) else np.full(3, -np.inf), op=MPI.MAX)
+        if not np.all(np.isfinite(lo)):
+            return None
+        return [float(c) for pair in zip(lo, hi) for c in pair]
+
     def output_fields(self):
         """The P1 Function ``self_contact_pressure`` |f| (MPa) for XDMF (refreshed on each call)."""
         if not hasattr(self, "_out"):

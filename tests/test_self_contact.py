@@ -103,6 +103,8 @@ def test_patch_rests_on_the_other_wall_at_the_closed_form_gap(patches, exact):
     assert np.allclose(f[top], [0.0, 0.0, q], rtol=0, atol=1e-11)
     assert np.allclose(f[~top], [0.0, 0.0, -q], rtol=0, atol=1e-11)
     assert contact.max_overlap() == pytest.approx(q, rel=1e-9)
+    box = contact.region()  # both patches, over each other
+    assert np.allclose(box, [0.0, N, 0.0, N, 0.0, d_exact], atol=1e-9)
     assert np.allclose(contact.output_fields().x.array[: contact.num_owned], q, rtol=1e-9)
     problem.destroy()
 
@@ -143,6 +145,7 @@ def test_a_compressed_sheet_touches_itself_below_one_over_exclude(comm, c, touch
     sheet.u.interpolate(lambda x: np.vstack([(c - 1) * x[0], (c - 1) * x[1], 0 * x[0]]))
     contact = SelfContact(sheet, 1.0, thickness=1.5, exclude=1.6)
     assert (contact.nodes_in_contact() > 0) == touches
+    assert (contact.region() is not None) == touches
 
 
 @pytest.mark.parametrize("kw, word", [({"stiffness": 0.0}, "stiffness"), ({"reach": -1.0}, "reach"),

@@ -421,7 +421,8 @@ class TwistedPlateForming:
             out.summary["formed"]["max_wall_penetration_mm"] = max(c.max_penetration() for c in wall_contacts)
             if self_contact is not None:
                 out.summary["formed"]["self_contact"] = {"nodes": self_contact.nodes_in_contact(),
-                                                         "max_pressure_MPa": self_contact.max_overlap()}
+                                                         "max_pressure_MPa": self_contact.max_overlap(),
+                                                         "region_mm": self_contact.region()}
             if failure is not None:
                 last = steps[-1]["net_pressure_MPa"] if steps else 0.0
                 out.summary["formed"]["state"] = f"the last converged step (net pressure {last:.5g} MPa): the run failed"
