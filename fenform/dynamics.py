@@ -170,6 +170,7 @@ class Dynamic:
         self._a_expr, self._v_expr = compat.expression(a_new, V), compat.expression(v_new, V)
         self._a_tmp, self._v_tmp = dolfinx.fem.Function(V), dolfinx.fem.Function(V)
         self.time = 0.0
+        self.last_resorts = 0
 
     def _update_at_alpha(self, u):
         """The refresh hook (e.g. ``PenaltyContact.update``) at u_{n+1-alpha_f}, where R is evaluated.
@@ -241,38 +242,54 @@ class Dynamic:
 
     def run(self, t_end: float, dt_max: float, set_load: Callable[[float], None] | None = None,
             on_step: Callable[[float, int, int, float], None] | None = None, dt_min: float | None = None,
-            growth: float = 1.5, easy_iterations: int = 8) -> list[tuple]:
+            growth: float = 1.5, easy_iterations: int = 8, last_resort: bool = True) -> list[tuple]:
         """Step from ``self.time`` to ``t_end`` with an adaptive step: a step whose Newton fails is
         retried from the last state with half the step (down to ``dt_min``, default dt_max/64);
         after a step of at most ``easy_iterations`` Newton iterations the step grows by ``growth``
         (up to ``dt_max``). A failed step is not retried at the size that failed: with the
         fixed-step ``advance`` the forming scene spent half its Newton iterations on failures,
         each followed by another full step. ``set_load(t)`` as for ``advance``;
-        ``on_step(t, newton_iterations, cutbacks, wall_time)`` after every step. Returns the steps
-        as (t, dt, Newton iterations, cut-backs, wall time); raises SolverError naming the time."""
+        ``on_step(t, newton_iterations, cutbacks, wall_time)`` after every step. ``last_resort``: a
+        step that fails at the smallest size is tried once more with twice the Newton iterations
+        before the run gives up (counted in ``last_resorts``; the forming scene at h = 4 mm failed
+        with |R| = 1.9e-4 N at the 15th and last iteration, quadratic, against atol 1e-6).
+        Returns the steps as (t, dt, Newton iterations, cut-backs, wall time); raises
+        SolverError naming the time."""
         if not (dt_max > 0 and t_end > self.time):
             raise ValueError(f"run needs dt_max > 0 and t_end > the current time {self.time}, got "
                              f"dt_max = {dt_max!r}, t_end = {t_end!r}")
         dt_min = dt_max / 64 if dt_min is None else dt_min
         dt, steps = dt_max, []
+        snes = self.problem.snes
         while self.time < t_end * (1 - 1e-12):
-            start, cutbacks = time.perf_counter(), 0
+            start, cutbacks, resort = time.perf_counter(), 0, False
             while True:
                 h = min(dt, t_end - self.time)
                 if t_end - self.time - h < 0.2 * h:  # no sliver at the end
                     h = t_end - self.time
                 if set_load is not None:
                     set_load(self.time + (1 - self.scheme.alpha_f) * h)
+                max_it = snes.getTolerances()[3]
+                if resort:
+                    snes.setTolerances(max_it=2 * max_it)
                 try:
                     its = self.step(h)
                     break
                 except SolverError as err:
                     self.sheet.u.x.array[:] = self.u_n.x.array
                     cutbacks += 1
-                    dt = 0.5 * h
-                    if dt < dt_min:
+                    if 0.5 * h >= dt_min:
+                        dt = 0.5 * h
+                    elif last_resort and not resort:
+                        resort = True  # the same step once more, with twice the iterations
+                        self.last_resorts += 1
+                    else:
                         raise SolverError(f"generalized-alpha step from t = {self.time:.6g} s failed with the "
-                                          f"step down to {h:.3g} s (dt_min = {dt_min:.3g} s): {err}") from err
+                                          f"step down to {h:.3g} s (dt_min = {dt_min:.3g} s"
+                                          f"{', and with twice the Newton iterations' if resort else ''}): "
+                                          f"{err}") from err
+                finally:
+                    snes.setTolerances(max_it=max_it)
             wall = time.perf_counter() - start
             steps.append((self.time, h, its, cutbacks, wall))
             if on_step is not None:

@@ -36,7 +36,7 @@ from fenform.contact import PenaltyContact
 from fenform.dynamics import Dynamic, ExplicitDynamics
 from fenform.kinematics import Sheet
 from fenform.materials import Ogden
-from fenform.solvers import LoadStepper, NonlinearProblem, QuasiStatic
+from fenform.solvers import LoadStepper, NonlinearProblem, QuasiStatic, SolverError
 from fenform.tools import Sphere
 
 RHO = 1.2e-9  # t/mm^3, a rubber diaphragm
@@ -114,7 +114,7 @@ class CaseA:
 
     # -- generalized-alpha -----------------------------------------------------------------
     def generalized_alpha(self, t_ramp=0.1, t_hold=0.1, dt=2e-3, rho_inf=0.7, damping=300.0, adaptive=False,
-                          options=None, **dynamic_args) -> dict:
+                          options=None, run_args=None, **dynamic_args) -> dict:
         """Fixed steps of ``dt`` (``advance``), or ``adaptive``: ``Dynamic.run`` with dt_max = dt."""
         sheet = self.sheet
         sheet.u.x.array[:] = 0.0
@@ -132,7 +132,7 @@ class CaseA:
             self.p.value = self.load(t, t_ramp)
 
         if adaptive:
-            steps = dyn.run(t_ramp + t_hold, dt, set_load)
+            steps = dyn.run(t_ramp + t_hold, dt, set_load, **(run_args or {}))
             n_steps, newton, cutbacks = len(steps), sum(s[2] for s in steps), sum(s[3] for s in steps)
         else:
             for _ in range(n_steps):
@@ -141,6 +141,7 @@ class CaseA:
                 cutbacks += cuts
         wall = time.perf_counter() - t0
         res = {**self.results(), "steps": n_steps, "newton": newton, "cutbacks": cutbacks, "wall": wall,
+               "last_resorts": dyn.last_resorts,
                "time": dyn.time, "contact_updates": self.contact.updates - updates0,
                "kinetic_energy": self.mesh.comm.allreduce(
                    dolfinx.fem.assemble_scalar(compat.form(dyn.kinetic_energy_form())), op=MPI.SUM)}
@@ -218,6 +219,22 @@ def test_adaptive_steps_halve_failures_and_reach_the_quasi_static_state(case8):
     assert dyn["cutbacks"] > 0 and dyn["steps"] > 20  # 20 steps of dt_max would do without failures
     assert dyn["time"] == pytest.approx(0.2, rel=1e-12)
     _compare(dyn, qs, case.h)  # the state (apex, footprint, penetration): settled on the answer
+
+
+def test_adaptive_last_resort_retries_the_smallest_step_with_more_iterations(case8):
+    """No halving allowed (dt_min = dt_max) and Newton cut to 6 iterations: the steps that need
+    7-12 pass on the retry with 12, the run reaches the quasi-static state; without the last
+    resort the first such step fails, naming it."""
+    case, qs = case8
+    dyn = case.generalized_alpha(dt=2e-3, adaptive=True, options={"snes_max_it": 6},
+                                 run_args={"dt_min": 2e-3})
+    print(f"last resort: {dyn['steps']} steps, {dyn['last_resorts']} retried")
+    assert dyn["last_resorts"] > 0 and dyn["cutbacks"] == dyn["last_resorts"]
+    assert dyn["time"] == pytest.approx(0.2, rel=1e-12)
+    _compare(dyn, qs, case.h)
+    with pytest.raises(SolverError, match="dt_min"):
+        case.generalized_alpha(dt=2e-3, adaptive=True, options={"snes_max_it": 6},
+                               run_args={"dt_min": 2e-3, "last_resort": False})
 
 
 @pytest.mark.slow

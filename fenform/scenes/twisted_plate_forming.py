@@ -415,6 +415,8 @@ class TwistedPlateForming:
         out.summary["newton_iterations"] = sum(r["newton_iterations"] for r in steps)
         out.summary["cutbacks"] = sum(r["cutbacks"] for r in steps)
         out.summary["solve_time_s"] = solve_time
+        if v["driver"] == "dynamic":
+            out.summary["last_resort_steps"] = dynamic.last_resorts  # smallest steps retried with 2x Newton
 
         with out.stage("evaluate"):
             out.summary["formed"] = _formed_figures(plate, sheet, contact, on_part, t_d + 0.5 * t_p)
@@ -496,9 +498,11 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
             record(stage, pmax * min(t / T, 1.0), its, cut, wall, time_s=t, kinetic_energy_mJ=ke)
         return on_step
 
-    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"))
+    # dt_min: a fold of the diaphragms toppling at h = 4 mm needed steps below dt_max/64 (measured)
+    dt_min = T / n / 256
+    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"), dt_min=dt_min)
     if v["hold_time"] > 0:  # the forming pressure held: the motion the ramp left dies out
-        dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"))
+        dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"), dt_min=dt_min)
     rec = driver.equilibrate(1.0)
     record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
            final_newton_iterations=rec.final_newton_iterations)
