@@ -163,7 +163,35 @@ def _check_stiffness(stiffness) -> float:
     return _check_number("contact stiffness", stiffness, "N/mm^3", positive=True)
 
 
-class PenaltyContact:
+def _positions_at(contact, u):
+    """A contact's refresh prologue: u (default the sheet's) must be the sheet's displacement;
+    stores u_k = u and returns the current node positions (n, 3) in ``contact.points``."""
+    u = contact.u if u is None else u
+    if u is not contact.u:
+        raise ValueError(f"{type(contact).__name__}.update: u must be the sheet's displacement Function")
+    contact.u_k.x.array[:] = u.x.array
+    contact.points.interpolate(contact._position)
+    return contact.points.x.array.reshape(-1, 3)
+
+
+class _Penalty:
+    """The penalty stiffness k (N/mm^3) of a contact, a Constant ``_k`` in its forms: the property
+    ``stiffness`` checks a new value and tells the contact (``_stiffness_changed``)."""
+
+    @property
+    def stiffness(self) -> float:
+        return float(self._k.value)
+
+    @stiffness.setter
+    def stiffness(self, value):
+        self._k.value = _check_stiffness(value)
+        self._stiffness_changed()
+
+    def _stiffness_changed(self):
+        pass
+
+
+class PenaltyContact(_Penalty):
     """Frictionless penalty contact of ``sheet`` with the rigid ``tool``.
 
     Parameters
@@ -223,25 +251,13 @@ class PenaltyContact:
         self.gap.x.array[:] = np.inf
         self.update(self.u)
 
-    # -- stiffness ---------------------------------------------------------------------------
-    @property
-    def stiffness(self) -> float:
-        return float(self._k.value)
-
-    @stiffness.setter
-    def stiffness(self, value):
-        self._k.value = _check_stiffness(value)
+    def _stiffness_changed(self):
         self._refresh_pressure()
 
     # -- refresh -----------------------------------------------------------------------------
     def update(self, u=None):
         """Gap and normal of the tool at the current nodes x = X + u; stores u_k = u."""
-        u = self.u if u is None else u
-        if u is not self.u:
-            raise ValueError("PenaltyContact.update: u must be the sheet's displacement Function")
-        self.u_k.x.array[:] = u.x.array
-        self.points.interpolate(self._position)
-        x = self.points.x.array.reshape(-1, 3)
+        x = _positions_at(self, u)
         q = self.tool.query(x)
         g = q.gap
         n = np.asarray(q.normal, dtype=float).reshape(-1, 3)
@@ -408,7 +424,7 @@ def _ramp(s, eps):
     return r, dr
 
 
-class SelfContact:
+class SelfContact(_Penalty):
     """Node-to-node penalty self-contact of a P1 triangle sheet (module docstring).
 
     Parameters
@@ -505,24 +521,11 @@ class SelfContact:
         out[ids] = vals
         return out
 
-    @property
-    def stiffness(self) -> float:
-        return float(self._k.value)
-
-    @stiffness.setter
-    def stiffness(self, value):
-        self._k.value = _check_stiffness(value)
-
     def update(self, u=None):
         """Pairs, forces and node-wise tangent at the current nodes x = X + u; stores u_k = u."""
         from scipy.spatial import cKDTree
 
-        u = self.u if u is None else u
-        if u is not self.u:
-            raise ValueError("SelfContact.update: u must be the sheet's displacement Function")
-        self.u_k.x.array[:] = u.x.array
-        self.points.interpolate(self._position)
-        x = self.points.x.array.reshape(-1, 3)
+        x = _positions_at(self, u)
         x_all = self._gather_owned(x)
         n_loc = len(x)
         r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
