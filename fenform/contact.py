@@ -611,8 +611,12 @@ class SelfContact(_Penalty):
         nodes in self-contact (all ranks), or None if there are none: where the folds are."""
         n = self.num_owned
         x = self.points.x.array.reshape(-1, 3)[:n][np.any(self.force.x.array.reshape(-1, 3)[:n] != 0, axis=1)]
-        lo = self.mesh.comm.allreduce(x.min(axis=0) if len(x) else np.full(3, np.inf), op=MPI.MIN)
-        hi = self.mesh.comm.allreduce(x.max(axis=0) if len(x) else np.full(3, -np.inf), op=MPI.MAX)
+        lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+        if len(x):
+            lo, hi = x.min(axis=0), x.max(axis=0)
+        # element-wise over the ranks (buffer reductions: the pickled ones do not compare arrays)
+        self.mesh.comm.Allreduce(MPI.IN_PLACE, lo, op=MPI.MIN)
+        self.mesh.comm.Allreduce(MPI.IN_PLACE, hi, op=MPI.MAX)
         if not np.all(np.isfinite(lo)):
             return None
         return [float(c) for pair in zip(lo, hi) for c in pair]
