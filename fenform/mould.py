@@ -191,7 +191,6 @@ class TwistedPlate:
         object.__setattr__(self, "_centre", centre)
         self._build_outline()
         self._check_skirt()
-        self._build_skirt_table()
 
     # ------------------------------------------------------------------ the analytic surface
     def chord(self, eta):
@@ -364,10 +363,9 @@ class TwistedPlate:
         kappa = (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]) / speed ** 3
         return q, d1, speed, T, nu, kappa
 
-    def _closest_on_outline(self, p, maxit: int = 30, tol: float = 1e-12, nearest=None):
-        """Foot parameter tau and signed distance t (> 0 outside) of points p (n, 2) on the platform
-        outline; ``nearest``: the indices of the nearest fine outline samples, if already known."""
-        idx = self._outline_tree.query(p)[1] if nearest is None else nearest
+    def _closest_on_outline(self, p, maxit: int = 30, tol: float = 1e-12):
+        """Foot parameter tau and signed distance t (> 0 outside) of points p (n, 2) on the platform outline."""
+        _, idx = self._outline_tree.query(p)
         tau = self._outline_fine_tau[idx]
         sp = self._outline
         step_max = 4 * self._outline_length / len(self._outline_fine_tau)
@@ -408,22 +406,7 @@ class TwistedPlate:
         ell = W / np.sqrt(1.0 + (W * down / (_SKIRT_K * np.maximum(ze, 1e-12))) ** 2)
         return ze, slope, ell, grad, frame
 
-    def _build_skirt_table(self, spacing: float = 0.05):
-        """The skirt's edge data (z_e, slope g, profile length L) along the outline as a periodic
-        cubic spline in tau, sampled every ``spacing`` mm: each costs an inverse map of the platform
-        edge point (a Newton solve) and a surface evaluation, and the skirt's gradient needed them
-        at tau and tau +- dtau -- most of the contact time of the forming scene (profile). The
-        table agrees with the direct evaluation to ~1e-9 mm (``_skirt(..., exact=True)``, tested)."""
-        from scipy.interpolate import CubicSpline
-
-        L = self._outline_length
-        tau = np.linspace(0.0, L, int(math.ceil(L / spacing)) + 1)
-        ze, slope, ell, _, _ = self._skirt_data(tau)
-        data = np.column_stack([ze, slope, ell])
-        data[-1] = data[0]  # periodic: tau = L is tau = 0
-        object.__setattr__(self, "_skirt_table", CubicSpline(tau, data, bc_type="periodic"))
-
-    def _skirt(self, tau, t, with_grad=False, exact=True):
+    def _skirt(self, tau, t, with_grad=False):
         """Skirt height (and gradient) at foot tau, distance t from the platform outline.
 
         z = z_e H00(t/L) + L g H10(t/L) for t < L, 0 for L <= t <= W: the cubic
@@ -432,28 +415,18 @@ class TwistedPlate:
         unless the edge is low and falls steeply; -g L / z_e < K <= 3 keeps the
         profile monotone, hence above the floor, where g <= 0).
         """
-        table = None if exact else getattr(self, "_skirt_table", None)
-        if table is None:
-            ze, slope, ell, grad, (q, d1, speed, T, nu, kappa) = self._skirt_data(tau)
-        else:
-            tt = np.mod(tau, self._outline_length)
-            ze, slope, ell = table(tt).T
+        ze, slope, ell, grad, (q, d1, speed, T, nu, kappa) = self._skirt_data(tau)
         u = np.minimum(t / ell, 1.0)
         h00, h10, d00, d10 = _hermite(u)
         z = ze * h00 + ell * slope * h10
         if not with_grad:
             return z
-        if table is None:
-            dtau = 1e-4
-            zp, gp, lp, _, _ = self._skirt_data(tau + dtau)
-            zm, gm, lm, _, _ = self._skirt_data(tau - dtau)
-            dze = (zp - zm) / (2 * dtau)
-            dG = (gp * lp - gm * lm) / (2 * dtau)
-            dL = (lp - lm) / (2 * dtau)
-        else:
-            _, _, speed, T, nu, kappa = self._outline_frame(tau)
-            dze, dslope, dL = table(tt, 1).T
-            dG = dslope * ell + slope * dL
+        dtau = 1e-4
+        zp, gp, lp, _, _ = self._skirt_data(tau + dtau)
+        zm, gm, lm, _, _ = self._skirt_data(tau - dtau)
+        dze = (zp - zm) / (2 * dtau)
+        dG = (gp * lp - gm * lm) / (2 * dtau)
+        dL = (lp - lm) / (2 * dtau)
         dz_dtau = dze * h00 + dG * h10 - (u * dL / ell) * (ze * d00 + ell * slope * d10)
         dz_dt = (ze * d00 / ell + slope * d10) * (t < ell)
         grad_tau = T / (speed * (1 + kappa * t))[..., None]
@@ -496,14 +469,8 @@ class TwistedPlate:
         (xc, yc), (lx, ly) = self._centre, self.chamber
         return (xc - lx / 2, xc + lx / 2, yc - ly / 2, yc + ly / 2)
 
-    def evaluate(self, x, y, gradient: bool = False, skirt_table: bool = False):
+    def evaluate(self, x, y, gradient: bool = False):
         """Tool height z = T(x, y), region label and (optionally) grad T, for arrays x, y.
-
-        ``skirt_table``: the skirt's edge data from the spline table along the outline
-        (``_build_skirt_table``: within 5e-7 mm of the direct evaluation, tested) instead of an
-        inverse map and a surface evaluation per point (three with the gradient): 1.5x faster
-        for the small arrays of a contact's closest-point Newton. Off by default: the mould's
-        meshes are built from the direct evaluation.
 
         Returns ``(z, label)`` or ``(z, label, grad)`` (grad of shape + (2,)).
         Labels: PART, PLATFORM, SKIRT, FLOOR (0..3, names in REGION_NAMES),
@@ -530,19 +497,19 @@ class TwistedPlate:
         rest = np.flatnonzero(~on_plat)
         if len(rest):
             p = np.stack([x[rest], y[rest]], axis=-1)
-            dist, nearest = self._outline_tree.query(p, distance_upper_bound=self.skirt_width + 1.0)
+            dist, _ = self._outline_tree.query(p, distance_upper_bound=self.skirt_width + 1.0)
             near = dist <= self.skirt_width + 1.0  # inf beyond the bound: floor
             idx = rest[near]
             if len(idx):
-                tau, t = self._closest_on_outline(p[near], nearest=nearest[near])
+                tau, t = self._closest_on_outline(p[near])
                 sk = t <= self.skirt_width
                 i_sk = idx[sk]
                 label[i_sk] = SKIRT
                 if gradient:
-                    zz, gg = self._skirt(tau[sk], np.maximum(t[sk], 0.0), with_grad=True, exact=not skirt_table)
+                    zz, gg = self._skirt(tau[sk], np.maximum(t[sk], 0.0), with_grad=True)
                     grad[i_sk] = gg
                 else:
-                    zz = self._skirt(tau[sk], np.maximum(t[sk], 0.0), exact=not skirt_table)
+                    zz = self._skirt(tau[sk], np.maximum(t[sk], 0.0))
                 z[i_sk] = zz
         xmin, xmax, ymin, ymax = self.chamber_bounds
         eps = 1e-9 * max(self.chamber)

@@ -1090,12 +1090,10 @@ class GraphTool(RigidTool):
         return out
 
     @classmethod
-    def from_mould(cls, mould, name: str | None = None, distance_within: float | None = None,
-                   **evaluate_options) -> "GraphTool":
-        """The tool of a mould with ``evaluate(x, y, gradient=True, **evaluate_options) -> (z, label,
-        grad)`` (``TwistedPlate``; e.g. ``skirt_table=True``)."""
+    def from_mould(cls, mould, name: str | None = None, distance_within: float | None = None) -> "GraphTool":
+        """The tool of a mould with ``evaluate(x, y, gradient=True) -> (z, label, grad)`` (``TwistedPlate``)."""
         def evaluate(x, y):
-            z, _, g = mould.evaluate(x, y, gradient=True, **evaluate_options)
+            z, _, g = mould.evaluate(x, y, gradient=True)
             return z, g
         return cls(evaluate, name=name or type(mould).__name__, distance_within=distance_within)
 

@@ -164,20 +164,6 @@ def test_tool_is_c1_across_seams(plate, seam):
     assert np.max(np.abs(go - gi)) < 1e-4
 
 
-def test_skirt_table_agrees_with_the_direct_evaluation(plate):
-    """``evaluate(skirt_table=True)`` (the contact's fast path): the same regions, heights within
-    5e-7 mm and gradients within 5e-5 (the direct gradient differences the edge data over 1e-4 mm
-    along the outline; the table differentiates its spline) over the whole chamber."""
-    rng = np.random.default_rng(3)
-    xmin, xmax, ymin, ymax = plate.chamber_bounds
-    x, y = rng.uniform(xmin, xmax, 20000), rng.uniform(ymin, ymax, 20000)
-    z0, l0, g0 = plate.evaluate(x, y, gradient=True)
-    z1, l1, g1 = plate.evaluate(x, y, gradient=True, skirt_table=True)
-    assert np.array_equal(l0, l1) and np.count_nonzero(l0 == SKIRT) > 3000
-    assert np.max(np.abs(z1 - z0)) < 5e-7
-    assert np.max(np.abs(g1 - g0)) < 5e-5
-
-
 def test_skirt_above_floor_and_below_rim(plate):
     xmin, xmax, ymin, ymax = plate.chamber_bounds
     X, Y = np.meshgrid(np.linspace(xmin, xmax, 241), np.linspace(ymin, ymax, 241))

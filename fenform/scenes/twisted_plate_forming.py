@@ -255,8 +255,7 @@ class TwistedPlateForming:
             if v["tool"] == "analytic":
                 # the true distance within 5 mm of the offset surface (where contact acts; the
                 # projected gap's gradient jumps where the mould's regions meet: Newton cycled there)
-                base = GraphTool.from_mould(plate, name="twisted plate", distance_within=offset + 5.0,
-                                            skirt_table=True)
+                base = GraphTool.from_mould(plate, name="twisted plate", distance_within=offset + 5.0)
             else:
                 base = MeshTool.from_meshdata(plate.build(comm, h))
             tool = Offset(base, offset, name="tool + lower diaphragm")
