@@ -30,14 +30,17 @@ def _true_scale_axes(ax, tris):
 
 
 def surface(path, u, cell_values, label: str, title: str = "", cmap: str = "viridis", elev=25, azim=-60):
-    """The deformed sheet, cells coloured by a DG0 field, as a 3D view."""
+    """The deformed sheet, cells coloured by a DG0 field (NaN cells light grey), as a 3D view."""
     tris, vals = post.gather_triangles(u, cell_values)
     comm = u.function_space.mesh.comm
     if comm.rank == 0:
         fig = plt.figure(figsize=(7, 5.5))
         ax = fig.add_subplot(projection="3d")
-        norm = plt.Normalize(vals.min(), vals.max() if vals.max() > vals.min() else vals.min() + 1e-12)
-        colors = plt.get_cmap(cmap)(norm(vals))
+        finite = np.isfinite(vals)
+        lo, hi = (vals[finite].min(), vals[finite].max()) if finite.any() else (0.0, 1.0)
+        norm = plt.Normalize(lo, hi if hi > lo else lo + 1e-12)
+        colors = plt.get_cmap(cmap)(norm(np.where(finite, vals, lo)))
+        colors[~finite] = (0.85, 0.85, 0.85, 1.0)
         pc = Poly3DCollection(tris, facecolors=colors, edgecolor="none", linewidth=0)
         ax.add_collection3d(pc)
         _true_scale_axes(ax, tris)

@@ -441,9 +441,9 @@ class TwistedPlateForming:
             with out.stage("pictures"):
                 when = "" if failure is None else f" (failed: last converged step, {steps[-1]['net_pressure_MPa']:.4g} MPa)" \
                     if steps else " (failed before the first step)"
-                angle = _fibre_angle_cells(plate, sheet)
+                angle = _fibre_angle_cells(plate, sheet, on_part)
                 plot.surface(out.path("formed_fibre_angle.png"), sheet.u, angle, "fibre angle to the span (deg)",
-                             title="formed stack coloured by the preform's fibre angle" + when, cmap="coolwarm",
+                             title="formed stack, the preform coloured by its fibre angle" + when, cmap="coolwarm",
                              elev=35, azim=-125)
                 stretch = post.cellwise(post.max_principal_stretch(sheet.C()), mesh, "max_stretch")
                 plot.surface(out.path("diaphragm_stretch.png"), sheet.u, stretch, "largest principal stretch",
@@ -545,17 +545,22 @@ def _cell_data(sheet):
     return pos.x.array.reshape(-1, 3)[:n], fib.x.array.reshape(-1, 3)[:n]
 
 
-def _fibre_angle_cells(plate, sheet):
-    """DG0 fibre angle (deg) on the preform cells over the part and platform, NaN-free (0 elsewhere)."""
+def _fibre_angle_cells(plate, sheet, preform_cells):
+    """DG0 fibre angle (deg) on the preform cells over the part and platform, NaN elsewhere (the
+    pictures draw NaN cells grey). Before, every cell with a region label <= 1 had an angle: the
+    diaphragm cells pressed a little beyond the chamber walls (label OUTSIDE = -1) too, with
+    angles of +-180 deg that set the colour range."""
     mesh = sheet.mesh
     V0 = compat.function_space(mesh, "DG", 0)
     f = dolfinx.fem.Function(V0, name="fibre_angle")
     x, a = _cell_data(sheet)
-    _, label = plate.evaluate(x[:, 0], x[:, 1])
-    ok = label <= 1  # part or platform
-    vals = np.zeros(len(x))
-    if ok.any():
-        vals[ok] = fibre_angle_deg(plate, x[ok], a[ok])
+    vals = np.full(len(x), np.nan)
+    cells = np.asarray(preform_cells, dtype=np.int64)
+    if len(cells):
+        _, label = plate.evaluate(x[cells, 0], x[cells, 1])
+        ok = cells[(label == PART) | (label == PLATFORM)]
+        if len(ok):
+            vals[ok] = fibre_angle_deg(plate, x[ok], a[ok])
     f.x.array[: len(x)] = vals
     f.x.scatter_forward()
     return f
