@@ -447,8 +447,7 @@ class SelfContact(_Penalty):
     hardly at all where both nodes of a pair move together.
 
     After ``update(u)``: ``force`` (nodal f, MPa), ``stiffness_matrix`` (nodal K = df/dx with the
-    midpoint held, row by row), ``pairs`` (interacting pairs of the owned nodes),
-    ``max_overlap()``, ``nodes_in_contact()``.
+    midpoint held, row by row), ``max_overlap()``, ``nodes_in_contact()``, ``region()``.
     """
 
     def __init__(self, sheet, stiffness, reach: float = 1.0, thickness: float = 0.0, exclude: float = 1.6,
@@ -507,7 +506,6 @@ class SelfContact(_Penalty):
         area.destroy()
         self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
         self._constrained = {}
-        self.pairs = 0
         self.updates = 0
         self.update(self.u)
 
@@ -549,7 +547,6 @@ class SelfContact(_Penalty):
         np.add.at(K, i, 2.0 * K_pair)
         owned = i < self.num_owned
         self._pairs = (i[owned], j[owned], K_pair[owned])
-        self.pairs = int(np.count_nonzero(owned))
         self.force.x.array[:] = f.reshape(-1)
         self.stiffness_matrix.x.array.reshape(-1, 9)[self._to_q9] = K.reshape(-1, 9)
         self.updates += 1
@@ -601,16 +598,18 @@ class SelfContact(_Penalty):
         local = float(np.linalg.norm(f, axis=1).max()) if len(f) else 0.0
         return self.mesh.comm.allreduce(local, op=MPI.MAX)
 
+    def _touching(self):
+        """Mask of the owned nodes pushed by at least one pair, at the last update."""
+        return np.any(self.force.x.array.reshape(-1, 3)[: self.num_owned] != 0, axis=1)
+
     def nodes_in_contact(self) -> int:
         """Number of nodes (all ranks) pushed by at least one pair, at the last update."""
-        f = self.force.x.array.reshape(-1, 3)[: self.num_owned]
-        return self.mesh.comm.allreduce(int(np.count_nonzero(np.any(f != 0, axis=1))), op=MPI.SUM)
+        return self.mesh.comm.allreduce(int(np.count_nonzero(self._touching())), op=MPI.SUM)
 
     def region(self):
         """The bounding box (xmin, xmax, ymin, ymax, zmin, zmax) of the current positions of the
         nodes in self-contact (all ranks), or None if there are none: where the folds are."""
-        n = self.num_owned
-        x = self.points.x.array.reshape(-1, 3)[:n][np.any(self.force.x.array.reshape(-1, 3)[:n] != 0, axis=1)]
+        x = self.points.x.array.reshape(-1, 3)[: self.num_owned][self._touching()]
         lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
         if len(x):
             lo, hi = x.min(axis=0), x.max(axis=0)

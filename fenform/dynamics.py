@@ -261,6 +261,7 @@ class Dynamic:
         dt_min = dt_max / 64 if dt_min is None else dt_min
         dt, steps = dt_max, []
         snes = self.problem.snes
+        max_it = snes.getTolerances()[3]
         while self.time < t_end * (1 - 1e-12):
             start, cutbacks, resort = time.perf_counter(), 0, False
             while True:
@@ -269,7 +270,6 @@ class Dynamic:
                     h = t_end - self.time
                 if set_load is not None:
                     set_load(self.time + (1 - self.scheme.alpha_f) * h)
-                max_it = snes.getTolerances()[3]
                 if resort:
                     snes.setTolerances(max_it=2 * max_it)
                 try:
@@ -289,7 +289,8 @@ class Dynamic:
                                           f"{', and with twice the Newton iterations' if resort else ''}): "
                                           f"{err}") from err
                 finally:
-                    snes.setTolerances(max_it=max_it)
+                    if resort:
+                        snes.setTolerances(max_it=max_it)
             wall = time.perf_counter() - start
             steps.append((self.time, h, its, cutbacks, wall))
             if on_step is not None:
