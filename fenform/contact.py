@@ -65,6 +65,11 @@ In the linearisation they multiply u - u_k, zero at every assembly. ``jacobian(d
 form, so ``J = ufl.derivative(R_rest, u, du) + contact.jacobian(du, v)``;
 ``ufl.derivative(R_rest + contact.residual(v), u, du)`` gives the same.
 
+A tool whose gap is a closed form of the position (``Plane.ufl_gap_normal``: linear, with a
+constant normal) enters the forms as that closed form instead: exact at every quadrature
+point, and no nodal gap, direction or normal gradient to pack into the forms. ``update``
+still fills the nodal fields (outputs, checks).
+
 Regularised Coulomb friction (``CoulombFriction``)
 --------------------------------------------------
 A penalty / return-mapping law with history, for a sheet on a rigid tool
@@ -246,6 +251,10 @@ class PenaltyContact(_Penalty):
         self.points = dolfinx.fem.Function(self.Q3, name="contact_points")
         self.u_k = dolfinx.fem.Function(sheet.V, name="u_at_contact_update")
         self._position = compat.expression(sheet.position(), self.Q3)
+        # a tool whose gap is a closed form in the position (``Plane.ufl_gap_normal``): the forms
+        # use it directly, exact at every quadrature point, with no nodal coefficients to pack
+        # (the forming scene's four chamber walls carried 76 numbers per node that way)
+        self.closed_form = hasattr(tool, "ufl_gap_normal")
         self.num_owned = self.Q.dofmap.index_map.size_local
         self.updates = 0
         self.gap.x.array[:] = np.inf
@@ -266,7 +275,7 @@ class PenaltyContact(_Penalty):
         # where the penalty acts (g < 0 unsmoothed): with the vertex rule (P1 triangles) the nodes
         # themselves; else every node (interior quadrature points depend on all nodes of a cell)
         near = np.flatnonzero(g < 30.0 * self.smoothing) if self.lumped else np.arange(len(g))
-        if len(near):
+        if len(near) and not self.closed_form:  # (the closed form is its own linearisation)
             d[near], N[near] = self.tool.linearisation(x[near], normal_gradient=self.curvature,
                                                        query=q.subset(near))
         self.gap.x.array[:] = g
@@ -290,13 +299,18 @@ class PenaltyContact(_Penalty):
 
     # -- forms -------------------------------------------------------------------------------
     def gap_ufl(self, u=None):
-        """The linearised gap g_k + d_k . (u - u_k) (exact at u = u_k; d = grad g)."""
+        """The linearised gap g_k + d_k . (u - u_k) (exact at u = u_k; d = grad g); the tool's
+        closed form of the current position where it has one."""
         u = self.u if u is None else u
+        if self.closed_form:
+            return self.tool.ufl_gap_normal(self.sheet.position(u))[0]
         return self.gap + ufl.dot(self.direction, u - self.u_k)
 
     def normal_ufl(self, u=None):
-        """The linearised tool normal n_k + N_k (u - u_k) (exact at u = u_k)."""
+        """The linearised tool normal n_k + N_k (u - u_k) (exact at u = u_k), or the closed form."""
         u = self.u if u is None else u
+        if self.closed_form:
+            return self.tool.ufl_gap_normal(self.sheet.position(u))[1]
         return self.normal + ufl.dot(self._N(), u - self.u_k)
 
     def _N(self):
@@ -328,6 +342,9 @@ class PenaltyContact(_Penalty):
             active = ufl.conditional(ufl.lt(g, 0.0), 1.0 / (1.0 + e), e / (1.0 + e))
         else:
             active = ufl.conditional(ufl.lt(self.gap_ufl(), 0.0), 1.0, 0.0)
+        if self.closed_form:  # a linear gap, a constant normal: d = n, N = 0
+            n = self.normal_ufl()
+            return self._k * active * ufl.dot(n, du) * ufl.dot(n, v) * self.dx
         return (self._k * active * ufl.dot(self.direction, du) * ufl.dot(self.normal, v)
                 - self.pressure_ufl() * ufl.dot(ufl.dot(self._N(), du), v)) * self.dx
 

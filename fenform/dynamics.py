@@ -111,7 +111,9 @@ class Dynamic:
     u_{n+1-alpha_f}, the point where the residual is evaluated. ``check``: as
     for ``NonlinearProblem``, and ``max_step`` (its bound on every Newton step);
     ``jacobian_terms(A, scale, bcs)``: entries added to the assembled tangent of ``residual``
-    (``SelfContact.add_jacobian``), called with scale = 1 - alpha_f.
+    (``SelfContact.add_jacobian``), called with scale = 1 - alpha_f; ``reuse_lu``: the old LU
+    factors precondition GMRES while it converges within that many iterations
+    (``NonlinearProblem``; the mass term dominates the tangent, so they serve for many steps).
 
     ``predictor``: the first Newton iterate of a step, ``"acceleration"`` (constant
     acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion) or ``"velocity"``
@@ -125,7 +127,7 @@ class Dynamic:
     def __init__(self, sheet, residual, v_test, bcs, areal_density: float, dt: float, rho_inf: float = 1.0,
                  lumped: bool = False, rayleigh: tuple[float, float] = (0.0, 0.0), prefix: str = "dynamic_",
                  options: dict | None = None, update=None, check=None, max_step: float | None = None,
-                 predictor: str = "acceleration", jacobian_terms=None):
+                 predictor: str = "acceleration", jacobian_terms=None, reuse_lu: int = 0):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
         if predictor not in self.PREDICTORS:
@@ -161,7 +163,7 @@ class Dynamic:
         self._update_user = update
         self.problem = NonlinearProblem(F, u, bcs, prefix=prefix, options=options, check=check,
                                         update=self._update_at_alpha if update is not None else None,
-                                        max_step=max_step, jacobian_terms=jacobian_terms)
+                                        max_step=max_step, jacobian_terms=jacobian_terms, reuse_lu=reuse_lu)
         # terms added to the assembled tangent of R (e.g. ``SelfContact.add_jacobian``) enter
         # d R(u_{n+1-alpha_f}) / d u_{n+1} scaled by 1 - alpha_f
         self.problem.jacobian_scale = 1.0 - g.alpha_f

@@ -92,16 +92,31 @@ class NonlinearProblem:
         is the 2-norm of the last Newton direction before the scaling. With a
         nearly singular tangent (a sheet barely held, contact just made) a full
         Newton step of the forming scene threw |R| from 1e-2 to 1e9.
+    reuse_lu: 0 (off) or n >= 1: the LU factors of an earlier tangent precondition GMRES on
+        the current tangent, which is still assembled at every iterate (Newton converges as with
+        a fresh LU, to GMRES's ``ksp_rtol``). A linear solve slower than n GMRES iterations has
+        the next tangent factorised; one that fails (``ksp_max_it``) leaves Newton the best
+        direction GMRES found, and the next tangent is factorised. Whether the first tangent of
+        a solve is factorised is learnt: when the old factors were too slow for a solve's first
+        linear solve, the next ``FRESH_STARTS`` (4) solves start with fresh ones (a time step
+        that moves a soft sheet far), then old ones are tried again. A factorisation costs ~12
+        triangular solves (28 k dofs, MUMPS with OpenBLAS: 0.12 s against 10 ms): the forming
+        scene factorised at every Newton iterate. Sets ``ksp_type`` gmres (the factorisation is ``pc_type`` lu as before),
+        ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and ``ksp_rtol`` 1e-10 unless given.
+        ``factorisations`` counts them.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
         outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets
         1 - alpha_f), and rows of the ``bcs``' dofs must be left alone.
     """
 
+    #: ``reuse_lu``: solves started with fresh factors after old ones failed a start
+    FRESH_STARTS = 4
+
     def __init__(self, F, u, bcs=None, J=None, prefix: str = "fenform_", options: dict | None = None,
                  check: Callable | None = None, jit_options: dict | None = None,
                  update: Callable | None = None, max_step: float | None = None,
-                 jacobian_terms: Callable | None = None):
+                 jacobian_terms: Callable | None = None, reuse_lu: int = 0):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
         if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
@@ -125,17 +140,44 @@ class NonlinearProblem:
         self.prefix = prefix
         self.options = {**DEFAULT_OPTIONS, **(options or {})}
         self.residual_evaluations = 0
+        if not (isinstance(reuse_lu, (int, np.integer)) and reuse_lu >= 0):
+            raise ValueError(f"reuse_lu must be an integer >= 0 (GMRES iterations), got {reuse_lu!r}")
+        self.reuse_lu = int(reuse_lu)
+        self.factorisations = 0
+        self.linear_iterations = 0  # Krylov iterations over all solves (1 per Newton step with preonly)
+        self._refactor = True  # factorise the next tangent
+        self._stale = False  # the last linear solve used old factors
+        self._first = False  # the last linear solve was the first of its Newton solve
+        self._fresh_starts = 0  # factorise the first tangent of this many more solves (learnt)
+        # the preconditioner's matrix: a copy of the tangent taken when it is factorised (PETSc
+        # keeps the factors while this matrix is unchanged)
+        self.P = self.A
+        if self.reuse_lu:
+            if self.options.get("pc_type") != "lu":
+                raise ValueError("reuse_lu needs pc_type lu (the factors are what is reused)")
+            self.options["ksp_type"] = "gmres"
+            for key, value in (("ksp_gmres_restart", 2 * self.reuse_lu), ("ksp_max_it", 2 * self.reuse_lu),
+                               ("ksp_rtol", 1e-10)):
+                self.options.setdefault(key, value)
+            self.P = self.A.duplicate()
+            # the tangent may gain entries outside the mesh's sparsity (``jacobian_terms``)
+            self.P.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+            self.P.assemble()
+        # the lifting of the Dirichlet values: zero once the iterate satisfies them (tested per call)
+        self._bc_work = self.b.duplicate()
 
         comm = u.function_space.mesh.comm
         snes = PETSc.SNES().create(comm)
         snes.setFunction(self._residual, self.b)
-        snes.setJacobian(self._jacobian, self.A)
+        snes.setJacobian(self._jacobian, self.A, self.P)
         snes.setOptionsPrefix(prefix)
         with self._options_pushed():
             snes.setFromOptions()
             snes.getKSP().setFromOptions()
         snes.setMonitor(self._monitor)
         snes.setLineSearchPreCheck(self._precheck)
+        if self.reuse_lu:  # a GMRES that failed with old factors still gives a direction
+            snes.setMaxLinearSolveFailures(10**9)
         self.snes = snes
 
     @contextlib.contextmanager
@@ -183,9 +225,21 @@ class NonlinearProblem:
         with b.localForm() as b_local:
             b_local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(b, self.F_form)
-        dolfinx.fem.petsc.apply_lifting(b, [self.J_form], [self.bcs], [x], -1.0)  # positional: scale (0.5) = alpha (0.9)
+        if self._bcs_violated(x):
+            dolfinx.fem.petsc.apply_lifting(b, [self.J_form], [self.bcs], [x], -1.0)  # positional: scale (0.5) = alpha (0.9)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
+
+    def _bcs_violated(self, x) -> bool:
+        """Whether x differs from the Dirichlet values anywhere: only then is the lifting
+        A (g - x) nonzero (it packs and integrates the whole tangent form: 5 % of a forming run)."""
+        if not self.bcs:
+            return False
+        w = self._bc_work
+        with w.localForm() as w_local:
+            w_local.set(0.0)
+        dolfinx.fem.petsc.set_bc(w, self.bcs, x, 1.0)  # w = g - x on the Dirichlet rows
+        return w.norm(PETSc.NormType.INFINITY) > 0.0
 
     def _jacobian(self, snes, x, A, P):
         A.zeroEntries()
@@ -193,6 +247,33 @@ class NonlinearProblem:
         if self.jacobian_terms is not None:
             self.jacobian_terms(A, self.jacobian_scale, self.bcs)
         A.assemble()
+        if self.reuse_lu:
+            self._choose_factors(snes, A, P)
+        else:
+            self.factorisations += 1
+
+    def _choose_factors(self, snes, A, P):
+        """``reuse_lu``: keep the old factors for this tangent, or factorise it (copy it to P)."""
+        ksp = snes.getKSP()
+        first = snes.getIterationNumber() == 0
+        # the last linear solve (if none yet, _refactor is still set)
+        slow = ksp.getIterationNumber() > self.reuse_lu or ksp.getConvergedReason() < 0
+        if slow:
+            self._refactor = True
+        if self._first and self._stale and slow:
+            self._fresh_starts = self.FRESH_STARTS  # old factors failed a solve's start
+        if first and self._fresh_starts > 0:
+            self._fresh_starts -= 1
+            self._refactor = True
+        self._first = first
+        self._stale = not self._refactor
+        if self._refactor:
+            # A's pattern only grows (entries once added stay): P's is A's of an earlier copy
+            same = A.getInfo()["nz_used"] == P.getInfo()["nz_used"]
+            A.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN if same
+                   else PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            self._refactor = False
+            self.factorisations += 1
 
     # -- solve -------------------------------------------------------------------------
     def solve(self) -> int:
@@ -202,6 +283,7 @@ class NonlinearProblem:
             self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
+        self.linear_iterations += self.snes.getLinearSolveIterations()
         self._update_u(self.x)
         if reason <= 0:
             raise SolverError(f"Newton did not converge after {its} iterations: {reason_text(reason)}")
@@ -221,6 +303,8 @@ class NonlinearProblem:
 
     def destroy(self):
         self.snes.destroy()
+        if self.P is not self.A:
+            self.P.destroy()
         self.A.destroy()
         self.b.destroy()
         self.x.destroy()
@@ -473,6 +557,7 @@ class QuasiStatic:
     final_max_it: Newton iteration limit of the final solve (default ``snes_max_it``).
     max_step: the bound of ``NonlinearProblem`` on every Newton step (pseudo-steps and final
         solve; a bounded step counts as a partial one for ``stall``).
+    jacobian_terms, reuse_lu: passed to ``NonlinearProblem``.
     safe_predictor: start from the last converged state when the prediction's residual is larger.
     fade_reference: ``"start"`` (R_0, default) or ``"restart"`` (R_ref) for the switch-off.
     check_pseudo_steps: run ``check`` on every pseudo-step too.
@@ -490,7 +575,7 @@ class QuasiStatic:
                  fade_reference: str = "start", check_pseudo_steps: bool = False,
                  rtol: float = 1e-8, atol: float = 1e-10, energy_rtol: float = 1e-12, pseudo_rtol: float = 1e-4,
                  final_max_it: int | None = None, max_step: float | None = None,
-                 jacobian_terms: Callable | None = None):
+                 jacobian_terms: Callable | None = None, reuse_lu: int = 0):
         for name, val in (("dt0", dt0), ("dt_min", dt_min), ("dt_max", dt_max), ("first_increment", first_increment),
                           ("fade", fade), ("rtol", rtol), ("energy_rtol", energy_rtol), ("pseudo_rtol", pseudo_rtol)):
             if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
@@ -522,7 +607,7 @@ class QuasiStatic:
         self.problem = NonlinearProblem(F_c, u, self.bcs, J=J_c, prefix=prefix, options=options,
                                         check=check if check_pseudo_steps else None,
                                         jit_options=jit_options, update=update, max_step=max_step,
-                                        jacobian_terms=jacobian_terms)
+                                        jacobian_terms=jacobian_terms, reuse_lu=reuse_lu)
         self.problem.snes.setConvergenceTest(self._converged)
         self._step_fraction = 1.0
         self.max_it = int(self.problem.options.get("snes_max_it", 25))

@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+import ufl
 
 __all__ = [
     "RigidTool", "ToolQuery", "Plane", "Sphere", "Cylinder", "HeightField", "MeshTool", "ToolUnion",
@@ -224,6 +225,12 @@ class Plane(RigidTool):
         g = (x - self.point) @ self.normal
         n = np.broadcast_to(self.normal, x.shape).copy()
         return g, n, x - g[:, None] * self.normal
+
+    def ufl_gap_normal(self, x):
+        """The gap and normal as UFL of the position ``x`` (a UFL 3-vector): (x - point) . n and n,
+        exact and linear in x: ``PenaltyContact`` then needs no nodal gap in its forms."""
+        n = ufl.as_vector([float(c) for c in self.normal])
+        return ufl.dot(x - ufl.as_vector([float(c) for c in self.point]), n), n
 
 
 class Sphere(RigidTool):

@@ -25,7 +25,7 @@ from fenform.contact import PenaltyContact, all_checks
 from fenform.kinematics import Sheet
 from fenform.materials import Ogden
 from fenform.solvers import LoadStepper, NonlinearProblem, SolverError
-from fenform.tools import GraphTool, Offset, Plane, Sphere
+from fenform.tools import GraphTool, Offset, Plane, RigidTool, Sphere
 
 R_DISC, R_SPHERE, APEX_GAP, P_FINAL = 50.0, 60.0, 1.0, 0.004
 
@@ -272,6 +272,42 @@ def test_taylor_partial_contact_plane(comm):
     # without the contact tangent: first order (the test can fail)
     rem_bad, _ = _taylor_remainders(sheet, contact, R_rest, v, ufl.derivative(R_rest, sheet.u, dv), EPS)
     assert np.all(_rates(rem_bad) < 1.2), _rates(rem_bad)
+
+
+class _NodalPlane(RigidTool):
+    """A plane without its closed form: ``PenaltyContact`` takes the nodal, linearised gap."""
+    gap_gradient_is_normal = True
+
+    def __init__(self, normal):
+        self.plane, self.name = Plane(normal=normal), "nodal plane"
+
+    def _query(self, x):
+        return self.plane._query(x)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_plane_closed_form_equals_nodal_gap(comm, degree):
+    """A plane's closed-form gap in the forms (no nodal coefficients) gives the residual and tangent
+    of the nodal, linearised gap: the gap is linear in the position, so the two agree to round-off."""
+    n = (0.1, -0.05, 1.0)
+    results = []
+    for tool in (Plane(normal=n), _NodalPlane(normal=n)):
+        sheet, contact, R_rest, v = _taylor_setup(comm, tool, degree)
+        results.append(contact.closed_form)
+        F = compat.form(R_rest + contact.residual(v))
+        J = compat.form(ufl.derivative(R_rest + contact.residual(v), sheet.u, ufl.TrialFunction(sheet.V)))
+        b = dolfinx.fem.petsc.assemble_vector(F)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        A = dolfinx.fem.petsc.assemble_matrix(J)
+        A.assemble()
+        results.append((b, A))
+    assert results[0] is True and results[2] is False
+    (b1, A1), (b2, A2) = results[1], results[3]
+    b1.axpy(-1.0, b2)
+    A1.axpy(-1.0, A2)
+    assert b1.norm() <= 1e-12 * b2.norm() and A1.norm() <= 1e-12 * A2.norm()
+    for o in (b1, b2, A1, A2):
+        o.destroy()
 
 
 def test_taylor_partial_contact_sphere(comm):

@@ -146,3 +146,69 @@ def test_late_read_options_reach_mumps(bar):
     assert factor.getMumpsIcntl(14) == 77
     assert not any(k.startswith("mumps_") for k in PETSc.Options().getAll())
     prob.destroy()
+
+
+def test_reused_factors_give_the_fresh_solution(bar):
+    """``reuse_lu``: the old LU factors precondition GMRES on the current tangent. The solution
+    and Newton's iteration count are those of a fresh LU at every iterate, with fewer
+    factorisations; a second solve at another load starts from the old factors."""
+    mesh, u, F, f, bc = bar
+    opts = {"snes_rtol": 1e-12, "snes_atol": 1e-13}
+    fresh = NonlinearProblem(F, u, [bc], prefix="fresh_", options=opts)
+    reused = NonlinearProblem(F, u, [bc], prefix="reused_", options=opts, reuse_lu=10)
+    assert reused.snes.getKSP().getType() == "gmres"
+    results = []
+    for prob in (fresh, reused):
+        u.x.array[:] = 0.0
+        its = []
+        for load in (20.0, 30.0):
+            f.value = load
+            its.append(prob.solve())
+        results.append((u.x.array.copy(), its, prob.factorisations))
+    (u_f, its_f, n_f), (u_r, its_r, n_r) = results
+    peak = mesh.comm.allreduce(float(np.abs(u_f).max()), op=MPI.MAX)
+    assert mesh.comm.allreduce(float(np.abs(u_r - u_f).max()), op=MPI.MAX) < 1e-9 * peak
+    assert all(abs(a - b) <= 1 for a, b in zip(its_r, its_f)), (its_r, its_f)
+    assert n_f == sum(its_f)  # one factorisation per Newton iterate
+    assert n_r < n_f / 2, (n_r, n_f)
+    with pytest.raises(ValueError, match="reuse_lu"):
+        NonlinearProblem(F, u, [bc], prefix="bad_", reuse_lu=-1)
+    with pytest.raises(ValueError, match="pc_type lu"):
+        NonlinearProblem(F, u, [bc], prefix="bad_", reuse_lu=5, options={"pc_type": "jacobi"})
+    fresh.destroy(), reused.destroy()
+
+
+def test_reused_factors_failing_are_replaced(bar):
+    """GMRES allowed one iteration to reach 1e-12 fails with the factors of any other tangent:
+    Newton goes on with GMRES's best direction, the next tangent is factorised, and it converges."""
+    mesh, u, F, f, bc = bar
+    prob = NonlinearProblem(F, u, [bc], prefix="retry_", options={"snes_rtol": 1e-12, "snes_atol": 1e-13,
+                                                                  "ksp_rtol": 1e-12, "ksp_max_it": 1},
+                            reuse_lu=10)
+    u.x.array[:] = 0.0
+    f.value = 1.0
+    prob.solve()
+    before = prob.factorisations
+    f.value = 80.0  # the tangent (1 + u^2) changes several-fold
+    its = prob.solve()
+    assert prob.factorisations > before
+    r = prob.residual_norm()
+    assert r < 1e-10 and its > 0
+    prob.destroy()
+
+
+def test_changed_dirichlet_values_are_lifted(bar):
+    """The lifting A (g - x) is skipped only while the iterate satisfies the Dirichlet values:
+    a changed value must still be reached (u = g on the boundary, and the interior follows)."""
+    mesh, u, F, f, bc0 = bar
+    V = u.function_space
+    g = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
+    bc = dolfinx.fem.dirichletbc(g, bc0.dof_indices()[0][: bc0.dof_indices()[1]], V)
+    prob = NonlinearProblem(F, u, [bc], prefix="lift_", options={"snes_rtol": 1e-12, "snes_atol": 1e-13})
+    u.x.array[:] = 0.0
+    f.value = 0.0
+    g.value = 0.5
+    prob.solve()
+    # with f = 0, (1 + u^2) grad u is divergence-free and u = g on the boundary: u = g everywhere
+    assert np.allclose(u.x.array, 0.5, atol=1e-10)
+    prob.destroy()

@@ -2,11 +2,13 @@
 # Installs what fenform needs, idempotently: Debian's dolfinx and friends, a venv
 # that sees them (--system-site-packages), and the pip dependencies with numpy
 # pinned to the system's version (a newer numpy breaks Debian's petsc4py).
+# libopenblas0-serial: an optimised BLAS for MUMPS (Debian's default is the reference BLAS:
+# a 28 k-dof LU took 0.27 s with it, 0.12 s with OpenBLAS).
 # A second run installs nothing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
-APT_PACKAGES="python3-dolfinx-real python3-gmsh python3-scipy python3-venv python3-pip python3-mpi4py mpi-default-bin"
+APT_PACKAGES="python3-dolfinx-real python3-gmsh python3-scipy python3-venv python3-pip python3-mpi4py mpi-default-bin libopenblas0-serial"
 
 missing=()
 for p in $APT_PACKAGES; do

@@ -102,6 +102,10 @@ log = logging.getLogger("fenform")
 LINEAR_SOLVERS = {
     "lu": {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"},
 }
+#: the LU factors of an earlier tangent precondition GMRES while it converges in this many
+#: iterations (``NonlinearProblem(reuse_lu=...)``): a factorisation at every Newton iterate was
+#: 40 % of the run at h = 4 mm (a factorisation costs ~12 GMRES iterations there)
+REUSE_LU = 6
 
 
 def preform_outline(plate: TwistedPlate, margin: float, n: int = 48) -> np.ndarray:
@@ -341,7 +345,7 @@ class TwistedPlateForming:
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
                                  t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7,
                                  atol=1e-6,  # N: the differenced contact direction carries ~1e-7 of noise
-                                 max_step=0.5 * h, jacobian_terms=pair_terms)
+                                 max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=REUSE_LU)
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
             volume = VolumeControl(sheet, energy, [bc], x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
@@ -352,7 +356,7 @@ class TwistedPlateForming:
                 rho_a = 2 * t_d * v["diaphragm_density"] + in_preform * t_p * v["preform_density"]
                 dynamic = Dynamic(sheet, residual, vt, [bc], rho_a, v["ramp_time"] / v["time_steps"],
                                   rho_inf=0.5, lumped=True, rayleigh=(v["mass_damping"], 0.0), predictor="velocity",
-                                  max_step=0.5 * h, jacobian_terms=pair_terms,
+                                  max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=REUSE_LU,
                                   prefix="forming_dynamic_", update=update_contacts, check=checks,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
@@ -418,6 +422,11 @@ class TwistedPlateForming:
         out.summary["solve_time_s"] = solve_time
         if v["driver"] == "dynamic":
             out.summary["last_resort_steps"] = dynamic.last_resorts  # smallest steps retried with 2x Newton
+        # the linear algebra of the Newton solves (volume control's bordered solves not counted):
+        # LU factorisations and the GMRES iterations they preconditioned
+        problems = [driver.problem] + ([dynamic.problem] if v["driver"] == "dynamic" else [])
+        out.summary["lu_factorisations"] = sum(pr.factorisations for pr in problems)
+        out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
 
         with out.stage("evaluate"):
             out.summary["formed"] = _formed_figures(plate, sheet, contact, on_part, t_d + 0.5 * t_p)
