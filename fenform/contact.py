@@ -523,6 +523,10 @@ class SelfContact(_Penalty):
         area.destroy()
         self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
         self._constrained = {}
+        #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
+        #: that of an unknown whose blocks start with the sheet's displacement (the forming scene's
+        #: ``coulomb`` interface: 6, the stack's displacement and the preform's slip)
+        self.block_size = 3
         self.updates = 0
         self.update(self.u)
 
@@ -590,9 +594,10 @@ class SelfContact(_Penalty):
         i, j, K_pair = self._pairs
         if not len(i):
             return
+        bs = self.block_size
         key = tuple(id(bc) for bc in bcs)
         if key not in self._constrained:
-            mask = np.zeros(3 * len(self._global), bool)
+            mask = np.zeros(bs * len(self._global), bool)
             for bc in bcs:
                 mask[compat.bc_dofs(bc)] = True
             self._constrained[key] = mask
@@ -601,11 +606,11 @@ class SelfContact(_Penalty):
         idx = PETSc.IntType
         comp = np.arange(3, dtype=idx)
         for q in range(len(i)):
-            keep = free[3 * i[q] + comp]
+            keep = free[bs * i[q] + comp]
             if not keep.any():
                 continue
-            rows = (3 * self._global[i[q]] + comp)[keep].astype(idx)
-            cols = np.concatenate([3 * self._global[i[q]] + comp, 3 * j[q] + comp]).astype(idx)
+            rows = (bs * self._global[i[q]] + comp)[keep].astype(idx)
+            cols = np.concatenate([bs * self._global[i[q]] + comp, bs * j[q] + comp]).astype(idx)
             block = B[q][keep]
             A.setValues(rows, cols, np.hstack([block, block]), addv=PETSc.InsertMode.ADD_VALUES)
 

@@ -88,7 +88,8 @@ def mass_form(sheet, areal_density: float, a, v, lumped: bool = False):
     """int rho_A a.v dA (rho_A: mass per reference area, t/mm^2).
 
     ``areal_density``: a positive number, or a UFL expression (e.g. a layer's density times
-    its thickness on a cell indicator; its positivity is the caller's).
+    its thickness on a cell indicator; its positivity is the caller's), or a UFL matrix for
+    an unknown of several fields (its components' densities on the diagonal: M a . v).
     ``lumped``: vertex quadrature, a diagonal (row-sum) mass for P1 sheets.
     """
     if lumped and sheet.degree != 1:
@@ -96,7 +97,10 @@ def mass_form(sheet, areal_density: float, a, v, lumped: bool = False):
     if isinstance(areal_density, (int, float)) and not areal_density > 0:
         raise ValueError(f"areal_density must be positive, got {areal_density!r}")
     md = {"quadrature_rule": "vertex", "quadrature_degree": 1} if lumped else {"quadrature_degree": 2 * sheet.degree}
-    return areal_density * ufl.dot(a, v) * ufl.dx(domain=sheet.mesh, metadata=md)
+    dx = ufl.dx(domain=sheet.mesh, metadata=md)
+    if len(getattr(areal_density, "ufl_shape", ())) == 2:
+        return ufl.dot(ufl.dot(areal_density, a), v) * dx
+    return areal_density * ufl.dot(a, v) * dx
 
 
 class Dynamic:
@@ -113,7 +117,7 @@ class Dynamic:
     ``jacobian_terms(A, scale, bcs)``: entries added to the assembled tangent of ``residual``
     (``SelfContact.add_jacobian``), called with scale = 1 - alpha_f; ``reuse_lu``: the old LU
     factors precondition GMRES while it converges within that many iterations
-    (``NonlinearProblem``; the mass term dominates the tangent, so they serve for many steps).
+    (``NonlinearProblem``).
 
     ``predictor``: the first Newton iterate of a step, ``"acceleration"`` (constant
     acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion) or ``"velocity"``
@@ -302,8 +306,8 @@ class Dynamic:
         return steps
 
     def kinetic_energy_form(self):
-        return 0.5 * self.rho * ufl.dot(self.v, self.v) * ufl.dx(domain=self.sheet.mesh,
-                                                                  metadata={"quadrature_degree": 2 * self.sheet.degree})
+        """1/2 int rho_A v . v dA (the mass form of the velocity, consistent: not lumped)."""
+        return 0.5 * mass_form(self.sheet, self.rho, self.v, self.v)
 
 
 # ============================================================================ explicit dynamics

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dolfinx
 import dolfinx.fem
+import dolfinx.fem.petsc
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -220,3 +221,87 @@ class Sheet:
             return None
 
         return check
+
+
+class LayeredSheet:
+    """A sheet's displacement u and the slip w of a layer on it as one unknown U = (u, w).
+
+    The layer (e.g. the preform between the forming scene's diaphragms) moves with
+    u_layer = u + w; w lives on the same mesh (P1, 6 components in all). Forms are
+    written as usual, in ``sheet.u`` and ``slip`` with the test functions ``v`` (for u)
+    and ``v_slip`` (for w), and carried to the unknown by ``on_unknown(form)`` (UFL
+    ``replace``); ``sync()`` copies U's blocks into ``sheet.u`` and ``slip``, so that
+    everything written for the sheet (contacts, outputs, checks) reads them. The object
+    stands for the sheet in the integrators (``Dynamic(layered, ...)``): ``mesh``,
+    ``degree``, ``V`` and ``u`` are those of the unknown.
+
+    ``fix_slip(nodes)``: Dirichlet conditions w = 0 at those nodes, e.g. ``nodes_off(region)``:
+    where there is no layer.
+    """
+
+    def __init__(self, sheet: Sheet):
+        if sheet.degree != 1:
+            raise ValueError("LayeredSheet: P1 sheets only")
+        self.sheet = sheet
+        self.mesh, self.degree = sheet.mesh, 1
+        self.V = compat.function_space(sheet.mesh, "Lagrange", 1, (6,))
+        self.u = dolfinx.fem.Function(self.V, name="displacement_and_slip")
+        self.slip = dolfinx.fem.Function(sheet.V, name="preform_slip")
+        if not np.array_equal(compat.dofmap_array(self.V), compat.dofmap_array(sheet.V)):
+            raise RuntimeError("LayeredSheet: the 6- and 3-component spaces number their nodes differently")
+        self.v = ufl.TestFunction(sheet.V)
+        self.v_slip = ufl.TestFunction(sheet.V, part=1)  # a second argument of the same space
+        U, T = self.u, ufl.TestFunction(self.V)
+        self.test = T
+        self._map = {sheet.u: ufl.as_vector([U[i] for i in range(3)]),
+                     self.slip: ufl.as_vector([U[3 + i] for i in range(3)]),
+                     self.v: ufl.as_vector([T[i] for i in range(3)]),
+                     self.v_slip: ufl.as_vector([T[3 + i] for i in range(3)])}
+
+    def layer_displacement(self):
+        """u + w: the layer's displacement (UFL, in the sheet's terms)."""
+        return self.sheet.u + self.slip
+
+    def on_unknown(self, form):
+        """A form written in (sheet.u, slip, v, v_slip) as a form in U and its test function."""
+        return ufl.replace(form, self._map)
+
+    def sync(self):
+        """U -> sheet.u and slip (ghosts included: the node numbering is the same)."""
+        a = self.u.x.array.reshape(-1, 6)
+        self.sheet.u.x.array.reshape(-1, 3)[:] = a[:, :3]
+        self.slip.x.array.reshape(-1, 3)[:] = a[:, 3:]
+
+    def set_displacement(self, values):
+        """Set U = (values, 0) from a sheet displacement array (as sheet.u.x.array)."""
+        a = self.u.x.array.reshape(-1, 6)
+        a[:, :3] = np.asarray(values).reshape(-1, 3)
+        a[:, 3:] = 0.0
+        self.sync()
+
+    def clamp(self, facets, value):
+        """The sheet's clamp (value, a 3-vector) with no slip there, on the unknown."""
+        dofs = dolfinx.fem.locate_dofs_topological(self.V, self.mesh.topology.dim - 1, facets)
+        full = np.concatenate([np.asarray(value, dtype=float), np.zeros(3)])
+        return dolfinx.fem.dirichletbc(np.asarray(full, dtype=PETSc.ScalarType), dofs, self.V)
+
+    def fix_slip(self, nodes):
+        """Dirichlet conditions w = 0 at the given nodes (local block indices of the sheet's
+        space, ghosts included)."""
+        nodes = np.asarray(nodes, dtype=np.int32)
+        return [dolfinx.fem.dirichletbc(PETSc.ScalarType(0.0), (6 * nodes + c).astype(np.int32), self.V.sub(c))
+                for c in range(3, 6)]
+
+    def nodes_off(self, indicator):
+        """Local nodes (ghosts included) of no cell where the cell ``indicator`` (a DG0 Function,
+        e.g. the preform's region) is nonzero; the same answer on every rank that holds a node."""
+        V = self.sheet.V
+        w = dolfinx.fem.petsc.assemble_vector(compat.form(
+            abs(indicator) * ufl.dot(ufl.TestFunction(V), ufl.as_vector([1.0, 0.0, 0.0]))
+            * ufl.dx(domain=self.mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})))
+        w.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        w.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        with w.localForm() as local:
+            weight = local.getArray()[0::3].copy()
+        w.destroy()
+        return np.flatnonzero(weight == 0.0).astype(np.int32)

@@ -161,12 +161,13 @@ class Ogden:
         relaxed = ufl.conditional(ufl.ge(detC**2, l2c), W, ufl.conditional(ufl.ge(l2c, 1.0), Wu, 0.0 * W))
         return H * relaxed
 
-    def energy(self, sheet):
+    def energy(self, sheet, u=None):
+        """The energy density (per reference area) of ``sheet`` at its displacement (or ``u``)."""
         mesh = sheet.mesh
         H = _constant(mesh, self.thickness)
         mu = [_constant(mesh, m) for m in self.mu]
         self.constants = {"thickness": H, **{f"mu{i + 1}": m for i, m in enumerate(mu)}}
-        return self.energy_of_C(sheet.C(), H, mu)
+        return self.energy_of_C(sheet.C(u), H, mu)
 
 
 # --------------------------------------------------------------------------------------
@@ -226,9 +227,10 @@ class FibreMembrane:
         s22 = ufl.conditional(ufl.lt(E22, 0.0), r, 1.0)
         return 0.5 * t * (s11 * Q11 * E11**2 + 2 * Q12 * E11 * E22 + s22 * Q22 * E22**2 + 4 * Q66 * E12**2)
 
-    def energy(self, sheet):
+    def energy(self, sheet, u=None):
+        """The energy density (per reference area) of ``sheet`` at its displacement (or ``u``)."""
         mesh = sheet.mesh
         t = _constant(mesh, self.thickness)
         Q = [_constant(mesh, q) for q in self.stiffness()]
         self.constants = {"thickness": t, "Q11": Q[0], "Q12": Q[1], "Q22": Q[2], "Q66": Q[3]}
-        return self.energy_of_E(sheet.E(), sheet.a0, sheet.b0, t, Q)
+        return self.energy_of_E(sheet.E(u), sheet.a0, sheet.b0, t, Q)

@@ -363,9 +363,10 @@ class TwistedPlate:
         kappa = (d1[..., 0] * d2[..., 1] - d1[..., 1] * d2[..., 0]) / speed ** 3
         return q, d1, speed, T, nu, kappa
 
-    def _closest_on_outline(self, p, maxit: int = 30, tol: float = 1e-12):
-        """Foot parameter tau and signed distance t (> 0 outside) of points p (n, 2) on the platform outline."""
-        _, idx = self._outline_tree.query(p)
+    def _closest_on_outline(self, p, maxit: int = 30, tol: float = 1e-12, start=None):
+        """Foot parameter tau and signed distance t (> 0 outside) of points p (n, 2) on the platform outline.
+        ``start``: indices of the nearest fine outline samples, if already known (the Newton start)."""
+        idx = self._outline_tree.query(p)[1] if start is None else start
         tau = self._outline_fine_tau[idx]
         sp = self._outline
         step_max = 4 * self._outline_length / len(self._outline_fine_tau)
@@ -497,11 +498,11 @@ class TwistedPlate:
         rest = np.flatnonzero(~on_plat)
         if len(rest):
             p = np.stack([x[rest], y[rest]], axis=-1)
-            dist, _ = self._outline_tree.query(p, distance_upper_bound=self.skirt_width + 1.0)
+            dist, nearest = self._outline_tree.query(p, distance_upper_bound=self.skirt_width + 1.0)
             near = dist <= self.skirt_width + 1.0  # inf beyond the bound: floor
             idx = rest[near]
             if len(idx):
-                tau, t = self._closest_on_outline(p[near])
+                tau, t = self._closest_on_outline(p[near], start=nearest[near])
                 sk = t <= self.skirt_width
                 i_sk = idx[sk]
                 label[i_sk] = SKIRT

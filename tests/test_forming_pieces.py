@@ -365,7 +365,9 @@ def _values(**kw):
     ({"preform_margin": 30.0}, "preform_margin"),
     ({"preform_margin": 23.0}, "corners"),
     ({"volume_control_to": 0.001}, "volume_control_to"),
-    ({"interface": "coulomb"}, "interface"),
+    ({"interface": "coulomb", "driver": "quasi-static"}, "interface"),
+    ({"interface": "friction"}, "interface"),
+    ({"slip_length": 0.0}, "slip_length"),
     ({"driver": "explicit"}, "driver"),
     ({"alpha": "3.0"}, "diaphragm material"),
     ({"E1": -1.0}, "E1"),
@@ -470,14 +472,21 @@ def test_forming_scene_runs_through_volume_control(coarse_quasi_static, comm):
     assert np.isfinite(f["fibre_angle_deg"]["mean"])
 
 
+COARSE_DYNAMIC = dict(driver="dynamic", time_steps=10, ramp_time=0.1, hold_time=0.02)
+
+
+@pytest.fixture(scope="module")
+def coarse_dynamic(tmp_path_factory, comm):
+    return _coarse_forming(tmp_path_factory, comm, **COARSE_DYNAMIC)
+
+
 @pytest.mark.slow
-def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(tmp_path_factory, coarse_quasi_static, comm):
+def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(coarse_dynamic, coarse_quasi_static, comm):
     """The dynamic driver (pressure ramped over 10 steps, generalized-alpha, mass damping, then
     ``QuasiStatic.equilibrate``) ends at the static equilibrium the quasi-static driver reaches
     at 0.004 MPa: the same enclosed volume and conformity, whatever inertia did on the way."""
     _, qs = coarse_quasi_static
-    _, dyn = _coarse_forming(tmp_path_factory, comm, driver="dynamic", time_steps=10, ramp_time=0.1,
-                             hold_time=0.02)
+    _, dyn = coarse_dynamic
     assert dyn["status"] == "completed"
     stages = [r["stage"] for r in dyn["steps"]]
     n, m = stages.count("dynamic"), stages.count("hold")
@@ -513,3 +522,24 @@ def test_forming_failure_keeps_the_last_converged_state(tmp_path_factory, comm):
     assert s["formed"]["max_penetration_mm"] <= 1e-3  # the last converged state passed the check
     for name in ("formed_fibre_angle.png", "diaphragm_stretch.png"):
         assert (Path(folder) / name).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_coulomb_interface_sticking_is_the_tied_stack(tmp_path_factory, coarse_dynamic, comm):
+    """The ``coulomb`` interface (the preform's slip w a second field) with a friction so high that
+    the preform sticks (stick stiffness mu 2 p_c / l = 4000 N/mm^3) ends where the tied stack does;
+    with a low friction the preform slips, and the slip is reported."""
+    _, tied = coarse_dynamic
+    runs = {mu: _coarse_forming(tmp_path_factory, comm, interface="coulomb", friction=mu, **COARSE_DYNAMIC)[1]
+            for mu in (1000.0, 0.02)}
+    stuck = runs[1000.0]
+    assert stuck["status"] == "completed" and set(stuck["dofs"]) == {"stack (diaphragms)", "preform slip (coulomb)"}
+    assert stuck["steps"][-1]["enclosed_volume_mm3"] == pytest.approx(tied["steps"][-1]["enclosed_volume_mm3"],
+                                                                     rel=1e-4)
+    for key in ("distance_to_part_max_mm", "distance_to_part_mean_mm"):
+        assert stuck["formed"][key] == pytest.approx(tied["formed"][key], rel=1e-3, abs=1e-4), key
+    assert stuck["formed"]["fibre_angle_deg"]["mean"] == pytest.approx(tied["formed"]["fibre_angle_deg"]["mean"],
+                                                                      abs=0.02)
+    slips = {mu: r["formed"]["preform_slip"]["max_mm"] for mu, r in runs.items()}
+    assert slips[1000.0] < 1e-3 < slips[0.02], slips
+    assert all("preform_slip_max_mm" in r for r in runs[0.02]["steps"])

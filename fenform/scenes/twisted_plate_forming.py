@@ -20,7 +20,7 @@ What this version models (see the README, "Scenes", for what it leaves out)
   tool grown by the thickness below that surface (``Offset``: lower diaphragm
   + half the preform); penalty contact, smoothed over ``contact_smoothing``,
   with the analytic mould (``GraphTool``, the default, with the true distance
-  within 5 mm of the offset surface) or its gmsh mesh (``MeshTool``). The gap is
+  within 1.5 mm of the offset surface) or its gmsh mesh (``MeshTool``). The gap is
   linearised along its gradient and, from stage 2 on, with the turning of the
   tool normal (``PenaltyContact(curvature=...)``): with the normal in place of
   the gradient of the projected gap Newton converged linearly (0.8 per
@@ -65,8 +65,17 @@ such in summary.json and the pictures' titles) and then reports the failure.
   each other apart; the fold's walls then stay about one node spacing apart. A step that
   lifts the stack more than h/2 above the rim still fails, with a message naming the fold.
 
-Not yet: the ``coulomb`` interface (refused with a message), preform bending (the
-tied stack is held by the diaphragms' tension). ``wrinkling = "relaxed"``
+* interface ``coulomb`` (dynamic driver only): the preform slips on the stack by a second
+  field w (``LayeredSheet``: one unknown U = (u, w), 6 components per node, w = 0 off the
+  preform); the preform's energy is that of u + w, the normal part of w is tied by a
+  penalty (``interface_stiffness``), the tangential part resisted by regularised Coulomb
+  friction (``CoulombFriction``, ``friction`` = 0.52 and ``slip_length``) at the compaction
+  pressure on both of its faces (2 p_c): friction stress up to 2 mu p_c = 0.104 MPa. The
+  diaphragms stay tied to each other (their mutual friction, 0.6, is not modelled), and the
+  slip's inertia is the preform's, lumped apart from the stack's. ``summary.json`` reports the
+  largest slip, XDMF the field ``preform_slip``.
+
+Not yet: preform bending (the stack is held by the diaphragms' tension). ``wrinkling = "relaxed"``
 (tension-field diaphragms) and ``compression_factor < 1`` exist but are not the
 default: their tangents jump where a cell changes branch, and under the quasi-static
 driver Newton cycles there (volume control stalls at 0.00476 MPa with them); the
@@ -87,9 +96,9 @@ from petsc4py import PETSc
 
 from .. import compat, meshing, plot, post
 from ..config import ConfigError, Param
-from ..contact import PenaltyContact, SelfContact, all_checks
+from ..contact import CoulombFriction, PenaltyContact, SelfContact, all_checks
 from ..io import BinaryHistory
-from ..kinematics import Sheet
+from ..kinematics import LayeredSheet, Sheet
 from ..materials import FibreMembrane, Ogden
 from ..mould import PART, PLATFORM, TwistedPlate
 from ..continuation import VolumeControl
@@ -102,10 +111,11 @@ log = logging.getLogger("fenform")
 LINEAR_SOLVERS = {
     "lu": {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps"},
 }
-#: the LU factors of an earlier tangent precondition GMRES while it converges in this many
-#: iterations (``NonlinearProblem(reuse_lu=...)``): a factorisation at every Newton iterate was
-#: 40 % of the run at h = 4 mm (a factorisation costs ~12 GMRES iterations there)
-REUSE_LU = 6
+#: the analytic tool's gap is the true distance within this distance (mm) of the offset surface,
+#: the projected gap beyond (``GraphTool(distance_within=...)``): the penalty, smoothed over
+#: 0.02 mm, acts below 0.6 mm; the gap jumps by O(kappa w^2) at w, where no force acts. 5 mm
+#: made the closest-point Newton run for every node hovering within 5 mm of the tool
+EXACT_DISTANCE_WITHIN = 1.5
 
 
 def preform_outline(plate: TwistedPlate, margin: float, n: int = 48) -> np.ndarray:
@@ -140,7 +150,7 @@ def fibre_angle_deg(plate: TwistedPlate, x, a):
 
 class TwistedPlateForming:
     name = "twisted-plate-forming"
-    description = "double-diaphragm forming of a UD preform onto the twisted plate (tied interface)"
+    description = "double-diaphragm forming of a UD preform onto the twisted plate (tied or coulomb interface)"
     params = [
         Param("h", 8.0, "mm", "element size over the preform and around it (grows to 2.5 h at the rim)",
               min=1.0, max=20.0),
@@ -164,7 +174,14 @@ class TwistedPlateForming:
               min_inclusive=False),
         Param("forming_pressure", 0.02, "MPa", "net forming pressure (compaction less the lower chamber's)",
               min=0.0, min_inclusive=False),
-        Param("interface", "tied", "", "preform-diaphragm interface model", kind="str", choices=("tied", "coulomb")),
+        Param("interface", "tied", "", "preform-diaphragm interface model: tied (no slip), or coulomb "
+              "(regularised friction at the compaction pressure; dynamic driver)", kind="str",
+              choices=("tied", "coulomb")),
+        Param("friction", 0.52, "", "coulomb interface: diaphragm-preform friction coefficient", min=0.0),
+        Param("slip_length", 0.05, "mm", "coulomb interface: slip at which friction reaches mu p (the "
+              "regularisation; 0 would be exact Coulomb)", min=0.0, min_inclusive=False),
+        Param("interface_stiffness", 10.0, "N/mm^3", "coulomb interface: penalty tying the preform's normal "
+              "displacement to the stack's", min=0.0, min_inclusive=False),
         Param("driver", "dynamic", "", "solution driver: damped generalized-alpha pressure ramp, then the static "
               "equilibrium; or quasi-static (pressure, volume, pressure control)", kind="str",
               choices=("dynamic", "quasi-static")),
@@ -202,6 +219,9 @@ class TwistedPlateForming:
               min_inclusive=False, max=1.0),
         Param("history_every", 1, "", "store the diaphragm displacement every this many load steps", kind="int",
               min=1),
+        Param("reuse_lu", 3, "", "linear solver: old LU factors precondition GMRES while it converges in this "
+              "many iterations (0: a fresh LU at every Newton iterate; NonlinearProblem(reuse_lu))", kind="int",
+              min=0),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
         Param("fields", True, "", "write XDMF fields at every stored step", kind="bool"),
     ]
@@ -209,9 +229,9 @@ class TwistedPlateForming:
     # ------------------------------------------------------------------ input checks
     @staticmethod
     def check(v: dict):
-        if v["interface"] != "tied":
-            raise ConfigError("parameter 'interface': only 'tied' is available in this version "
-                              "(the 'coulomb' interface is not implemented yet)")
+        if v["interface"] == "coulomb" and v["driver"] != "dynamic":
+            raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
+                              "dependent; the quasi-static driver's volume control is written for one field)")
         if v["forming_pressure"] > v["compaction_pressure"]:
             raise ConfigError(f"parameter 'forming_pressure': {v['forming_pressure']} MPa is larger than the "
                               f"compaction pressure {v['compaction_pressure']} MPa (the lower diaphragm would "
@@ -257,9 +277,9 @@ class TwistedPlateForming:
             z_rim = top + v["rim_clearance"]
             offset = t_d + 0.5 * t_p
             if v["tool"] == "analytic":
-                # the true distance within 5 mm of the offset surface (where contact acts; the
+                # the true distance within 1.5 mm of the offset surface (where contact acts; the
                 # projected gap's gradient jumps where the mould's regions meet: Newton cycled there)
-                base = GraphTool.from_mould(plate, name="twisted plate", distance_within=offset + 5.0)
+                base = GraphTool.from_mould(plate, name="twisted plate", distance_within=offset + EXACT_DISTANCE_WITHIN)
             else:
                 base = MeshTool.from_meshdata(plate.build(comm, h))
             tool = Offset(base, offset, name="tool + lower diaphragm")
@@ -282,7 +302,12 @@ class TwistedPlateForming:
         diaphragms = Ogden(mu=v["mu"], alpha=v["alpha"], thickness=2 * t_d, relaxed=v["wrinkling"] == "relaxed")
         preform = FibreMembrane(E1=v["E1"], E2=v["E2"], G12=v["G12"], nu12=v["nu12"], thickness=t_p,
                                 compression_factor=v["compression_factor"])
-        energy = (diaphragms.energy(sheet) + in_preform * preform.energy(sheet)) * sheet.dx
+        coulomb = v["interface"] == "coulomb"
+        # coulomb: the preform slips on the stack by w, one unknown U = (u, w) (``LayeredSheet``);
+        # tied: the preform moves with the stack
+        layered = LayeredSheet(sheet) if coulomb else None
+        u_preform = layered.layer_displacement() if coulomb else None
+        energy = (diaphragms.energy(sheet) + in_preform * preform.energy(sheet, u=u_preform)) * sheet.dx
         if v["overhang_stiffness"] > 0:
             # experimental, off by default: the stack drapes a height field from above, so almost
             # nothing of it faces downwards; a fold of the diaphragms that turns over (no self-contact)
@@ -291,7 +316,7 @@ class TwistedPlateForming:
             k_o = dolfinx.fem.Constant(mesh, PETSc.ScalarType(v["overhang_stiffness"]))
             energy += sheet.overhang_energy(k_o) * sheet.dx
         p = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
-        vt = ufl.TestFunction(sheet.V)
+        vt = layered.v if coulomb else ufl.TestFunction(sheet.V)
         contact = PenaltyContact(sheet, tool, v["contact_stiffness"], smoothing=v["contact_smoothing"])
         wall_contacts = [PenaltyContact(sheet, w, v["contact_stiffness"], smoothing=v["contact_smoothing"])
                          for w in walls]
@@ -306,6 +331,9 @@ class TwistedPlateForming:
             contact_terms += self_contact.residual(vt)
 
         def update_contacts(u):
+            if coulomb:  # u is U: the contacts read the stack's part
+                layered.sync()
+                u = sheet.u
             for c in contacts:
                 c.update(u)
             if self_contact is not None:
@@ -317,15 +345,29 @@ class TwistedPlateForming:
         # the net pressure pushes down (-N0): the upper chamber's pressure exceeds the lower's
         residual = ufl.derivative(energy, sheet.u, vt) - sheet.pressure_virtual_work(-p, vt) + contact_terms
         rim = md.facet_tags.indices[md.facet_tags.values == md.names["rim"]]
-        bc = sheet.clamp(rim, np.array([0.0, 0.0, z_rim]))
         sheet.u.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], np.full_like(x[0], z_rim)]))
-        update_contacts(sheet.u)
+        friction = None
+        if coulomb:
+            friction, interface_terms = _coulomb_interface(v, layered, in_preform)
+            residual = layered.on_unknown(residual + ufl.derivative(energy, layered.slip, layered.v_slip)
+                                          + interface_terms)
+            bcs = [layered.clamp(rim, np.array([0.0, 0.0, z_rim])),
+                   *layered.fix_slip(layered.nodes_off(in_preform))]
+            layered.set_displacement(sheet.u.x.array)
+            unknown, test, body = layered.u, layered.test, layered
+            if self_contact is not None:
+                self_contact.block_size = 6  # its couplings go into the tangent of U
+        else:
+            bcs = [sheet.clamp(rim, np.array([0.0, 0.0, z_rim]))]
+            unknown, test, body = sheet.u, vt, sheet
+        update_contacts(unknown)
 
         ncell = mesh.topology.index_map(2).size_global
         dofs = compat.num_global_dofs(sheet.V)
+        dof_count = {"stack (diaphragms + preform, tied)": dofs} if not coulomb else \
+            {"stack (diaphragms)": dofs, "preform slip (coulomb)": dofs}
         out.summary.update(scene=TwistedPlateForming.name, parameters=v, h=h, rim_height_mm=z_rim,
-                           mould_top_mm=top, cells=ncell, dofs={"stack (diaphragms + preform, tied)": dofs},
-                           steps=[])
+                           mould_top_mm=top, cells=ncell, dofs=dof_count, steps=[])
         out.write_summary()
 
         pmax = v["forming_pressure"]
@@ -334,29 +376,42 @@ class TwistedPlateForming:
             p.value = pmax * t
 
         options = {**LINEAR_SOLVERS["lu"], "snes_linesearch_type": "basic", "snes_max_it": 25}
-        checks = all_checks(sheet.degeneracy_check(), *(c.penetration_check(v["max_penetration"]) for c in contacts),
-                            _below_rim_check(sheet.u, z_rim + 0.5 * h))
+        stack_checks = all_checks(sheet.degeneracy_check(),
+                                  *(c.penetration_check(v["max_penetration"]) for c in contacts),
+                                  _below_rim_check(sheet.u, z_rim + 0.5 * h))
+
+        def checks(u):
+            if coulomb:
+                layered.sync()
+            return stack_checks(sheet.u)
+
         p_switch = min(v["volume_control_from"], pmax)
         with out.stage("compile"):
-            driver = QuasiStatic(residual, sheet.u, [bc], set_load, options=options, prefix="forming_",
+            driver = QuasiStatic(residual, unknown, bcs, set_load, options=options, prefix="forming_",
                                  update=update_contacts, check=checks,
                                  describe=lambda t: f"net pressure {pmax * t:.4g} MPa (t = {t:.4g})",
                                  load_level=lambda t: pmax * t, dt0=0.25 * p_switch / pmax,
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
                                  t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7,
                                  atol=1e-6,  # N: the differenced contact direction carries ~1e-7 of noise
-                                 max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=REUSE_LU)
+                                 max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"])
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
-            volume = VolumeControl(sheet, energy, [bc], x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
-                                   residual_terms=contact_terms, update=update_contacts, check=checks,
-                                   rtol=1e-7, atol=1e-5, max_it=25)
+            volume = None
+            if v["driver"] == "quasi-static":
+                volume = VolumeControl(sheet, energy, bcs, x0=(0.0, 0.0, z_rim), prefix="forming_volume_",
+                                       residual_terms=contact_terms, update=update_contacts, check=checks,
+                                       rtol=1e-7, atol=1e-5, max_it=25)
+            enclosed = compat.form(sheet.enclosed_volume((0.0, 0.0, z_rim)))
             if v["driver"] == "dynamic":
                 # mass per reference area: both diaphragms everywhere, the preform on its region
                 rho_a = 2 * t_d * v["diaphragm_density"] + in_preform * t_p * v["preform_density"]
-                dynamic = Dynamic(sheet, residual, vt, [bc], rho_a, v["ramp_time"] / v["time_steps"],
+                if coulomb:  # the slip carries the preform's mass (lumped: no coupling to the stack's)
+                    rho_p = in_preform * t_p * v["preform_density"]
+                    rho_a = ufl.diag(ufl.as_vector([rho_a] * 3 + [rho_p] * 3))
+                dynamic = Dynamic(body, residual, test, bcs, rho_a, v["ramp_time"] / v["time_steps"],
                                   rho_inf=0.5, lumped=True, rayleigh=(v["mass_damping"], 0.0), predictor="velocity",
-                                  max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=REUSE_LU,
+                                  max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"],
                                   prefix="forming_dynamic_", update=update_contacts, check=checks,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
@@ -365,7 +420,7 @@ class TwistedPlateForming:
 
         # output: fields on P1, the diaphragm history in one binary file
         u_out = post.nodal(sheet.u, mesh, (3,), name="displacement")
-        fibre_expr = sheet.fibre()
+        fibre_expr = sheet.fibre(u_preform)  # the preform's: with coulomb, of u + w
         fibre_out = post.nodal(fibre_expr, mesh, (3,), name="fibre_direction")
         fibre_interp = compat.expression(fibre_expr, fibre_out.function_space)
         history = BinaryHistory(out, "diaphragm_history",
@@ -373,12 +428,19 @@ class TwistedPlateForming:
                                 "of the chamber mesh; one frame per stored step")
         on_part = _preform_cells(md, preform_tag)
 
+        slip_out = post.nodal(layered.slip, mesh, (3,), name="preform_slip") if coulomb else None
+
         def record(stage, pressure, its, cutbacks, wall, **extra):
+            if coulomb:  # the converged U: the stack and the slip, and the friction's history
+                layered.sync()
+                friction.commit()
+                extra["preform_slip_max_mm"] = _max_norm(layered.slip)
             if self_contact is not None:
                 extra["self_contact_nodes"] = self_contact.nodes_in_contact()
             out.summary["steps"].append({"stage": stage, "net_pressure_MPa": pressure, "newton_iterations": its,
                                          "cutbacks": cutbacks, "wall_time_s": wall,
-                                         "enclosed_volume_mm3": volume.volume(), **extra})
+                                         "enclosed_volume_mm3": comm.allreduce(
+                                             dolfinx.fem.assemble_scalar(enclosed), op=MPI.SUM), **extra})
             k = len(out.summary["steps"])
             if k % v["history_every"] == 0 or pressure >= pmax * (1 - 1e-9):
                 u_out.interpolate(sheet.u)
@@ -389,6 +451,9 @@ class TwistedPlateForming:
                     # XDMF time = the step number (pressures repeat: the dynamic run's last step and
                     # the equilibrium after it); the step's pressure and time are in summary.json
                     extra_fields = [] if self_contact is None else [self_contact.output_fields()]
+                    if coulomb:
+                        slip_out.interpolate(layered.slip)
+                        extra_fields.append(slip_out)
                     out.write_fields("forming", [u_out, fibre_out, pc, gap, *extra_fields], float(k))
             out.summary["diaphragm_history"] = {"file": history.bin.name, "frames": len(history.times),
                                                 "write_time_s": history.write_time}
@@ -413,7 +478,7 @@ class TwistedPlateForming:
                 # every driver leaves the last converged state in sheet.u: its figures and pictures
                 # are written below (marked), then the failure is raised (status "failed")
                 failure = err
-                update_contacts(sheet.u)
+                update_contacts(unknown)
             solve_time = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
         steps = out.summary["steps"]
         out.summary["load_steps"] = len(steps)
@@ -429,7 +494,17 @@ class TwistedPlateForming:
         out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
 
         with out.stage("evaluate"):
-            out.summary["formed"] = _formed_figures(plate, sheet, contact, on_part, t_d + 0.5 * t_p)
+            out.summary["formed"] = _formed_figures(plate, sheet, contact, on_part, t_d + 0.5 * t_p, u=u_preform)
+            if coulomb:
+                slid = friction.accumulated_slip  # DG1, per cell vertex
+                wn = post.cellwise(abs(ufl.dot(layered.slip, sheet.normal())), mesh)  # the tie's residue
+                ncl = mesh.topology.index_map(2).size_local
+                out.summary["formed"]["preform_slip"] = {
+                    "max_mm": _max_norm(layered.slip),
+                    "normal_max_mm": mesh.comm.allreduce(float(wn.x.array[:ncl].max()) if ncl else 0.0,
+                                                         op=MPI.MAX),
+                    "accumulated_max_mm": mesh.comm.allreduce(float(slid.x.array.max()) if len(slid.x.array)
+                                                              else 0.0, op=MPI.MAX)}
             out.summary["formed"]["max_wall_penetration_mm"] = max(c.max_penetration() for c in wall_contacts)
             if self_contact is not None:
                 out.summary["formed"]["self_contact"] = {"nodes": self_contact.nodes_in_contact(),
@@ -450,7 +525,7 @@ class TwistedPlateForming:
             with out.stage("pictures"):
                 when = "" if failure is None else f" (failed: last converged step, {steps[-1]['net_pressure_MPa']:.4g} MPa)" \
                     if steps else " (failed before the first step)"
-                angle = _fibre_angle_cells(plate, sheet, on_part)
+                angle = _fibre_angle_cells(plate, sheet, on_part, u=u_preform)
                 plot.surface(out.path("formed_fibre_angle.png"), sheet.u, angle, "fibre angle to the span (deg)",
                              title="formed stack, the preform coloured by its fibre angle" + when, cmap="coolwarm",
                              elev=35, azim=-125)
@@ -458,7 +533,8 @@ class TwistedPlateForming:
                 plot.surface(out.path("diaphragm_stretch.png"), sheet.u, stretch, "largest principal stretch",
                              title="diaphragm stretch after forming" + when, elev=35, azim=-125)
         driver.destroy()
-        volume.destroy()
+        if volume is not None:
+            volume.destroy()
         if v["driver"] == "dynamic":
             dynamic.problem.destroy()
         if failure is not None:
@@ -518,6 +594,35 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
            final_newton_iterations=rec.final_newton_iterations)
 
 
+def _coulomb_interface(v, layered, in_preform):
+    """The ``coulomb`` interface on the preform's region: (CoulombFriction, residual terms).
+
+    The slip w of the preform on the stack: its normal part w . n (n the stack's current normal)
+    tied by the penalty energy k_n/2 (w . n)^2, its tangential part resisted by regularised
+    Coulomb friction (``CoulombFriction``) at the normal pressure of the compaction on both of
+    the preform's faces, 2 p_c (each diaphragm presses it with about p_c: the chambers' pressures
+    differ by the forming pressure only), so the friction stress saturates at 2 mu p_c. Terms in
+    the sheet's displacement, the slip and their test functions (``LayeredSheet``)."""
+    sheet, w = layered.sheet, layered.slip
+    mesh = sheet.mesh
+    dxv = ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+    n = sheet.normal()
+    k_n = dolfinx.fem.Constant(mesh, PETSc.ScalarType(v["interface_stiffness"]))
+    tie = 0.5 * k_n * in_preform * ufl.dot(w, n) ** 2 * dxv
+    terms = ufl.derivative(tie, sheet.u, layered.v) + ufl.derivative(tie, w, layered.v_slip)
+    p_c = dolfinx.fem.Constant(mesh, PETSc.ScalarType(v["compaction_pressure"]))
+    friction = CoulombFriction(w, n, 2.0 * p_c * in_preform, v["friction"], v["slip_length"], dx=dxv,
+                               mesh=mesh, degree=1)
+    return friction, terms + friction.residual(layered.v_slip)
+
+
+def _max_norm(f) -> float:
+    """The largest nodal |f| of a 3-vector Function over all ranks."""
+    n = f.function_space.dofmap.index_map.size_local
+    a = f.x.array.reshape(-1, 3)[:n]
+    return f.function_space.mesh.comm.allreduce(float(np.linalg.norm(a, axis=1).max()) if n else 0.0, op=MPI.MAX)
+
+
 def _below_rim_check(u, z_max):
     """A ``check(u)``: the stack must stay below the rim (it starts flat at the rim and is pushed
     down). A membrane without self-contact can fold over on itself; the net pressure then inflates
@@ -545,16 +650,17 @@ def _preform_cells(md, tag):
     return cells[cells < n]
 
 
-def _cell_data(sheet):
-    """Cell-midpoint position (n, 3) and formed fibre (n, 3) of the owned cells."""
+def _cell_data(sheet, u=None):
+    """Cell-midpoint position (n, 3) and formed fibre (n, 3) of the owned cells (at the sheet's
+    displacement, or ``u``: the preform's with the coulomb interface)."""
     mesh = sheet.mesh
-    pos = post.cellwise(sheet.position(), mesh)
-    fib = post.cellwise(sheet.fibre(), mesh)
+    pos = post.cellwise(sheet.position(u), mesh)
+    fib = post.cellwise(sheet.fibre(u), mesh)
     n = mesh.topology.index_map(2).size_local
     return pos.x.array.reshape(-1, 3)[:n], fib.x.array.reshape(-1, 3)[:n]
 
 
-def _fibre_angle_cells(plate, sheet, preform_cells):
+def _fibre_angle_cells(plate, sheet, preform_cells, u=None):
     """DG0 fibre angle (deg) on the preform cells over the part and platform, NaN elsewhere (the
     pictures draw NaN cells grey). Before, every cell with a region label <= 1 had an angle: the
     diaphragm cells pressed a little beyond the chamber walls (label OUTSIDE = -1) too, with
@@ -562,7 +668,7 @@ def _fibre_angle_cells(plate, sheet, preform_cells):
     mesh = sheet.mesh
     V0 = compat.function_space(mesh, "DG", 0)
     f = dolfinx.fem.Function(V0, name="fibre_angle")
-    x, a = _cell_data(sheet)
+    x, a = _cell_data(sheet, u)
     vals = np.full(len(x), np.nan)
     cells = np.asarray(preform_cells, dtype=np.int64)
     if len(cells):
@@ -575,10 +681,11 @@ def _fibre_angle_cells(plate, sheet, preform_cells):
     return f
 
 
-def _formed_figures(plate, sheet, contact, preform_cells, offset):
-    """Conformity and fibre-angle figures over the part region (all ranks)."""
+def _formed_figures(plate, sheet, contact, preform_cells, offset, u=None):
+    """Conformity and fibre-angle figures over the part region (all ranks); ``u``: the preform's
+    displacement where it is not the sheet's (the coulomb interface)."""
     comm = sheet.mesh.comm
-    x, a = _cell_data(sheet)
+    x, a = _cell_data(sheet, u)
     x, a = x[preform_cells], a[preform_cells]
     _, label = plate.evaluate(x[:, 0], x[:, 1])
     on = label == PART
