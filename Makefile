@@ -18,7 +18,7 @@ setup:
 	@bash tools/setup.sh
 
 # the main job: double-diaphragm forming of the twisted plate at the scene's defaults (h = 8 mm,
-# dynamic driver: about 10 min to 0.02 MPa on one core, see README "Scenes"); demo-inflation is the one-minute demo
+# dynamic driver: about 5 min to 0.02 MPa on one core, see README "Scenes"); demo-inflation is the one-minute demo
 demo: setup
 	$(VENV)/bin/fenform run twisted-plate-forming --out results/demo
 
