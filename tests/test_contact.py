@@ -290,10 +290,11 @@ def test_plane_closed_form_equals_nodal_gap(comm, degree):
     """A plane's closed-form gap in the forms (no nodal coefficients) gives the residual and tangent
     of the nodal, linearised gap: the gap is linear in the position, so the two agree to round-off."""
     n = (0.1, -0.05, 1.0)
+    sheet, closed, R_rest, v = _taylor_setup(comm, Plane(normal=n), degree)
+    nodal = PenaltyContact(sheet, _NodalPlane(normal=n), closed.stiffness)  # the same sheet: one layout
+    assert closed.closed_form and not nodal.closed_form
     results = []
-    for tool in (Plane(normal=n), _NodalPlane(normal=n)):
-        sheet, contact, R_rest, v = _taylor_setup(comm, tool, degree)
-        results.append(contact.closed_form)
+    for contact in (closed, nodal):
         F = compat.form(R_rest + contact.residual(v))
         J = compat.form(ufl.derivative(R_rest + contact.residual(v), sheet.u, ufl.TrialFunction(sheet.V)))
         b = dolfinx.fem.petsc.assemble_vector(F)
@@ -301,8 +302,7 @@ def test_plane_closed_form_equals_nodal_gap(comm, degree):
         A = dolfinx.fem.petsc.assemble_matrix(J)
         A.assemble()
         results.append((b, A))
-    assert results[0] is True and results[2] is False
-    (b1, A1), (b2, A2) = results[1], results[3]
+    (b1, A1), (b2, A2) = results
     b1.axpy(-1.0, b2)
     A1.axpy(-1.0, A2)
     assert b1.norm() <= 1e-12 * b2.norm() and A1.norm() <= 1e-12 * A2.norm()
