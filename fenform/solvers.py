@@ -101,9 +101,9 @@ class NonlinearProblem:
         linear solve, the next ``FRESH_STARTS`` (4) solves start with fresh ones (a time step
         that moves a soft sheet far), then old ones are tried again. A factorisation costs ~12
         triangular solves (28 k dofs, MUMPS with OpenBLAS: 0.12 s against 10 ms): the forming
-        scene factorised at every Newton iterate. Sets ``ksp_type`` gmres (the factorisation is ``pc_type`` lu as before),
-        ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and ``ksp_rtol`` 1e-10 unless given.
-        ``factorisations`` counts them.
+        scene factorised at every Newton iterate. Sets ``ksp_type`` gmres (the factorisation
+        is ``pc_type`` lu as before), and ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and
+        ``ksp_rtol`` 1e-10 unless given. ``factorisations`` counts them.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
         outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets

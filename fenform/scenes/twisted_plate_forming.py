@@ -34,8 +34,9 @@ What this version models (see the README, "Scenes", for what it leaves out)
   generalized-alpha (rho_inf = 0.5), lumped mass of both diaphragms and the preform,
   mass-proportional damping ``mass_damping``, adaptive steps (``Dynamic.run``: a failed
   step is halved, down to 1/256 of the largest, and the smallest is retried once with twice
-  the Newton iterations: a fold forming at h = 4 mm needed both). Inertia carries the stack through the pressure limit point of the
-  inflated sheet and through the local snaps where it lands on the tool. At the end,
+  the Newton iterations: a fold forming at h = 4 mm needed both). Inertia carries the
+  stack through the pressure limit point of the inflated sheet and through the local snaps
+  where it lands on the tool. At the end,
   ``QuasiStatic.equilibrate`` finds the static equilibrium at the forming pressure from
   the last dynamic state: the reported state is static, whatever inertia did on the way
   (at 0.004 MPa it is the quasi-static driver's to 1e-6 in volume, tested).
