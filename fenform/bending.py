@@ -422,7 +422,7 @@ class OrthotropicBending:
         D = self.constants(sheet.mesh) if D is None else D
         return self.energy_of_K(curvature_change(sheet, u), sheet.a0, sheet.b0, D)
 
-    def energy_form(self, sheet, clamped_facets=None, clamp_normal=None, u=None):
+    def energy_form(self, sheet, clamped_facets=None, clamp_normal=None, u=None, region=None):
         """The bending energy Pi_b of the sheet as a UFL form (cells + facets + clamps).
 
         Parameters
@@ -437,6 +437,10 @@ class OrthotropicBending:
         clamp_normal: the normal the clamped cells must keep (UFL 3-vector, e.g.
             a rotated N0 for a moving clamp). Default: the reference normal N0.
         u: the displacement (default ``sheet.u``).
+        region: a cell indicator (DG0, 1 in the bending layer, 0 elsewhere) where only part of
+            the sheet bends, e.g. a preform on a diaphragm. The cells carry r D, an interior
+            facet r+ r- D: a facet on the layer's boundary is its free edge and has no term.
+            Clamped facets must lie in the layer. ``None``: the whole sheet bends.
 
         Add it to the membrane energy: ``Pi = W_m * sheet.dx + Pi_b - loads``.
 
@@ -456,11 +460,12 @@ class OrthotropicBending:
         Dnn = self.normal_stiffness(a0, b0, nu2, D)
         h = geo.height
 
-        Pi = self.energy_of_K(K, a0, b0, D) * dx
+        cell, facet = (1.0, 1.0) if region is None else (region, region("+") * region("-"))
+        Pi = cell * self.energy_of_K(K, a0, b0, D) * dx
         theta = geo.interior_kink(u)
         hF = ufl.min_value(h("+"), h("-"))
-        Pi += (0.5 * (Mnn("+") + Mnn("-")) * theta
-               + 0.5 * beta / hF * 0.5 * (Dnn("+") + Dnn("-")) * theta**2) * dS
+        Pi += facet * (0.5 * (Mnn("+") + Mnn("-")) * theta
+                       + 0.5 * beta / hF * 0.5 * (Dnn("+") + Dnn("-")) * theta**2) * dS
         if clamped_facets is not None:
             ds = _boundary_measure(sheet, clamped_facets, self.facet_quadrature_degree)
             theta_c = geo.boundary_kink(u, clamp_normal)

@@ -25,6 +25,8 @@ Tools
 ``ToolUnion(tools)``               the union of solids (gap = min of the gaps).
 ``GraphTool(evaluate)``            the solid below z = f(x, y), with the cheap *projected*
                                    gap (z - f) n_z (no closest-point search; for contact).
+``HermiteTable(evaluate, bounds, spacing)``  a height and its gradient tabulated on a grid
+                                   (bicubic Hermite): a cheap ``evaluate`` for ``GraphTool``.
 ``Offset(tool, distance)``         the tool grown by ``distance`` along its normal (a layer of
                                    that thickness lying on it).
 
@@ -49,6 +51,7 @@ twisted plate).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -58,7 +61,7 @@ import ufl
 
 __all__ = [
     "RigidTool", "ToolQuery", "Plane", "Sphere", "Cylinder", "HeightField", "MeshTool", "ToolUnion",
-    "GraphTool", "Offset",
+    "GraphTool", "HermiteTable", "Offset",
     "closest_point_on_triangles", "icosphere",
 ]
 
@@ -1033,6 +1036,106 @@ def icosphere(radius: float = 1.0, subdivisions: int = 3, center=(0.0, 0.0, 0.0)
 
 # ------------------------------------------------------------------------------- cheap and derived tools
 
+class HermiteTable:
+    """A height z = f(x, y) and its gradient tabulated on a regular grid, read back by bicubic
+    Hermite interpolation: ``table(x, y) -> (f, grad f)``, the call ``GraphTool`` takes.
+
+    The grid stores f, f_x, f_y (from ``evaluate``) and f_xy (central differences of f_x
+    along y) at its nodes; in a cell the interpolant is the tensor product of cubic Hermite
+    polynomials. It is C1, its gradient is the exact gradient of the interpolated height (a
+    Newton iteration on it sees a consistent surface), and it reproduces f and grad f at the
+    nodes. Error: O(s^4) where f is smooth (s the spacing), O(s^2 [kappa]) where the curvature
+    of f jumps by [kappa] (the twisted plate's region boundaries, where f is only C1):
+    measured on the twisted plate at s = 0.5 mm, 2e-9 mm on the part, 3e-3 mm and 1.5e-2 in
+    the gradient next to the platform and skirt edges (``tests/test_tools.py``).
+
+    Cost: one vectorised gather of 16 numbers per point (about 10x cheaper than the
+    twisted plate's own evaluation); building it evaluates f once at every node
+    (0.7 M nodes for the 400 mm chamber at 0.5 mm: about 3 s, split over the ranks of
+    ``comm`` if given). Points outside ``bounds`` are passed to ``evaluate``.
+    """
+
+    #: grid nodes (whole rows) evaluated per call of ``evaluate`` while building (memory bound)
+    CHUNK = 100_000
+
+    def __init__(self, evaluate: Callable, bounds, spacing: float, comm=None):
+        s = float(spacing)
+        if not (np.isfinite(s) and s > 0):
+            raise ValueError(f"HermiteTable: spacing must be a positive length (mm), got {spacing!r}")
+        xmin, xmax, ymin, ymax = (float(b) for b in bounds)
+        if not (xmax > xmin and ymax > ymin):
+            raise ValueError(f"HermiteTable: bounds must be (xmin, xmax, ymin, ymax) with xmin < xmax and "
+                             f"ymin < ymax, got {bounds!r}")
+        self._evaluate, self.spacing = evaluate, s
+        nx, ny = int(math.ceil((xmax - xmin) / s)) + 1, int(math.ceil((ymax - ymin) / s)) + 1
+        self.origin = np.array([xmin, ymin])
+        self.shape = (nx, ny)
+        self.bounds = (xmin, xmin + (nx - 1) * s, ymin, ymin + (ny - 1) * s)
+        xs, ys = xmin + s * np.arange(nx), ymin + s * np.arange(ny)
+        # blocks of whole rows, evaluated alike whatever the number of ranks (the mould's own
+        # iterations stop by batch: the same batches give the same round-off serially and in parallel)
+        rank, size = (0, 1) if comm is None else (comm.rank, comm.size)
+        per = max(1, self.CHUNK // ny)
+        blocks = [np.arange(a, min(a + per, nx)) for a in range(0, nx, per)]
+        mine = {}
+        for b in range(rank, len(blocks), size):
+            X, Y = np.meshgrid(xs[blocks[b]], ys, indexing="ij")
+            f, g = evaluate(X.ravel(), Y.ravel())
+            mine[b] = np.column_stack([np.asarray(f, dtype=float).reshape(-1),
+                                       np.asarray(g, dtype=float).reshape(-1, 2)])
+        if size > 1:
+            for part in comm.allgather(mine):
+                mine.update(part)
+        local = np.concatenate([mine[b] for b in range(len(blocks))])
+        v = local.reshape(nx, ny, 3)
+        fxy = np.empty((nx, ny))
+        fxy[:, 1:-1] = (v[:, 2:, 1] - v[:, :-2, 1]) / (2 * s)
+        fxy[:, 0], fxy[:, -1] = (v[:, 1, 1] - v[:, 0, 1]) / s, (v[:, -1, 1] - v[:, -2, 1]) / s
+        # per node: f, s f_x, s f_y, s^2 f_xy (the Hermite coefficients in cell coordinates)
+        self._nodes = np.stack([v[..., 0], s * v[..., 1], s * v[..., 2], s * s * fxy], axis=-1)
+
+    @staticmethod
+    def _basis(t):
+        """Cubic Hermite basis (value at 0, slope at 0, value at 1, slope at 1) and derivatives."""
+        t2, t3 = t * t, t * t * t
+        h = np.stack([2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2])
+        d = np.stack([6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t])
+        return h, d
+
+    def __call__(self, x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        shape = x.shape
+        x, y = x.ravel(), y.ravel()
+        f, grad = np.empty(len(x)), np.empty((len(x), 2))
+        xmin, xmax, ymin, ymax = self.bounds
+        inside = (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
+        out = np.flatnonzero(~inside)
+        if len(out):
+            fo, go = self._evaluate(x[out], y[out])
+            f[out], grad[out] = np.asarray(fo, float).reshape(-1), np.asarray(go, float).reshape(-1, 2)
+        idx = np.flatnonzero(inside)
+        if len(idx):
+            s, (nx, ny) = self.spacing, self.shape
+            u, w = (x[idx] - xmin) / s, (y[idx] - ymin) / s
+            i = np.minimum(u.astype(np.int64), nx - 2)
+            j = np.minimum(w.astype(np.int64), ny - 2)
+            hu, du = self._basis(u - i)
+            hw, dw = self._basis(w - j)
+            N = self._nodes
+            val, gx, gy = np.zeros(len(idx)), np.zeros(len(idx)), np.zeros(len(idx))
+            for a in (0, 1):
+                for b in (0, 1):
+                    c = N[i + a, j + b]  # (m, 4): f, s f_x, s f_y, s^2 f_xy at the corner
+                    # the corner's value and x-slope basis in u, value and y-slope basis in w
+                    pu, su, dpu, dsu = hu[2 * a], hu[2 * a + 1], du[2 * a], du[2 * a + 1]
+                    pw, sw, dpw, dsw = hw[2 * b], hw[2 * b + 1], dw[2 * b], dw[2 * b + 1]
+                    val += c[:, 0] * pu * pw + c[:, 1] * su * pw + c[:, 2] * pu * sw + c[:, 3] * su * sw
+                    gx += c[:, 0] * dpu * pw + c[:, 1] * dsu * pw + c[:, 2] * dpu * sw + c[:, 3] * dsu * sw
+                    gy += c[:, 0] * pu * dpw + c[:, 1] * su * dpw + c[:, 2] * pu * dsw + c[:, 3] * su * dsw
+            f[idx], grad[idx, 0], grad[idx, 1] = val, gx / s, gy / s
+        return f.reshape(shape), grad.reshape(shape + (2,))
+
+
 class GraphTool(RigidTool):
     """The solid below z = f(x, y) with the *projected* gap, for penalty contact.
 
@@ -1068,6 +1171,9 @@ class GraphTool(RigidTool):
     radius below w it may stop at a local one and overestimate the gap.
     """
 
+    #: mm beyond the chamber covered by ``from_mould``'s table (a sheet pressed past a wall)
+    TABLE_MARGIN = 10.0
+
     def __init__(self, evaluate: Callable, name: str = "graph", distance_within: float | None = None):
         self._evaluate = evaluate
         self.name = name
@@ -1097,11 +1203,20 @@ class GraphTool(RigidTool):
         return out
 
     @classmethod
-    def from_mould(cls, mould, name: str | None = None, distance_within: float | None = None) -> "GraphTool":
-        """The tool of a mould with ``evaluate(x, y, gradient=True) -> (z, label, grad)`` (``TwistedPlate``)."""
+    def from_mould(cls, mould, name: str | None = None, distance_within: float | None = None,
+                   table: float | None = None, comm=None) -> "GraphTool":
+        """The tool of a mould with ``evaluate(x, y, gradient=True) -> (z, label, grad)`` (``TwistedPlate``).
+
+        ``table`` = s (mm): read the height from a ``HermiteTable`` of spacing s over the mould's
+        ``chamber_bounds`` grown by ``TABLE_MARGIN`` (built over the ranks of ``comm``), not
+        from ``mould.evaluate``; ``None`` or 0: the mould's own evaluation."""
         def evaluate(x, y):
             z, _, g = mould.evaluate(x, y, gradient=True)
             return z, g
+        if table:
+            xmin, xmax, ymin, ymax = mould.chamber_bounds
+            m = cls.TABLE_MARGIN
+            evaluate = HermiteTable(evaluate, (xmin - m, xmax + m, ymin - m, ymax + m), table, comm=comm)
         return cls(evaluate, name=name or type(mould).__name__, distance_within=distance_within)
 
     def linearisation(self, points, step: float = 1e-3, normal_gradient: bool = True,

@@ -438,3 +438,36 @@ def test_clamped_facet_arguments_agree(strip):
     assert values[1] == pytest.approx(values[0], rel=1e-12)
     assert values[2] == pytest.approx(values[0], rel=1e-12)
     assert abs(values[0] - free) > 1e-3 * abs(free)  # the clamp terms are there
+
+
+def test_region_bends_only_its_cells_and_facets(strip):
+    """``energy_form(region=r)``: a layer bending on part of the sheet (the forming scene's
+    preform on the diaphragms). Region: the cells of x < 10 mm on the 20 x 2 mm strip.
+
+    - Pure bending w = kappa x^2/2 is P2-exact (no kinks): the region's energy is
+      D11 kappa^2/2 x its area, half the whole sheet's.
+    - A kink w = s |x - x0| on a facet line has no cell curvature: its energy is all facet
+      terms. Inside the region (x0 = 5) it is the whole sheet's; outside (x0 = 15) and on
+      the region's boundary (x0 = 10, the layer's free edge) it is zero.
+    """
+    s = strip(8, 1)  # facet lines at x = 2.5 k
+    V0 = compat.function_space(s.mesh, "DG", 0)
+    r = dolfinx.fem.Function(V0)
+    r.interpolate(lambda x: (x[0] < 10.0).astype(float))
+    whole, part = s.bend.energy_form(s.sheet), s.bend.energy_form(s.sheet, region=r)
+    kappa = 1e-4  # kappa L = 2e-3: the nonlinear terms ~ 4e-6 of the energy
+    s.reset()
+    s.sheet.u.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], 0.5 * kappa * x[0] ** 2]))
+    exact = 0.5 * s.bend.D11 * kappa**2 * 10.0 * WIDTH
+    assert _sum(part) == pytest.approx(exact, rel=1e-4)
+    assert _sum(whole) == pytest.approx(2 * exact, rel=1e-4)
+    for x0, inside in ((5.0, True), (15.0, False), (10.0, False)):
+        s.reset()
+        s.sheet.u.interpolate(lambda x, x0=x0: np.vstack([0 * x[0], 0 * x[0], 1e-3 * np.abs(x[0] - x0)]))
+        e_whole, e_part = _sum(whole), _sum(part)
+        assert e_whole > 0
+        if inside:
+            assert e_part == pytest.approx(e_whole, rel=1e-12)
+        else:
+            assert abs(e_part) < 1e-12 * e_whole, (x0, e_part, e_whole)
+    s.reset()

@@ -372,6 +372,10 @@ def _values(**kw):
     ({"alpha": "3.0"}, "diaphragm material"),
     ({"E1": -1.0}, "E1"),
     ({"wrinkling": "tension"}, "wrinkling"),
+    ({"bending": True}, "self_contact = false"),
+    ({"bending": True, "self_contact": False, "interface": "coulomb"}, "interface = tied"),
+    ({"bending_E1": 0.0}, "bending_E1"),
+    ({"tool_table": -0.5}, "tool_table"),
 ])
 def test_forming_scene_refuses_bad_input(kw, match):
     with pytest.raises(ConfigError, match=match):

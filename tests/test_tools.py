@@ -11,8 +11,8 @@ import pytest
 from mpi4py import MPI
 
 from fenform import compat, meshing
-from fenform.tools import (Cylinder, HeightField, MeshTool, Plane, Sphere, ToolUnion, closest_point_on_triangles,
-                           icosphere)
+from fenform.tools import (Cylinder, GraphTool, HeightField, HermiteTable, MeshTool, Plane, Sphere, ToolUnion,
+                           closest_point_on_triangles, icosphere)
 
 COMM = MPI.COMM_WORLD
 
@@ -595,3 +595,74 @@ def test_twisted_plate_heightfield_is_exact_on_the_part(twisted_plate_8mm):
     np.testing.assert_allclose(q.gap, d, atol=1e-8)
     np.testing.assert_allclose(q.closest, P, atol=1e-6)
     np.testing.assert_allclose(q.normal, N, atol=1e-7)
+
+
+def test_hermite_table_reproduces_cubics_and_converges():
+    """A bicubic (with f_xy = const: the nodal cross derivative's difference is exact) is reproduced to
+    round-off, with its gradient; a smooth non-polynomial height converges at fourth order in the
+    spacing (gradient third); outside the bounds the table falls back to ``evaluate``."""
+    def cubic(x, y):
+        f = x**3 - 2 * x * x * y + 0.5 * y**3 + 3 * x * y - y
+        return f, np.stack([3 * x**2 - 4 * x * y + 3 * y, -2 * x**2 + 1.5 * y**2 + 3 * x - 1], -1)
+    r = rng(3)
+    x, y = r.uniform(-1.0, 2.0, 500), r.uniform(0.0, 1.5, 500)
+    # x^2 y has f_xy = 2x, linear along y: its central difference is exact at interior nodes,
+    # and the one-sided difference at the boundary rows too (linear)
+    t = HermiteTable(cubic, (-1.0, 2.0, 0.0, 1.5), 0.25)
+    f, g = t(x, y)
+    f0, g0 = cubic(x, y)
+    np.testing.assert_allclose(f, f0, atol=1e-12)
+    np.testing.assert_allclose(g, g0, atol=1e-11)
+
+    def bump(x, y):
+        e = np.exp(-(x * x + 2 * y * y))
+        return e, np.stack([-2 * x * e, -4 * y * e], -1)
+    x, y = r.uniform(-1.5, 1.5, 2000), r.uniform(-1.5, 1.5, 2000)
+    f0, g0 = bump(x, y)
+    errs = []
+    for s in (0.2, 0.1):
+        f, g = HermiteTable(bump, (-1.5, 1.5, -1.5, 1.5), s)(x, y)
+        errs.append((np.abs(f - f0).max(), np.abs(g - g0).max()))
+    # measured: 1.9e-4 -> 1.2e-5 (16x), gradient 1.2e-3 -> 1.4e-4 (8x)
+    assert errs[0][0] / errs[1][0] > 12, errs
+    assert errs[0][1] / errs[1][1] > 6, errs
+    # the gradient is the derivative of the interpolated height (a consistent surface for Newton)
+    t = HermiteTable(bump, (-1.5, 1.5, -1.5, 1.5), 0.2)
+    e = 1e-6
+    (fp, _), (fm, _), (_, g) = t(x + e, y), t(x - e, y), t(x, y)
+    np.testing.assert_allclose((fp - fm) / (2 * e), g[:, 0], atol=1e-8)
+    # outside the table: the function itself
+    xo = np.array([3.0, -2.0]), np.array([0.0, 5.0])
+    np.testing.assert_array_equal(t(*xo)[0], bump(*xo)[0])
+    with pytest.raises(ValueError, match="spacing"):
+        HermiteTable(bump, (0, 1, 0, 1), 0.0)
+    with pytest.raises(ValueError, match="bounds"):
+        HermiteTable(bump, (1, 0, 0, 1), 0.1)
+
+
+def test_twisted_plate_table_against_the_mould():
+    """The forming scene's tabulated mould (``GraphTool.from_mould(table=0.5)``) against the mould's own
+    evaluation: exact to 1e-7 mm on the smooth part, within 5e-3 mm (gradient 2e-2) where the regions
+    meet with a jump of curvature, the gap of a GraphTool built on it likewise; on 2 ranks the table is
+    built from rows of both and is the same."""
+    from fenform.mould import PART, TwistedPlate
+    tp = TwistedPlate()
+    tool, exact = GraphTool.from_mould(tp, table=0.5, comm=MPI.COMM_WORLD), GraphTool.from_mould(tp)
+    xmin, xmax, ymin, ymax = tp.chamber_bounds
+    r = rng(5)
+    x, y = r.uniform(xmin, xmax, 4000), r.uniform(ymin, ymax, 4000)
+    z, label, g = tp.evaluate(x, y, gradient=True)
+    f_t, g_t = tool._evaluate(x, y)
+    part = label == PART
+    # measured: part 2e-9 mm / 1.5e-8; elsewhere 1.2e-3 mm / 7.3e-3 (next to the skirt's edges)
+    assert np.abs(f_t - z)[part].max() < 1e-7
+    assert np.abs(g_t - g)[part].max() < 1e-6
+    assert np.abs(f_t - z).max() < 5e-3
+    assert np.abs(g_t - g).max() < 2e-2
+    pts = np.column_stack([x, y, z + r.uniform(-0.5, 2.0, len(x))])
+    assert np.abs(tool.gap(pts) - exact.gap(pts)).max() < 5e-3
+    # every rank holds the whole table, built from rows of all ranks: the serial one
+    nodes = tool._evaluate._nodes
+    np.testing.assert_array_equal(nodes, MPI.COMM_WORLD.bcast(nodes, root=0))
+    if MPI.COMM_WORLD.size > 1:
+        np.testing.assert_array_equal(nodes, GraphTool.from_mould(tp, table=0.5)._evaluate._nodes)

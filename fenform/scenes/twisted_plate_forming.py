@@ -76,7 +76,12 @@ such in summary.json and the pictures' titles) and then reports the failure.
   slip's inertia is the preform's, lumped apart from the stack's. ``summary.json`` reports the
   largest slip, XDMF the field ``preform_slip``.
 
-Not yet: preform bending (the stack is held by the diaphragms' tension). ``wrinkling = "relaxed"``
+* ``bending`` (off by default): the preform's Kirchhoff-Love bending (``OrthotropicBending``,
+  D11 = 33 MPa t^3/12, D22 = 5 MPa t^3/12) on its cells and interior facets. Its curvature
+  needs a P2 stack (4x the dofs, a consistent mass), without self-contact and with the tied
+  interface (both P1 only).
+
+``wrinkling = "relaxed"``
 (tension-field diaphragms) and ``compression_factor < 1`` exist but are not the
 default: their tangents jump where a cell changes branch, and under the quasi-static
 driver Newton cycles there (volume control stalls at 0.00476 MPa with them); the
@@ -96,6 +101,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .. import compat, meshing, plot, post
+from ..bending import OrthotropicBending
 from ..config import ConfigError, Param
 from ..contact import CoulombFriction, PenaltyContact, SelfContact, all_checks
 from ..io import BinaryHistory
@@ -167,6 +173,13 @@ class TwistedPlateForming:
         Param("G12", 5.0, "MPa", "preform in-plane shear modulus", min=0.0, min_inclusive=False),
         Param("nu12", 0.0, "", "preform Poisson ratio", min=-1.0, max=1.0),
         Param("preform_thickness", 0.25, "mm", "preform thickness", min=0.0, min_inclusive=False),
+        Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; DESIGN 3.2): makes "
+              "the stack P2 (4x the dofs); needs self_contact = false and interface = tied (both P1 only)",
+              kind="bool"),
+        Param("bending_E1", 33.0, "MPa", "preform bending modulus along the fibres (Sun et al., the shell row): "
+              "D11 = E1 t^3/12", min=0.0, min_inclusive=False),
+        Param("bending_E2", 5.0, "MPa", "preform bending modulus across the fibres: D22 = E2 t^3/12 (D12 = 0, "
+              "D66 = 1e-3 D22)", min=0.0, min_inclusive=False),
         Param("compression_factor", 1.0, "", "preform stiffness ratio in compression (fibres buckle)", min=0.0,
               min_inclusive=False, max=1.0),
         Param("wrinkling", "plain", "", "diaphragm membrane: plain Ogden, or tension-field relaxed (its tangent "
@@ -207,6 +220,9 @@ class TwistedPlateForming:
               "multiple of h (a smooth onset: the fold's walls meet without a jump in stiffness)", min=0.0),
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
+        Param("tool_table", 0.5, "mm", "tool=analytic: spacing of the grid the mould's height is tabulated on "
+              "(tools.HermiteTable: 2e-9 mm on the part, 1e-3 mm at the region edges; 12x cheaper than the "
+              "mould's own evaluation); 0: evaluate the mould itself", min=0.0),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
               min_inclusive=False),
         Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
@@ -233,6 +249,12 @@ class TwistedPlateForming:
         if v["interface"] == "coulomb" and v["driver"] != "dynamic":
             raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
                               "dependent; the quasi-static driver's volume control is written for one field)")
+        if v["bending"] and v["self_contact"]:
+            raise ConfigError("parameter 'bending': preform bending needs a P2 stack, and self-contact is P1 "
+                              "only: set self_contact = false with bending = true")
+        if v["bending"] and v["interface"] != "tied":
+            raise ConfigError("parameter 'bending': preform bending needs a P2 stack, and the coulomb interface "
+                              "is P1 only: set interface = tied with bending = true")
         if v["forming_pressure"] > v["compaction_pressure"]:
             raise ConfigError(f"parameter 'forming_pressure': {v['forming_pressure']} MPa is larger than the "
                               f"compaction pressure {v['compaction_pressure']} MPa (the lower diaphragm would "
@@ -280,7 +302,8 @@ class TwistedPlateForming:
             if v["tool"] == "analytic":
                 # the true distance within 1.5 mm of the offset surface (where contact acts; the
                 # projected gap's gradient jumps where the mould's regions meet: Newton cycled there)
-                base = GraphTool.from_mould(plate, name="twisted plate", distance_within=offset + EXACT_DISTANCE_WITHIN)
+                base = GraphTool.from_mould(plate, name="twisted plate", distance_within=offset + EXACT_DISTANCE_WITHIN,
+                                            table=v["tool_table"], comm=comm)
             else:
                 base = MeshTool.from_meshdata(plate.build(comm, h))
             tool = Offset(base, offset, name="tool + lower diaphragm")
@@ -293,7 +316,8 @@ class TwistedPlateForming:
                      Plane((0, ymin, 0), (0, 1, 0), "wall y-"), Plane((0, ymax, 0), (0, -1, 0), "wall y+")]
         mesh = md.mesh
         preform_tag = md.names["inset"]
-        sheet = Sheet(mesh, degree=1, fibre=math.pi / 2)  # UD along the span (y)
+        # UD along the span (y); bending's curvature needs a P2 displacement
+        sheet = Sheet(mesh, degree=2 if v["bending"] else 1, fibre=math.pi / 2)
         # the preform's region as a cell indicator (one measure for every term: dolfinx 0.9 wants
         # all cell integrals of a form to share their subdomain data)
         in_preform = dolfinx.fem.Function(compat.function_space(mesh, "DG", 0), name="preform")
@@ -309,6 +333,9 @@ class TwistedPlateForming:
         layered = LayeredSheet(sheet) if coulomb else None
         u_preform = layered.layer_displacement() if coulomb else None
         energy = (diaphragms.energy(sheet) + in_preform * preform.energy(sheet, u=u_preform)) * sheet.dx
+        if v["bending"]:  # on the preform's cells and its interior facets (its edge is free)
+            energy += OrthotropicBending.from_plies(E1=v["bending_E1"], E2=v["bending_E2"], thickness=t_p) \
+                .energy_form(sheet, region=in_preform)
         if v["overhang_stiffness"] > 0:
             # experimental, off by default: the stack drapes a height field from above, so almost
             # nothing of it faces downwards; a fold of the diaphragms that turns over (no self-contact)
@@ -411,7 +438,9 @@ class TwistedPlateForming:
                     rho_p = in_preform * t_p * v["preform_density"]
                     rho_a = ufl.diag(ufl.as_vector([rho_a] * 3 + [rho_p] * 3))
                 dynamic = Dynamic(body, residual, test, bcs, rho_a, v["ramp_time"] / v["time_steps"],
-                                  rho_inf=0.5, lumped=True, rayleigh=(v["mass_damping"], 0.0), predictor="velocity",
+                                  # P2 (bending): a consistent mass (the vertex rule gives mid-side nodes none)
+                                  rho_inf=0.5, lumped=sheet.degree == 1, rayleigh=(v["mass_damping"], 0.0),
+                                  predictor="velocity",
                                   max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"],
                                   prefix="forming_dynamic_", update=update_contacts, check=checks,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
