@@ -372,8 +372,10 @@ def _values(**kw):
     ({"alpha": "3.0"}, "diaphragm material"),
     ({"E1": -1.0}, "E1"),
     ({"wrinkling": "tension"}, "wrinkling"),
-    ({"bending": True}, "self_contact = false"),
-    ({"bending": True, "self_contact": False, "interface": "coulomb"}, "interface = tied"),
+    ({"bending": True}, "degree = 2"),
+    ({"degree": 2}, "self_contact = false"),
+    ({"degree": 2, "self_contact": False, "interface": "coulomb"}, "interface = tied"),
+    ({"degree": 3}, "degree"),
     ({"bending_E1": 0.0}, "bending_E1"),
     ({"tool_table": -0.5}, "tool_table"),
 ])
@@ -547,3 +549,19 @@ def test_coulomb_interface_sticking_is_the_tied_stack(tmp_path_factory, coarse_d
     slips = {mu: r["formed"]["preform_slip"]["max_mm"] for mu, r in runs.items()}
     assert slips[1000.0] < 1e-3 < slips[0.02], slips
     assert all("preform_slip_max_mm" in r for r in runs[0.02]["steps"])
+
+
+@pytest.mark.slow
+def test_forming_with_preform_bending_on_the_p2_stack(tmp_path_factory, coarse_dynamic, comm):
+    """``bending=true`` (with ``degree=2``): the preform's C0-IP bending on its region of a P2 stack
+    (``OrthotropicBending.energy_form(region=)``, tested in test_bending.py) runs to 0.004 MPa and ends
+    at the P1 tied stack's state to discretisation error: enclosed volume within 2 % (measured 1.05 %),
+    mean fibre angle within 0.5 deg (measured -0.25 deg)."""
+    _, p1 = coarse_dynamic
+    _, s = _coarse_forming(tmp_path_factory, comm, degree=2, bending=True, self_contact=False, **COARSE_DYNAMIC)
+    assert s["status"] == "completed"
+    key = "stack (diaphragms + preform, tied)"
+    assert s["dofs"][key] > 3.5 * p1["dofs"][key]  # P2: vertices and edges
+    assert s["steps"][-1]["enclosed_volume_mm3"] == pytest.approx(p1["steps"][-1]["enclosed_volume_mm3"], rel=0.02)
+    assert s["formed"]["fibre_angle_deg"]["mean"] == pytest.approx(p1["formed"]["fibre_angle_deg"]["mean"], abs=0.5)
+    assert s["formed"]["max_penetration_part_mm"] < 0.1

@@ -78,8 +78,8 @@ such in summary.json and the pictures' titles) and then reports the failure.
 
 * ``bending`` (off by default): the preform's Kirchhoff-Love bending (``OrthotropicBending``,
   D11 = 33 MPa t^3/12, D22 = 5 MPa t^3/12) on its cells and interior facets. Its curvature
-  needs a P2 stack (4x the dofs, a consistent mass), without self-contact and with the tied
-  interface (both P1 only).
+  needs a P2 stack (``degree = 2``: 4x the dofs, a consistent mass), without self-contact and
+  with the tied interface (both P1 only).
 
 ``wrinkling = "relaxed"``
 (tension-field diaphragms) and ``compression_factor < 1`` exist but are not the
@@ -173,9 +173,10 @@ class TwistedPlateForming:
         Param("G12", 5.0, "MPa", "preform in-plane shear modulus", min=0.0, min_inclusive=False),
         Param("nu12", 0.0, "", "preform Poisson ratio", min=-1.0, max=1.0),
         Param("preform_thickness", 0.25, "mm", "preform thickness", min=0.0, min_inclusive=False),
-        Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; DESIGN 3.2): makes "
-              "the stack P2 (4x the dofs); needs self_contact = false and interface = tied (both P1 only)",
-              kind="bool"),
+        Param("degree", 1, "", "Lagrange degree of the stack's displacement (2: 4x the dofs, needed by bending; "
+              "self-contact and the coulomb interface are P1 only)", kind="int", choices=(1, 2)),
+        Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; DESIGN 3.2): needs "
+              "degree = 2, self_contact = false and interface = tied", kind="bool"),
         Param("bending_E1", 33.0, "MPa", "preform bending modulus along the fibres (Sun et al., the shell row): "
               "D11 = E1 t^3/12", min=0.0, min_inclusive=False),
         Param("bending_E2", 5.0, "MPa", "preform bending modulus across the fibres: D22 = E2 t^3/12 (D12 = 0, "
@@ -249,12 +250,14 @@ class TwistedPlateForming:
         if v["interface"] == "coulomb" and v["driver"] != "dynamic":
             raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
                               "dependent; the quasi-static driver's volume control is written for one field)")
-        if v["bending"] and v["self_contact"]:
-            raise ConfigError("parameter 'bending': preform bending needs a P2 stack, and self-contact is P1 "
-                              "only: set self_contact = false with bending = true")
-        if v["bending"] and v["interface"] != "tied":
-            raise ConfigError("parameter 'bending': preform bending needs a P2 stack, and the coulomb interface "
-                              "is P1 only: set interface = tied with bending = true")
+        if v["bending"] and v["degree"] != 2:
+            raise ConfigError("parameter 'bending': preform bending needs the curvature of a P2 stack: set "
+                              "degree = 2 (and self_contact = false) with bending = true")
+        if v["degree"] == 2 and v["self_contact"]:
+            raise ConfigError("parameter 'degree': self-contact is P1 only: set self_contact = false with degree = 2")
+        if v["degree"] == 2 and v["interface"] != "tied":
+            raise ConfigError("parameter 'degree': the coulomb interface is P1 only: set interface = tied with "
+                              "degree = 2")
         if v["forming_pressure"] > v["compaction_pressure"]:
             raise ConfigError(f"parameter 'forming_pressure': {v['forming_pressure']} MPa is larger than the "
                               f"compaction pressure {v['compaction_pressure']} MPa (the lower diaphragm would "
@@ -317,7 +320,7 @@ class TwistedPlateForming:
         mesh = md.mesh
         preform_tag = md.names["inset"]
         # UD along the span (y); bending's curvature needs a P2 displacement
-        sheet = Sheet(mesh, degree=2 if v["bending"] else 1, fibre=math.pi / 2)
+        sheet = Sheet(mesh, degree=v["degree"], fibre=math.pi / 2)
         # the preform's region as a cell indicator (one measure for every term: dolfinx 0.9 wants
         # all cell integrals of a form to share their subdomain data)
         in_preform = dolfinx.fem.Function(compat.function_space(mesh, "DG", 0), name="preform")
