@@ -68,7 +68,8 @@ form, so ``J = ufl.derivative(R_rest, u, du) + contact.jacobian(du, v)``;
 A tool whose gap is a closed form of the position (``Plane.ufl_gap_normal``: linear, with a
 constant normal) enters the forms as that closed form instead: exact at every quadrature
 point, and no nodal gap, direction or normal gradient to pack into the forms. ``update``
-still fills the nodal fields (outputs, checks).
+still fills the nodal gap and normal (outputs, checks), not ``direction`` and
+``normal_gradient`` (unused).
 
 Regularised Coulomb friction (``CoulombFriction``)
 --------------------------------------------------
@@ -175,8 +176,30 @@ def _positions_at(contact, u):
     if u is not contact.u:
         raise ValueError(f"{type(contact).__name__}.update: u must be the sheet's displacement Function")
     contact.u_k.x.array[:] = u.x.array
-    contact.points.interpolate(contact._position)
+    X = getattr(contact, "_nodes_X", None)
+    if X is None:
+        contact._nodes_X = X = _reference_nodes(contact.sheet, contact.points.function_space)
+    if X is False:
+        contact.points.interpolate(contact._position)
+    else:  # x = X + u at the nodes: no interpolation (6 per Newton iterate in the forming scene)
+        np.add(X, u.x.array, out=contact.points.x.array)
     return contact.points.x.array.reshape(-1, 3)
+
+
+def _reference_nodes(sheet, V):
+    """The reference positions X of the nodes of V (flat: z = 0), as V's array, when V numbers its
+    nodes as the sheet's displacement does (then x = X + u node by node); else False."""
+    W = sheet.V
+    if V.dofmap.index_map_bs != W.dofmap.index_map_bs or \
+            V.dofmap.index_map.size_local != W.dofmap.index_map.size_local or \
+            V.dofmap.index_map.num_ghosts != W.dofmap.index_map.num_ghosts or \
+            not np.array_equal(compat.dofmap_array(V), compat.dofmap_array(W)):
+        return False
+    n = W.dofmap.index_map.size_local + W.dofmap.index_map.num_ghosts
+    X = np.array(W.tabulate_dof_coordinates()[:n], dtype=float)
+    if sheet.flat:
+        X[:, 2] = 0.0
+    return X.reshape(-1)
 
 
 class _Penalty:
@@ -280,10 +303,14 @@ class PenaltyContact(_Penalty):
                                                        query=q.subset(near))
         self.gap.x.array[:] = g
         self.normal.x.array[:] = n.reshape(-1)
-        self.direction.x.array[:] = d.reshape(-1)
-        self.normal_gradient.x.array[:] = N.reshape(-1)
-        # ghost cells from their owners (interpolation and the tool are purely local)
-        for f in (self.gap, self.normal, self.direction, self.normal_gradient):
+        # ghost cells from their owners (interpolation and the tool are purely local); a closed
+        # form's forms have no nodal linearisation: its direction and normal gradient stay unused
+        fields = [self.gap, self.normal]
+        if not self.closed_form:
+            self.direction.x.array[:] = d.reshape(-1)
+            self.normal_gradient.x.array[:] = N.reshape(-1)
+            fields += [self.direction, self.normal_gradient]
+        for f in fields:
             f.x.scatter_forward()
         self._refresh_pressure()
         self.updates += 1
