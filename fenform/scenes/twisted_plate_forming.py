@@ -20,7 +20,8 @@ What this version models (see the README, "Scenes", for what it leaves out)
   tool grown by the thickness below that surface (``Offset``: lower diaphragm
   + half the preform); penalty contact, smoothed over ``contact_smoothing``,
   with the analytic mould (``GraphTool``, the default, with the true distance
-  within 1.5 mm of the offset surface) or its gmsh mesh (``MeshTool``). The gap is
+  within 1.5 mm of the offset surface; its height read from a 0.5 mm ``HermiteTable``,
+  ``tool_table``) or its gmsh mesh (``MeshTool``). The gap is
   linearised along its gradient and, from stage 2 on, with the turning of the
   tool normal (``PenaltyContact(curvature=...)``): with the normal in place of
   the gradient of the projected gap Newton converged linearly (0.8 per
