@@ -190,16 +190,14 @@ def _reference_nodes(sheet, V):
     """The reference positions X of the nodes of V (flat: z = 0), as V's array, when V numbers its
     nodes as the sheet's displacement does (then x = X + u node by node); else False."""
     W = sheet.V
-    if V.dofmap.index_map_bs != W.dofmap.index_map_bs or \
+    if V.dofmap.index_map_bs != 3 or V.dofmap.index_map_bs != W.dofmap.index_map_bs or \
             V.dofmap.index_map.size_local != W.dofmap.index_map.size_local or \
             V.dofmap.index_map.num_ghosts != W.dofmap.index_map.num_ghosts or \
             not np.array_equal(compat.dofmap_array(V), compat.dofmap_array(W)):
         return False
     n = W.dofmap.index_map.size_local + W.dofmap.index_map.num_ghosts
-    X = np.array(W.tabulate_dof_coordinates()[:n], dtype=float)
-    if sheet.flat:
-        X[:, 2] = 0.0
-    return X.reshape(-1)
+    # (n, 3) padded with zeros for a flat (gdim 2) mesh: the flat sheet's X = (X1, X2, 0)
+    return np.array(W.tabulate_dof_coordinates()[:n], dtype=float).reshape(-1)
 
 
 class _Penalty:

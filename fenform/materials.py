@@ -75,9 +75,9 @@ def principal_stretch_power_sum(C, p: float):
     """
     m = 0.5 * ufl.tr(C)
     x = 1.0 - ufl.det(C) / m**2
-    # Horner's form: with x**k the generated tangent kernel differentiated every power apart,
-    # and both branches are evaluated: the whole Ogden tangent took 4x as long (134 against
-    # 33 ms for 18 k cells, measured)
+    # Horner's form. Written with x**k, the generated kernel differentiated each power
+    # separately, and it evaluates both branches of the conditional: the whole Ogden tangent
+    # took 4x as long (134 against 33 ms for 18 k cells, measured)
     coeffs = [2.0 * _binom(p, 2 * k) for k in range(_SERIES_TERMS)]
     series = coeffs[-1]
     for c in reversed(coeffs[:-1]):

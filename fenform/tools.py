@@ -1041,22 +1041,27 @@ class HermiteTable:
     Hermite interpolation: ``table(x, y) -> (f, grad f)``, the call ``GraphTool`` takes.
 
     The grid stores f, f_x, f_y (from ``evaluate``) and f_xy (central differences of f_x
-    along y) at its nodes; in a cell the interpolant is the tensor product of cubic Hermite
-    polynomials. It is C1, its gradient is the exact gradient of the interpolated height (a
-    Newton iteration on it sees a consistent surface), and it reproduces f and grad f at the
-    nodes. Error: O(s^4) where f is smooth (s the spacing), O(s^2 [kappa]) where the curvature
-    of f jumps by [kappa] (the twisted plate's region boundaries, where f is only C1):
-    measured on the twisted plate at s = 0.5 mm, 2e-9 mm on the part, 3e-3 mm and 1.5e-2 in
-    the gradient next to the platform and skirt edges (``tests/test_tools.py``).
+    along y; one-sided on the first and last rows) at its nodes; in a cell the interpolant is
+    the tensor product of cubic Hermite polynomials. It is C1, its gradient is the exact
+    gradient of the interpolated height (a Newton iteration on it sees a consistent surface),
+    and it reproduces f and grad f at the nodes. Error: O(s^4) in f and O(s^3) in grad f
+    where f is smooth (s the spacing), O(s^2 [kappa]) and O(s [kappa]) where the curvature of
+    f jumps by [kappa] (the twisted plate's region boundaries, where f is only C1). Measured
+    on the twisted plate at s = 0.5 mm (400 000 random points): 2.8e-9 mm on the part, at most
+    3.3e-3 mm and 3e-2 in the gradient next to the platform, skirt and floor edges
+    (``tests/test_tools.py`` checks the bounds).
 
-    Cost: one vectorised gather of 16 numbers per point (about 10x cheaper than the
-    twisted plate's own evaluation); building it evaluates f once at every node
-    (0.7 M nodes for the 400 mm chamber at 0.5 mm: about 3 s, split over the ranks of
-    ``comm`` if given). Points outside ``bounds`` are passed to ``evaluate``.
+    Cost: one vectorised gather of 16 numbers per point, 2.3 ms for 10 000 points against
+    29 ms for the twisted plate's own evaluation; building it evaluates f once at every
+    node (0.7 M nodes for the 420 mm square the forming scene tabulates at 0.5 mm: 1.3 s,
+    split over the ranks of ``comm`` if given). The grid covers ``bounds`` rounded up to
+    whole cells: ``self.bounds``; points outside it are passed to ``evaluate``.
     """
 
     #: grid nodes (whole rows) evaluated per call of ``evaluate`` while building (memory bound)
     CHUNK = 100_000
+    #: the largest table (nodes; 4 numbers each, on every rank): 20 M nodes are 640 MB
+    MAX_NODES = 20_000_000
 
     def __init__(self, evaluate: Callable, bounds, spacing: float, comm=None):
         s = float(spacing)
@@ -1067,7 +1072,10 @@ class HermiteTable:
             raise ValueError(f"HermiteTable: bounds must be (xmin, xmax, ymin, ymax) with xmin < xmax and "
                              f"ymin < ymax, got {bounds!r}")
         self._evaluate, self.spacing = evaluate, s
-        nx, ny = int(math.ceil((xmax - xmin) / s)) + 1, int(math.ceil((ymax - ymin) / s)) + 1
+        nx, ny = int(math.ceil((xmax - xmin) / s - 1e-9)) + 1, int(math.ceil((ymax - ymin) / s - 1e-9)) + 1
+        if nx * ny > self.MAX_NODES:
+            raise ValueError(f"HermiteTable: spacing {s:g} mm over {xmax - xmin:g} x {ymax - ymin:g} mm needs "
+                             f"{nx * ny:.3g} nodes, more than {self.MAX_NODES:.3g}: choose a larger spacing")
         self.origin = np.array([xmin, ymin])
         self.shape = (nx, ny)
         self.bounds = (xmin, xmin + (nx - 1) * s, ymin, ymin + (ny - 1) * s)
@@ -1088,6 +1096,10 @@ class HermiteTable:
                 mine.update(part)
         local = np.concatenate([mine[b] for b in range(len(blocks))])
         v = local.reshape(nx, ny, 3)
+        if not np.all(np.isfinite(v)):
+            bad = np.argwhere(~np.all(np.isfinite(v), axis=-1))[0]
+            raise ValueError(f"HermiteTable: evaluate gave a non-finite height or gradient at the grid node "
+                             f"(x, y) = ({xs[bad[0]]:.6g}, {ys[bad[1]]:.6g})")
         fxy = np.empty((nx, ny))
         fxy[:, 1:-1] = (v[:, 2:, 1] - v[:, :-2, 1]) / (2 * s)
         fxy[:, 0], fxy[:, -1] = (v[:, 1, 1] - v[:, 0, 1]) / s, (v[:, -1, 1] - v[:, -2, 1]) / s
@@ -1214,6 +1226,9 @@ class GraphTool(RigidTool):
             z, _, g = mould.evaluate(x, y, gradient=True)
             return z, g
         if table:
+            if not (np.isfinite(table) and table > 0):
+                raise ValueError(f"GraphTool.from_mould: table must be a positive grid spacing (mm) or None, "
+                                 f"got {table!r}")
             xmin, xmax, ymin, ymax = mould.chamber_bounds
             m = cls.TABLE_MARGIN
             evaluate = HermiteTable(evaluate, (xmin - m, xmax + m, ymin - m, ymax + m), table, comm=comm)

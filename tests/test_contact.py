@@ -420,3 +420,35 @@ def test_penetration_beyond_bound_raises(comm):
                                           r"<Sphere 'sphere'> beyond the bound: .* mm > 0.0005 mm") as err:
         run_case_a(8.0, k=10.0, max_penetration=5e-4, dt_min=0.2)
     assert "raise the penalty" in str(err.value)
+
+
+def _bent_strip(comm):
+    """A 4 x 2 strip of triangles on the cylinder z = 0.1 x^2 (gdim 3: a curved reference)."""
+    if comm.rank == 0:
+        g = np.linspace(0.0, 1.0, 5)
+        X, Y = np.meshgrid(g, g[:3], indexing="ij")
+        pts = np.column_stack([X.ravel(), Y.ravel(), 0.1 * X.ravel() ** 2])
+        idx = np.arange(len(pts)).reshape(5, 3)
+        a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+        cells = np.vstack([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    else:
+        pts, cells = np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
+    return compat.create_triangle_mesh(comm, cells, pts)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+@pytest.mark.parametrize("shape", ["flat", "curved"])
+def test_node_positions_are_the_interpolated_position(comm, unit_square, degree, shape):
+    """The contacts' node positions X + u (no interpolation) are the interpolant of the sheet's
+    position x = X + u, ghosts included, on flat and curved references, P1 and P2."""
+    from fenform.contact import _positions_at
+
+    mesh = unit_square if shape == "flat" else _bent_strip(comm)
+    sheet = Sheet(mesh, degree=degree)
+    sheet.u.interpolate(lambda x: np.vstack([np.sin(x[0]), x[0] * x[1], np.cos(x[1])]))
+    contact = PenaltyContact(sheet, Plane((0.0, 0.0, -5.0)), 1.0)
+    x = _positions_at(contact, sheet.u)
+    assert contact._nodes_X is not False  # the fast path was taken
+    ref = dolfinx.fem.Function(contact.Q3)
+    ref.interpolate(contact._position)
+    np.testing.assert_allclose(x, ref.x.array.reshape(-1, 3), rtol=0, atol=1e-14)

@@ -378,6 +378,7 @@ def _values(**kw):
     ({"degree": 3}, "degree"),
     ({"bending_E1": 0.0}, "bending_E1"),
     ({"tool_table": -0.5}, "tool_table"),
+    ({"tool_table": 0.01}, "tool_table"),
 ])
 def test_forming_scene_refuses_bad_input(kw, match):
     with pytest.raises(ConfigError, match=match):
@@ -556,7 +557,8 @@ def test_forming_with_preform_bending_on_the_p2_stack(tmp_path_factory, coarse_d
     """``bending=true`` (with ``degree=2``): the preform's C0-IP bending on its region of a P2 stack
     (``OrthotropicBending.energy_form(region=)``, tested in test_bending.py) runs to 0.004 MPa and ends
     at the P1 tied stack's state to discretisation error: enclosed volume within 2 % (measured 1.05 %),
-    mean fibre angle within 0.5 deg (measured -0.25 deg)."""
+    mean fibre angle within 0.5 deg (measured -0.25 deg). The bending energy is reported (the term's
+    own effect on the state is ~1e-5 deg: README)."""
     _, p1 = coarse_dynamic
     _, s = _coarse_forming(tmp_path_factory, comm, degree=2, bending=True, self_contact=False, **COARSE_DYNAMIC)
     assert s["status"] == "completed"
@@ -565,3 +567,4 @@ def test_forming_with_preform_bending_on_the_p2_stack(tmp_path_factory, coarse_d
     assert s["steps"][-1]["enclosed_volume_mm3"] == pytest.approx(p1["steps"][-1]["enclosed_volume_mm3"], rel=0.02)
     assert s["formed"]["fibre_angle_deg"]["mean"] == pytest.approx(p1["formed"]["fibre_angle_deg"]["mean"], abs=0.5)
     assert s["formed"]["max_penetration_part_mm"] < 0.1
+    assert s["formed"]["preform_bending_energy_mJ"] > 0  # the bending term is in the run

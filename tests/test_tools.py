@@ -598,16 +598,17 @@ def test_twisted_plate_heightfield_is_exact_on_the_part(twisted_plate_8mm):
 
 
 def test_hermite_table_reproduces_cubics_and_converges():
-    """A bicubic (with f_xy = const: the nodal cross derivative's difference is exact) is reproduced to
-    round-off, with its gradient; a smooth non-polynomial height converges at fourth order in the
-    spacing (gradient third); outside the bounds the table falls back to ``evaluate``."""
+    """A cubic whose f_x is at most quadratic in y (so the nodal f_xy from differences of f_x along y
+    is exact, one-sided on the boundary rows too: f_xy = 3 - 4x) is reproduced to round-off with its
+    gradient, on the last grid lines as well; a smooth non-polynomial height converges at fourth
+    order in the spacing (gradient third); outside the bounds the table falls back to ``evaluate``."""
     def cubic(x, y):
         f = x**3 - 2 * x * x * y + 0.5 * y**3 + 3 * x * y - y
         return f, np.stack([3 * x**2 - 4 * x * y + 3 * y, -2 * x**2 + 1.5 * y**2 + 3 * x - 1], -1)
     r = rng(3)
     x, y = r.uniform(-1.0, 2.0, 500), r.uniform(0.0, 1.5, 500)
-    # x^2 y has f_xy = 2x, linear along y: its central difference is exact at interior nodes,
-    # and the one-sided difference at the boundary rows too (linear)
+    x = np.concatenate([x, [2.0, 2.0, -1.0, np.nextafter(2.0, 0.0)]])  # the last grid lines, corners
+    y = np.concatenate([y, [1.5, 0.0, 1.5, 1.5]])
     t = HermiteTable(cubic, (-1.0, 2.0, 0.0, 1.5), 0.25)
     f, g = t(x, y)
     f0, g0 = cubic(x, y)
@@ -631,20 +632,27 @@ def test_hermite_table_reproduces_cubics_and_converges():
     e = 1e-6
     (fp, _), (fm, _), (_, g) = t(x + e, y), t(x - e, y), t(x, y)
     np.testing.assert_allclose((fp - fm) / (2 * e), g[:, 0], atol=1e-8)
+    (fp, _), (fm, _) = t(x, y + e), t(x, y - e)
+    np.testing.assert_allclose((fp - fm) / (2 * e), g[:, 1], atol=1e-8)
     # outside the table: the function itself
     xo = np.array([3.0, -2.0]), np.array([0.0, 5.0])
-    np.testing.assert_array_equal(t(*xo)[0], bump(*xo)[0])
+    for a, b in zip(t(*xo), bump(*xo)):
+        np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match="spacing"):
         HermiteTable(bump, (0, 1, 0, 1), 0.0)
     with pytest.raises(ValueError, match="bounds"):
         HermiteTable(bump, (1, 0, 0, 1), 0.1)
+    with pytest.raises(ValueError, match="nodes"):
+        HermiteTable(bump, (0, 1e4, 0, 1e4), 1e-3)
+    with pytest.raises(ValueError, match="non-finite"):
+        HermiteTable(lambda x, y: (np.where(x > 0.5, np.nan, x), np.stack([x, y], -1)), (0, 1, 0, 1), 0.1)
 
 
 def test_twisted_plate_table_against_the_mould():
     """The forming scene's tabulated mould (``GraphTool.from_mould(table=0.5)``) against the mould's own
-    evaluation: exact to 1e-7 mm on the smooth part, within 5e-3 mm (gradient 2e-2) where the regions
+    evaluation: exact to 1e-7 mm on the smooth part, within 5e-3 mm (gradient 4e-2) where the regions
     meet with a jump of curvature, the gap of a GraphTool built on it likewise; on 2 ranks the table is
-    built from rows of both and is the same."""
+    built from rows of both and is the serial one."""
     from fenform.mould import PART, TwistedPlate
     tp = TwistedPlate()
     tool, exact = GraphTool.from_mould(tp, table=0.5, comm=MPI.COMM_WORLD), GraphTool.from_mould(tp)
@@ -654,11 +662,12 @@ def test_twisted_plate_table_against_the_mould():
     z, label, g = tp.evaluate(x, y, gradient=True)
     f_t, g_t = tool._evaluate(x, y)
     part = label == PART
-    # measured: part 2e-9 mm / 1.5e-8; elsewhere 1.2e-3 mm / 7.3e-3 (next to the skirt's edges)
+    # measured on 400 000 points: part 2.8e-9 mm / 1.5e-8; elsewhere 3.3e-3 mm / 3.0e-2 (next to the
+    # region edges); on these 4000 points 1.2e-3 mm / 7.3e-3
     assert np.abs(f_t - z)[part].max() < 1e-7
     assert np.abs(g_t - g)[part].max() < 1e-6
     assert np.abs(f_t - z).max() < 5e-3
-    assert np.abs(g_t - g).max() < 2e-2
+    assert np.abs(g_t - g).max() < 4e-2
     pts = np.column_stack([x, y, z + r.uniform(-0.5, 2.0, len(x))])
     assert np.abs(tool.gap(pts) - exact.gap(pts)).max() < 5e-3
     # every rank holds the whole table, built from rows of all ranks: the serial one

@@ -175,9 +175,10 @@ class TwistedPlateForming:
         Param("nu12", 0.0, "", "preform Poisson ratio", min=-1.0, max=1.0),
         Param("preform_thickness", 0.25, "mm", "preform thickness", min=0.0, min_inclusive=False),
         Param("degree", 1, "", "Lagrange degree of the stack's displacement (2: 4x the dofs, needed by bending; "
-              "self-contact and the coulomb interface are P1 only)", kind="int", choices=(1, 2)),
+              "self-contact and the coulomb interface are P1 only). Experimental: a P2 stack fails at "
+              "0.0106 MPa at h = 16 mm (Newton cycles; see the README)", kind="int", choices=(1, 2)),
         Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; DESIGN 3.2): needs "
-              "degree = 2, self_contact = false and interface = tied", kind="bool"),
+              "degree = 2 (experimental, see degree), self_contact = false and interface = tied", kind="bool"),
         Param("bending_E1", 33.0, "MPa", "preform bending modulus along the fibres (Sun et al., the shell row): "
               "D11 = E1 t^3/12", min=0.0, min_inclusive=False),
         Param("bending_E2", 5.0, "MPa", "preform bending modulus across the fibres: D22 = E2 t^3/12 (D12 = 0, "
@@ -223,8 +224,8 @@ class TwistedPlateForming:
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
         Param("tool_table", 0.5, "mm", "tool=analytic: spacing of the grid the mould's height is tabulated on "
-              "(tools.HermiteTable: 2e-9 mm on the part, 1e-3 mm at the region edges; 12x cheaper than the "
-              "mould's own evaluation); 0: evaluate the mould itself", min=0.0),
+              "(tools.HermiteTable: 3e-9 mm on the part, 3.3e-3 mm at the region edges; 12x cheaper than the "
+              "mould's own evaluation); 0: evaluate the mould itself", min=0.0, max=20.0),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
               min_inclusive=False),
         Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
@@ -251,9 +252,13 @@ class TwistedPlateForming:
         if v["interface"] == "coulomb" and v["driver"] != "dynamic":
             raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
                               "dependent; the quasi-static driver's volume control is written for one field)")
+        if 0 < v["tool_table"] < 0.1:
+            raise ConfigError(f"parameter 'tool_table': {v['tool_table']} mm is below 0.1 mm (the table of the "
+                              "chamber would need more than 18 M nodes on every rank; 0.5 mm is exact to 3e-9 mm "
+                              "on the part); 0 evaluates the mould itself")
         if v["bending"] and v["degree"] != 2:
             raise ConfigError("parameter 'bending': preform bending needs the curvature of a P2 stack: set "
-                              "degree = 2 (and self_contact = false) with bending = true")
+                              "degree = 2 (with self_contact = false and interface = tied) with bending = true")
         if v["degree"] == 2 and v["self_contact"]:
             raise ConfigError("parameter 'degree': self-contact is P1 only: set self_contact = false with degree = 2")
         if v["degree"] == 2 and v["interface"] != "tied":
@@ -337,9 +342,11 @@ class TwistedPlateForming:
         layered = LayeredSheet(sheet) if coulomb else None
         u_preform = layered.layer_displacement() if coulomb else None
         energy = (diaphragms.energy(sheet) + in_preform * preform.energy(sheet, u=u_preform)) * sheet.dx
+        bending = None
         if v["bending"]:  # on the preform's cells and its interior facets (its edge is free)
-            energy += OrthotropicBending.from_plies(E1=v["bending_E1"], E2=v["bending_E2"], thickness=t_p) \
+            bending = OrthotropicBending.from_plies(E1=v["bending_E1"], E2=v["bending_E2"], thickness=t_p) \
                 .energy_form(sheet, region=in_preform)
+            energy += bending
         if v["overhang_stiffness"] > 0:
             # experimental, off by default: the stack drapes a height field from above, so almost
             # nothing of it faces downwards; a fold of the diaphragms that turns over (no self-contact)
@@ -540,6 +547,9 @@ class TwistedPlateForming:
                     "accumulated_max_mm": mesh.comm.allreduce(float(slid.x.array.max()) if len(slid.x.array)
                                                               else 0.0, op=MPI.MAX)}
             out.summary["formed"]["max_wall_penetration_mm"] = max(c.max_penetration() for c in wall_contacts)
+            if bending is not None:  # N mm = mJ
+                out.summary["formed"]["preform_bending_energy_mJ"] = comm.allreduce(
+                    dolfinx.fem.assemble_scalar(compat.form(bending)), op=MPI.SUM)
             if self_contact is not None:
                 out.summary["formed"]["self_contact"] = {"nodes": self_contact.nodes_in_contact(),
                                                          "max_pressure_MPa": self_contact.max_overlap(),
