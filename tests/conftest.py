@@ -1,9 +1,11 @@
 """Shared pytest configuration of the fenform test suite.
 
 * markers ``slow`` and ``serial`` (registered here so ``--strict-markers`` works);
-* a module-scoped teardown that collects garbage and then waits on a barrier,
-  so that PETSc/dolfinx objects (whose destructors are collective) are freed
-  on all ranks at the same point under ``mpirun -n 2``;
+* under ``mpirun -n 2`` the automatic garbage collector is off, and garbage is
+  collected after every test on all ranks together (then a barrier): PETSc/dolfinx
+  objects have collective destructors, and a collection that a rank's own
+  allocations triggered mid-test hung the other rank (Debian 13, dolfinx 0.9:
+  ``test_contact.py`` on 2 ranks, seen in session 7 on the session-6 code too);
 * a few session-scoped fixtures (communicator, a small flat mesh).
 """
 
@@ -19,6 +21,8 @@ def pytest_configure(config):
     config.addinivalue_line("markers", "slow: a slow test (deselect with -m 'not slow')")
     config.addinivalue_line("markers", "serial: test meaningful on one rank only")
     comm = MPI.COMM_WORLD
+    if comm.size > 1:
+        gc.disable()  # collected after every test, together (_collective_teardown)
     if comm.size > 1 and not config.option.basetemp:
         # one temporary root per rank: ranks must not clean up each other's folders
         import tempfile
@@ -36,9 +40,9 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(autouse=True)
 def _collective_teardown():
-    """After each test module: free collective objects on all ranks together."""
+    """After each test: free collective objects on all ranks together."""
     yield
     gc.collect()
     MPI.COMM_WORLD.Barrier()
