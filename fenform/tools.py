@@ -1076,7 +1076,6 @@ class HermiteTable:
         if nx * ny > self.MAX_NODES:
             raise ValueError(f"HermiteTable: spacing {s:g} mm over {xmax - xmin:g} x {ymax - ymin:g} mm needs "
                              f"{nx * ny:.3g} nodes, more than {self.MAX_NODES:.3g}: choose a larger spacing")
-        self.origin = np.array([xmin, ymin])
         self.shape = (nx, ny)
         self.bounds = (xmin, xmin + (nx - 1) * s, ymin, ymin + (ny - 1) * s)
         xs, ys = xmin + s * np.arange(nx), ymin + s * np.arange(ny)
