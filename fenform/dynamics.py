@@ -120,13 +120,17 @@ class Dynamic:
     (``NonlinearProblem``).
 
     ``predictor``: the first Newton iterate of a step, ``"acceleration"`` (constant
-    acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion) or ``"velocity"``
-    (u_n + dt v_n). With contact the acceleration jumps where a node lands and the
-    constant-acceleration guess throws it deep into the tool (the forming scene's first
-    residual rose to 7e6 N); the constant-velocity guess does not extrapolate the jump.
+    acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion), ``"velocity"``
+    (u_n + dt v_n) or ``"displacement"`` (u_n). With contact the acceleration jumps where a
+    node lands and the constant-acceleration guess throws it deep into the tool (the forming
+    scene's first residual rose to 7e6 N); the constant-velocity guess does not extrapolate the
+    jump, but still carries a landing node's speed into the tool (|R| ~ 100-300 N at the start
+    of the forming scene's steps, on the nodes just landed). Where inertia is small against
+    the stiffness (the forming scene: a mass-damped, nearly quasi-static stack) u_n is the
+    better start: its residual is the load increment's.
     """
 
-    PREDICTORS = ("acceleration", "velocity")
+    PREDICTORS = ("acceleration", "velocity", "displacement")
 
     def __init__(self, sheet, residual, v_test, bcs, areal_density: float, dt: float, rho_inf: float = 1.0,
                  lumped: bool = False, rayleigh: tuple[float, float] = (0.0, 0.0), prefix: str = "dynamic_",
@@ -216,7 +220,8 @@ class Dynamic:
         u = self.sheet.u
         self.u_n.x.array[:] = u.x.array
         dtv = float(self.dt.value)
-        u.x.array[:] = self.u_n.x.array + dtv * self.v.x.array
+        if self.predictor != "displacement":
+            u.x.array[:] += dtv * self.v.x.array
         if self.predictor == "acceleration":
             u.x.array[:] += 0.5 * dtv**2 * self.a.x.array
         its = self.problem.solve()

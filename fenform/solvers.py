@@ -145,6 +145,7 @@ class NonlinearProblem:
         self.reuse_lu = int(reuse_lu)
         self.factorisations = 0
         self.linear_iterations = 0  # Krylov iterations over all solves (1 per Newton step with preonly)
+        self.newton_iterations = 0  # Newton iterations over all solves, the failed ones included
         self._refactor = True  # factorise the next tangent
         self._stale = False  # the last linear solve used old factors
         self._first = False  # the last linear solve was the first of its Newton solve
@@ -283,6 +284,7 @@ class NonlinearProblem:
             self.snes.solve(None, self.x)
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
+        self.newton_iterations += its
         self.linear_iterations += self.snes.getLinearSolveIterations()
         self._update_u(self.x)
         if reason <= 0:

@@ -196,9 +196,9 @@ def test_quasi_static_reference_is_case_a(case8):
         assert qs[key] == pytest.approx(ref[key], rel=1e-6), key
 
 
-@pytest.mark.parametrize("predictor", ["acceleration", "velocity"])
+@pytest.mark.parametrize("predictor", ["acceleration", "velocity", "displacement"])
 def test_generalized_alpha_slow_loading_reaches_the_quasi_static_state(case8, predictor):
-    """Both predictors (the first Newton iterate of a step) end at the quasi-static state."""
+    """Every predictor (the first Newton iterate of a step) ends at the quasi-static state."""
     case, qs = case8
     dyn = case.generalized_alpha(predictor=predictor)
     print(f"generalized-alpha: {dyn['steps']} steps, {dyn['newton']} Newton its, {dyn['cutbacks']} cut-backs, "

@@ -126,3 +126,30 @@ def test_unresolved_mode_decays_only_with_dissipation(rho_inf, decays):
         assert ratio < 0.05
     else:
         assert ratio > 0.9
+
+
+def test_predictors_change_the_start_not_the_step():
+    """The predictor is only Newton's first iterate: ten steps of the vibrating membrane from
+    the constant-acceleration, constant-velocity and constant-displacement guesses end at the
+    same state (to the solver's tolerance). For this smooth motion (omega dt = 2 pi / 20) each
+    guess is an order of Taylor better than the next: the guesses miss by ~ omega A dt (last
+    state), omega^2 A dt^2 / 2 (velocity) and ~ omega^3 A dt^3 / 6 (acceleration), ratios of
+    2 / (omega dt) = 6.4 and ~ 3 / (omega dt) = 9.5 (measured on the first residuals: 6.1, 6.2)."""
+    T = _period(1)
+    states, first = {}, {}
+    for predictor in Dynamic.PREDICTORS:
+        sheet, dyn, _, _ = _setup(8, 1.0, T / 20, 1, 0.5)
+        dyn.predictor = predictor
+        norms = []
+        dyn.problem.snes.setMonitor(lambda snes, it, norm: norms.append(norm) if it == 0 else None)
+        for _ in range(10):
+            dyn.step()
+        states[predictor], first[predictor] = sheet.u.x.array.copy(), np.median(norms)
+    print("median first residual (N):", first)
+    ref = states["acceleration"]
+    scale = np.abs(ref).max()
+    for predictor, u in states.items():
+        assert np.abs(u - ref).max() < 1e-8 * scale, predictor
+    assert 3 * first["acceleration"] < first["velocity"] < first["displacement"] / 3
+    with pytest.raises(ValueError, match="predictor"):
+        Dynamic(sheet, dyn._residual, dyn._v_test, [], RHO * H, 1e-3, predictor="zero")

@@ -451,7 +451,9 @@ class TwistedPlateForming:
                 dynamic = Dynamic(body, residual, test, bcs, rho_a, v["ramp_time"] / v["time_steps"],
                                   # P2 (bending): a consistent mass (the vertex rule gives mid-side nodes none)
                                   rho_inf=0.5, lumped=sheet.degree == 1, rayleigh=(v["mass_damping"], 0.0),
-                                  predictor="velocity",
+                                  # the last state: the velocity carried landing nodes into the
+                                  # tool (h = 8 mm: 1563 Newton iterations against 982, measured)
+                                  predictor="displacement",
                                   max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"],
                                   prefix="forming_dynamic_", update=update_contacts, check=checks,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
@@ -531,6 +533,9 @@ class TwistedPlateForming:
         # the linear algebra of the Newton solves (volume control's bordered solves not counted):
         # LU factorisations and the GMRES iterations they preconditioned
         problems = [driver.problem] + ([dynamic.problem] if v["driver"] == "dynamic" else [])
+        # every Newton iteration, those of the attempts that failed and were cut back included
+        # (``newton_iterations`` counts the converged attempts')
+        out.summary["newton_iterations_all"] = sum(pr.newton_iterations for pr in problems)
         out.summary["lu_factorisations"] = sum(pr.factorisations for pr in problems)
         out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
 
