@@ -124,7 +124,7 @@ class Dynamic:
     (u_n + dt v_n) or ``"displacement"`` (u_n). With contact the acceleration jumps where a
     node lands and the constant-acceleration guess throws it deep into the tool (the forming
     scene's first residual rose to 7e6 N); the constant-velocity guess does not extrapolate the
-    jump, but still carries a landing node's speed into the tool (|R| ~ 100-300 N at the start
+    jump, but still carries a landing node's speed into the tool (|R| ~ 100-260 N at the start
     of the forming scene's steps, on the nodes just landed). Where inertia is small against
     the stiffness (the forming scene: a mass-damped, nearly quasi-static stack) u_n is the
     better start: its residual is the load increment's.

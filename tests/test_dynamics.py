@@ -24,7 +24,7 @@ L, LAM0, H, RHO = 100.0, 1.1, 1.0, 1.2e-9  # mm, -, mm, t/mm^3
 MU = 0.5
 
 
-def _setup(n, rho_inf, dt, mode, amplitude):
+def _setup(n, rho_inf, dt, mode, amplitude, predictor="acceleration"):
     comm = MPI.COMM_WORLD
     mesh = dolfinx.mesh.create_rectangle(comm, [[0.0, 0.0], [L, L]], [n, n])
     sheet = Sheet(mesh)
@@ -43,7 +43,8 @@ def _setup(n, rho_inf, dt, mode, amplitude):
     sheet.u.interpolate(lambda x: np.vstack([(LAM0 - 1) * x[0], (LAM0 - 1) * x[1],
                                              amplitude * np.sin(k * x[0]) * np.sin(k * x[1])]))
     dyn = Dynamic(sheet, R, v, [bc], RHO * H, dt, rho_inf=rho_inf, prefix=f"dyn{mode}_",
-                  options={"snes_rtol": 1e-10, "snes_atol": 1e-13, "snes_linesearch_type": "basic"})
+                  options={"snes_rtol": 1e-10, "snes_atol": 1e-13, "snes_linesearch_type": "basic"},
+                  predictor=predictor)
     dyn.initial_acceleration([bc0])
     energy = compat.form(W + dyn.kinetic_energy_form())
     sheet_pre = Sheet(mesh)
@@ -131,15 +132,15 @@ def test_unresolved_mode_decays_only_with_dissipation(rho_inf, decays):
 def test_predictors_change_the_start_not_the_step():
     """The predictor is only Newton's first iterate: ten steps of the vibrating membrane from
     the constant-acceleration, constant-velocity and constant-displacement guesses end at the
-    same state (to the solver's tolerance). For this smooth motion (omega dt = 2 pi / 20) each
-    guess is an order of Taylor better than the next: the guesses miss by ~ omega A dt (last
-    state), omega^2 A dt^2 / 2 (velocity) and ~ omega^3 A dt^3 / 6 (acceleration), ratios of
-    2 / (omega dt) = 6.4 and ~ 3 / (omega dt) = 9.5 (measured on the first residuals: 6.1, 6.2)."""
+    same state (to the solver's tolerance). For this smooth motion (omega dt = 2 pi / 20) the
+    guesses miss the step's answer by ~ omega A dt (last state), omega^2 A dt^2 / 2 (velocity)
+    and beta dt^2 (a_{n+1} - a_n) ~ omega^3 A dt^3 / 4 (acceleration; beta = 1/4): ratios of
+    2 / (omega dt) = 6.4 each (measured on the first residuals: 6.1 and 6.2)."""
+    comm = MPI.COMM_WORLD
     T = _period(1)
     states, first = {}, {}
     for predictor in Dynamic.PREDICTORS:
-        sheet, dyn, _, _ = _setup(8, 1.0, T / 20, 1, 0.5)
-        dyn.predictor = predictor
+        sheet, dyn, _, _ = _setup(8, 1.0, T / 20, 1, 0.5, predictor=predictor)
         norms = []
         dyn.problem.snes.setMonitor(lambda snes, it, norm: norms.append(norm) if it == 0 else None)
         for _ in range(10):
@@ -147,9 +148,9 @@ def test_predictors_change_the_start_not_the_step():
         states[predictor], first[predictor] = sheet.u.x.array.copy(), np.median(norms)
     print("median first residual (N):", first)
     ref = states["acceleration"]
-    scale = np.abs(ref).max()
+    scale = comm.allreduce(float(np.abs(ref).max()), op=MPI.MAX)
     for predictor, u in states.items():
-        assert np.abs(u - ref).max() < 1e-8 * scale, predictor
+        assert comm.allreduce(float(np.abs(u - ref).max()), op=MPI.MAX) < 1e-8 * scale, predictor
     assert 3 * first["acceleration"] < first["velocity"] < first["displacement"] / 3
     with pytest.raises(ValueError, match="predictor"):
         Dynamic(sheet, dyn._residual, dyn._v_test, [], RHO * H, 1e-3, predictor="zero")

@@ -108,9 +108,9 @@ def test_load_stepper_cuts_back_and_reports_level(bar):
     assert hist[-1].t == pytest.approx(1.0) and seen[-1] == pytest.approx(1.0)
     assert sum(r.cutbacks for r in hist) >= 1
     assert len(seen) == len(hist) >= 2
-    # the problem counts every iteration: each failed attempt ran to snes_max_it (3)
+    # the problem counts every iteration, those of the failed attempts (at most snes_max_it = 3) too
     converged = sum(r.newton_iterations for r in hist)
-    assert prob.newton_iterations == converged + 3 * sum(r.cutbacks for r in hist)
+    assert converged < prob.newton_iterations <= converged + 3 * sum(r.cutbacks for r in hist)
 
     u.x.array[:] = 0.0
     st = LoadStepper(prob, set_load, dt0=1.0, dt_min=0.6, describe=lambda t: f"f = {fmax * t:.4g}")

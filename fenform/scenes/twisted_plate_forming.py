@@ -533,8 +533,9 @@ class TwistedPlateForming:
         # the linear algebra of the Newton solves (volume control's bordered solves not counted):
         # LU factorisations and the GMRES iterations they preconditioned
         problems = [driver.problem] + ([dynamic.problem] if v["driver"] == "dynamic" else [])
-        # every Newton iteration, those of the attempts that failed and were cut back included
-        # (``newton_iterations`` counts the converged attempts')
+        # the Newton iterations of the driver's problems, those of failed attempts (cut back) included;
+        # a dynamic step's ``newton_iterations`` counts its converged attempt only (volume control's
+        # bordered solves: in the steps' counts, not here)
         out.summary["newton_iterations_all"] = sum(pr.newton_iterations for pr in problems)
         out.summary["lu_factorisations"] = sum(pr.factorisations for pr in problems)
         out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
