@@ -293,9 +293,11 @@ def test_part_area_converges_2mm(plate, md4):
 def test_msh_files_load_and_match_build(h, md8, md4):
     """meshes/*.msh load, hold what meshes/twisted_plate.json says, and are what build() makes.
 
-    Exactly so with the gmsh version that wrote them; another gmsh version
-    meshes the same geometry slightly differently (4.8 vs 4.13: 3 nodes in
-    23126 at 4 mm), so then the counts must agree to 1 %.
+    To 0.1 % in the node and triangle counts, not exactly: the mesher is not bit-reproducible
+    across machines. Another gmsh version (4.8 against 4.13) gave 3 nodes more in 23126 at
+    4 mm, and so did the same Debian gmsh 4.8.4 / OpenCASCADE 7.6.3 on another machine
+    (23129 nodes and 45856 triangles against 23126 and 45850; session 8), while the 8 mm mesh
+    came out the same. A changed geometry or mesh size moves the counts by far more.
     """
     import gmsh
 
@@ -309,10 +311,9 @@ def test_msh_files_load_and_match_build(h, md8, md4):
     nodes, cells = mesh.geometry.index_map().size_global, mesh.topology.index_map(2).size_global
     assert (nodes, cells) == (entry["nodes"], entry["triangles"])
     b_nodes, b_cells = built.mesh.geometry.index_map().size_global, built.mesh.topology.index_map(2).size_global
-    if gmsh.__version__ == entry["gmsh"]:
-        assert (b_nodes, b_cells) == (nodes, cells)
-    else:
-        assert abs(b_nodes - nodes) <= 0.01 * nodes and abs(b_cells - cells) <= 0.01 * cells
+    print(f"built with gmsh {gmsh.__version__}: {b_nodes} nodes, {b_cells} triangles; the file "
+          f"(gmsh {entry['gmsh']}): {nodes}, {cells}")
+    assert abs(b_nodes - nodes) <= 1e-3 * nodes and abs(b_cells - cells) <= 1e-3 * cells
     md = read_msh(path, COMM)
     assert set(REGION_NAMES) | set(CURVE_NAMES) == set(md.names)
     counts = [COMM.allreduce(len(_owned_cells(md, n)), op=MPI.SUM) for n in REGION_NAMES]
