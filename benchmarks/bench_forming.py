@@ -2,7 +2,8 @@
 
 Runs the scene at its defaults (dynamic driver, tied interface) for each h and rank count in a
 fresh process (no pictures, no XDMF), and writes results/bench/forming.{csv,md}: cells, dofs,
-ranks, wall time of the solve, steps, Newton iterations, cut-backs, peak memory per rank, the
+ranks, wall time of the solve, steps, Newton iterations (of the converged attempts, and all of
+them), cut-backs, peak memory per rank, the
 pressure reached, conformity over the part (distance of the preform to the part less the
 layers below, penetration over the part and anywhere), and the formed fibre angle over the
 part (mean, max |.|) with its change against the finest mesh run.
@@ -28,7 +29,8 @@ def row(h: float, ranks: int, extra: list[str]) -> dict:
     return {
         "h_mm": h, "ranks": ranks, "cells": s["cells"], "dofs": sum(s["dofs"].values()),
         "solve_s": s["solve_time_s"], "steps": s["load_steps"], "newton": s["newton_iterations"],
-        "cutbacks": s["cutbacks"], "peak_MB": s["peak_memory_MB_per_rank"],
+        "newton_all": s.get("newton_iterations_all"), "cutbacks": s["cutbacks"],
+        "peak_MB": s["peak_memory_MB_per_rank"],
         "pressure_MPa": s["steps"][-1]["net_pressure_MPa"], "dist_max_mm": f["distance_to_part_max_mm"],
         "dist_mean_mm": f["distance_to_part_mean_mm"], "pen_part_mm": f["max_penetration_part_mm"],
         "pen_max_mm": f["max_penetration_mm"], "angle_mean_deg": a["mean"],

@@ -71,6 +71,18 @@ point, and no nodal gap, direction or normal gradient to pack into the forms. ``
 still fills the nodal gap and normal (outputs, checks), not ``direction`` and
 ``normal_gradient`` (unused).
 
+Shortened Newton steps near the tool (``PenetrationLimit``)
+------------------------------------------------------------
+A node off the tool carries no contact force and no contact stiffness, so a Newton step moves it as
+if the tool were not there: a soft sheet's first step of a load increment threw its nodes deep
+into the tool (the forming scene's |R| rose 10-300x in that first iteration), and Newton then
+spent several iterations pulling them back. ``PenetrationLimit`` is a step filter for
+``NonlinearProblem(step_limiter=...)``: a node whose linearised gap g + d . du would fall more
+than ``depth`` below min(g, 0) has its whole update scaled down to reach that depth,
+node by node (the others' are left alone). Near convergence the updates are far shorter than
+``depth`` and nothing is changed, so the converged state and Newton's final quadratic rate are
+those of the plain method (tested).
+
 Regularised Coulomb friction (``CoulombFriction``)
 --------------------------------------------------
 A penalty / return-mapping law with history, for a sheet on a rigid tool
@@ -150,7 +162,7 @@ from petsc4py import PETSc
 
 from . import compat
 
-__all__ = ["PenaltyContact", "SelfContact", "CoulombFriction", "all_checks"]
+__all__ = ["PenaltyContact", "PenetrationLimit", "SelfContact", "CoulombFriction", "all_checks"]
 
 
 def _check_number(name: str, value, unit: str, positive: bool) -> float:
@@ -431,6 +443,21 @@ class PenaltyContact(_Penalty):
         g1.interpolate(self.gap)
         return p1, g1
 
+    def step_factors(self, du: np.ndarray, depth: float, scale: float = 1.0) -> np.ndarray:
+        """Factors in (0, 1] for the owned nodes' updates du (n_owned, 3): 1, or what brings the node's
+        linearised gap g + scale d . du to min(g, 0) - ``depth`` (mm) where it would fall below
+        that (``PenetrationLimit``). ``scale``: how far the point where ``update`` evaluates moves
+        per unit of du. Uses the gap and direction of the last ``update``."""
+        n = self.num_owned
+        g = self.gap.x.array[:n]
+        d = (self.normal if self.closed_form else self.direction).x.array.reshape(-1, 3)[:n]
+        dg = scale * np.einsum("ij,ij->i", d, du)
+        floor = np.minimum(g, 0.0) - depth
+        deep = np.isfinite(g) & (g + dg < floor)  # there dg < floor - g <= -depth < 0
+        f = np.ones(n)
+        f[deep] = (floor[deep] - g[deep]) / dg[deep]
+        return f
+
     # -- checks ------------------------------------------------------------------------------
     def penetration_check(self, max_penetration: float):
         """A ``check(u)`` for NonlinearProblem: a message if the penetration exceeds the bound."""
@@ -455,6 +482,49 @@ class PenaltyContact(_Penalty):
             return None
 
         return check
+
+
+class PenetrationLimit:
+    """A Newton step filter (``NonlinearProblem(step_limiter=...)``, module docstring): no node of
+    the sheet moves more than ``depth`` (mm) deeper into the tool of any of ``contacts`` in one
+    Newton step, by its linearised gap; a node that would has its whole update scaled down.
+
+    ``block_size``: components of the unknown per node, the first three the sheet's displacement
+    (3; 6 for ``LayeredSheet``'s (u, w), whose slip w is then scaled with its node); the unknown
+    must number its nodes as the contacts' sheet does. ``limited`` counts the shortened node
+    updates, ``limited_iterations`` the Newton iterations with one (this rank's).
+    """
+
+    def __init__(self, contacts, depth: float, block_size: int = 3):
+        contacts = list(contacts)
+        if not contacts or not all(isinstance(c, PenaltyContact) for c in contacts):
+            raise ValueError(f"PenetrationLimit needs one or more PenaltyContact, got {contacts!r}")
+        if len({c.num_owned for c in contacts}) != 1:
+            raise ValueError("PenetrationLimit: the contacts must be on one sheet")
+        self.depth = _check_number("penetration limit depth", depth, "mm", positive=True)
+        if block_size not in (3, 6):
+            raise ValueError(f"block_size must be 3 or 6, got {block_size!r}")
+        self.contacts, self.block_size = contacts, block_size
+        self.limited = 0
+        self.limited_iterations = 0
+
+    def __call__(self, du: np.ndarray, scale: float = 1.0) -> bool:
+        """Shorten du (this rank's owned entries of the update, changed in place); whether it did."""
+        n = self.contacts[0].num_owned
+        if du.size != n * self.block_size:
+            raise ValueError(f"PenetrationLimit: the update has {du.size} owned entries, the contacts' sheet "
+                             f"{n} nodes of {self.block_size}")
+        nodes = du.reshape(n, self.block_size)
+        f = np.ones(n)
+        for c in self.contacts:
+            np.minimum(f, c.step_factors(nodes[:, :3], self.depth, scale), out=f)
+        short = np.flatnonzero(f < 1.0)
+        if len(short) == 0:
+            return False
+        nodes[short] *= f[short, None]
+        self.limited += len(short)
+        self.limited_iterations += 1
+        return True
 
 
 def _ramp(s, eps):

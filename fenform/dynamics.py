@@ -117,7 +117,10 @@ class Dynamic:
     ``jacobian_terms(A, scale, bcs)``: entries added to the assembled tangent of ``residual``
     (``SelfContact.add_jacobian``), called with scale = 1 - alpha_f; ``reuse_lu``: the old LU
     factors precondition GMRES while it converges within that many iterations
-    (``NonlinearProblem``).
+    (``NonlinearProblem``); ``step_limiter(du, scale)``: shortens Newton updates
+    (``NonlinearProblem``; called with scale = 1 - alpha_f: the contacts are evaluated at
+    u_{n+1-alpha_f}); ``stagnation``: a Newton solve without progress in three iterations stops
+    from that iteration on (``NonlinearProblem``), and the step is cut back.
 
     ``predictor``: the first Newton iterate of a step, ``"acceleration"`` (constant
     acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion), ``"velocity"``
@@ -135,7 +138,8 @@ class Dynamic:
     def __init__(self, sheet, residual, v_test, bcs, areal_density: float, dt: float, rho_inf: float = 1.0,
                  lumped: bool = False, rayleigh: tuple[float, float] = (0.0, 0.0), prefix: str = "dynamic_",
                  options: dict | None = None, update=None, check=None, max_step: float | None = None,
-                 predictor: str = "acceleration", jacobian_terms=None, reuse_lu: int = 0):
+                 predictor: str = "acceleration", jacobian_terms=None, reuse_lu: int = 0, step_limiter=None,
+                 stagnation: int | None = None):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
         if predictor not in self.PREDICTORS:
@@ -171,7 +175,8 @@ class Dynamic:
         self._update_user = update
         self.problem = NonlinearProblem(F, u, bcs, prefix=prefix, options=options, check=check,
                                         update=self._update_at_alpha if update is not None else None,
-                                        max_step=max_step, jacobian_terms=jacobian_terms, reuse_lu=reuse_lu)
+                                        max_step=max_step, jacobian_terms=jacobian_terms, reuse_lu=reuse_lu,
+                                        step_limiter=step_limiter, stagnation=stagnation)
         # terms added to the assembled tangent of R (e.g. ``SelfContact.add_jacobian``) enter
         # d R(u_{n+1-alpha_f}) / d u_{n+1} scaled by 1 - alpha_f
         self.problem.jacobian_scale = 1.0 - g.alpha_f
@@ -262,8 +267,9 @@ class Dynamic:
         each followed by another full step. ``set_load(t)`` as for ``advance``;
         ``on_step(t, newton_iterations, cutbacks, wall_time)`` after every step. ``last_resort``: a
         step that fails at the smallest size is tried once more with twice the Newton iterations
-        before the run gives up (counted in ``last_resorts``; the forming scene at h = 4 mm failed
-        with |R| = 1.9e-4 N at the 15th and last iteration, quadratic, against atol 1e-6).
+        (and no ``stagnation`` test) before the run gives up (counted in ``last_resorts``; the
+        forming scene at h = 4 mm failed with |R| = 1.9e-4 N at the 15th and last iteration,
+        quadratic, against atol 1e-6).
         Returns the steps as (t, dt, Newton iterations, cut-backs, wall time); raises
         SolverError naming the time."""
         if not (dt_max > 0 and t_end > self.time):
@@ -272,7 +278,7 @@ class Dynamic:
         dt_min = dt_max / 64 if dt_min is None else dt_min
         dt, steps = dt_max, []
         snes = self.problem.snes
-        max_it = snes.getTolerances()[3]
+        max_it, stagnation = snes.getTolerances()[3], self.problem.stagnation
         while self.time < t_end * (1 - 1e-12):
             start, cutbacks, resort = time.perf_counter(), 0, False
             while True:
@@ -281,8 +287,9 @@ class Dynamic:
                     h = t_end - self.time
                 if set_load is not None:
                     set_load(self.time + (1 - self.scheme.alpha_f) * h)
-                if resort:
+                if resort:  # twice the iterations, and no stagnation test
                     snes.setTolerances(max_it=2 * max_it)
+                    self.problem.stagnation = None
                 try:
                     its = self.step(h)
                     break
@@ -302,6 +309,7 @@ class Dynamic:
                 finally:
                     if resort:
                         snes.setTolerances(max_it=max_it)
+                        self.problem.stagnation = stagnation
             wall = time.perf_counter() - start
             steps.append((self.time, h, its, cutbacks, wall))
             if on_step is not None:

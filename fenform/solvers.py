@@ -108,6 +108,11 @@ class NonlinearProblem:
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
         outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets
         1 - alpha_f), and rows of the ``bcs``' dofs must be left alone.
+    step_limiter: optional callable ``step_limiter(du, scale) -> bool`` that may shorten the
+        Newton update ``du`` (this rank's owned entries, a NumPy array changed in place; the
+        iterate moves by du) after ``max_step``, and returns whether it did
+        (``contact.PenetrationLimit``). ``scale`` is ``jacobian_scale``: how far the point where
+        ``update`` evaluates moves per unit change of u (``Dynamic``: 1 - alpha_f).
     """
 
     #: ``reuse_lu``: solves started with fresh factors after old ones failed a start
@@ -116,7 +121,8 @@ class NonlinearProblem:
     def __init__(self, F, u, bcs=None, J=None, prefix: str = "fenform_", options: dict | None = None,
                  check: Callable | None = None, jit_options: dict | None = None,
                  update: Callable | None = None, max_step: float | None = None,
-                 jacobian_terms: Callable | None = None, reuse_lu: int = 0):
+                 jacobian_terms: Callable | None = None, reuse_lu: int = 0,
+                 step_limiter: Callable | None = None, stagnation: int | None = None):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
         if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
@@ -135,6 +141,7 @@ class NonlinearProblem:
         self.x = compat.petsc_vec(u).copy()
         self.check = check
         self.update = update
+        self.step_limiter = step_limiter
         self.jacobian_terms = jacobian_terms
         self.jacobian_scale = 1.0
         self.prefix = prefix
@@ -179,6 +186,13 @@ class NonlinearProblem:
         snes.setLineSearchPreCheck(self._precheck)
         if self.reuse_lu:  # a GMRES that failed with old factors still gives a direction
             snes.setMaxLinearSolveFailures(10**9)
+        if stagnation is not None and not (isinstance(stagnation, (int, np.integer)) and stagnation >= 1):
+            raise ValueError(f"stagnation must be None or an integer >= 1 (Newton iterations), got {stagnation!r}")
+        self.stagnation = None if stagnation is None else int(stagnation)
+        self.stagnated = 0
+        self._norms: list[float] = []
+        if self.stagnation is not None:  # (kept once set: the attribute switches the rule)
+            snes.setConvergenceTest(self._converged)
         self.snes = snes
 
     @contextlib.contextmanager
@@ -200,18 +214,54 @@ class NonlinearProblem:
     def _monitor(self, snes, it, norm):
         log.debug("    %sNewton %d: |F| = %.3e", self.prefix, it, norm)
 
+    def _converged(self, snes, it, norms):
+        """PETSc's default test (SNESConvergedDefault: NaN, atol, rtol, stol, divergence
+        tolerance; ``snes_max_it`` is Newton's own), then ``stagnation``."""
+        xnorm, snorm, fnorm = (float(v) for v in norms)
+        if not np.isfinite(fnorm):
+            return _DIVERGED_NAN
+        rtol, atol, stol, _ = snes.getTolerances()
+        if it == 0:
+            self._norms = [fnorm]
+        else:
+            self._norms.append(fnorm)
+        if fnorm < atol:
+            return _CONVERGED_ABS
+        if it == 0:
+            return _ITERATING
+        f0 = self._norms[0]
+        if fnorm <= rtol * f0:
+            return _CONVERGED_REL
+        if snorm < stol * xnorm:
+            return _CONVERGED_SNORM
+        divtol = float(self.options.get("snes_divergence_tolerance", 1e4))
+        if divtol > 0 and fnorm > divtol * f0:
+            return _DIVERGED_DTOL
+        if self.stagnation is not None and it >= self.stagnation and fnorm > min(self._norms[:it - 2]):
+            self.stagnated += 1
+            return _DIVERGED_STAGNATED
+        return _ITERATING
+
     # -- callbacks ---------------------------------------------------------------------
     def _precheck(self, x, y):
         """Before the line search: the Newton direction's norm; a step longer than ``max_step``
-        is scaled down to it."""
+        is scaled down to it; then ``step_limiter`` (the iterate moves by -y)."""
         self.direction_norm = y.norm()
+        changed = False
         if self.max_step is not None:
             longest = y.norm(PETSc.NormType.INFINITY)
             if longest > self.max_step:
                 y.scale(self.max_step / longest)
                 self.limited_steps += 1
-                return True
-        return False
+                changed = True
+        if self.step_limiter is not None:
+            du = -y.getArray()
+            mine = bool(self.step_limiter(du, self.jacobian_scale))
+            if mine:
+                y.setArray(-du)
+            # PETSc asks every rank for the same answer
+            changed = y.getComm().tompi4py().allreduce(changed or mine, op=MPI.LOR)
+        return changed
 
     def _update_u(self, x):
         x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
@@ -288,7 +338,10 @@ class NonlinearProblem:
         self.linear_iterations += self.snes.getLinearSolveIterations()
         self._update_u(self.x)
         if reason <= 0:
-            raise SolverError(f"Newton did not converge after {its} iterations: {reason_text(reason)}")
+            why = reason_text(reason) if not (reason == _DIVERGED_STAGNATED and self.stagnation) else \
+                (f"Newton stagnated: |F| = {self._norms[-1]:.3g} is above the smallest of three or more iterations "
+                 f"back ({min(self._norms[:-3]):.3g}; NonlinearProblem(stagnation={self.stagnation}))")
+            raise SolverError(f"Newton did not converge after {its} iterations: {why}")
         if not np.all(np.isfinite(self.u.x.array)):
             raise SolverError("the solution contains NaN or infinite values")
         if self.check is not None:
@@ -459,6 +512,11 @@ _CONVERGED_ABS = int(PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS)
 _ITERATING = int(PETSc.SNES.ConvergedReason.CONVERGED_ITERATING)
 _DIVERGED_MAX_IT = int(PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT)
 _DIVERGED_NAN = int(PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN)
+_CONVERGED_REL = int(PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE)
+_CONVERGED_SNORM = int(PETSc.SNES.ConvergedReason.CONVERGED_SNORM_RELATIVE)
+_DIVERGED_DTOL = int(PETSc.SNES.ConvergedReason.DIVERGED_DTOL)
+#: ``NonlinearProblem(stagnation=)``: PETSc has no reason of its own for it
+_DIVERGED_STAGNATED = int(PETSc.SNES.ConvergedReason.DIVERGED_INNER)
 
 
 def regularisation_measure(u):
@@ -559,7 +617,7 @@ class QuasiStatic:
     final_max_it: Newton iteration limit of the final solve (default ``snes_max_it``).
     max_step: the bound of ``NonlinearProblem`` on every Newton step (pseudo-steps and final
         solve; a bounded step counts as a partial one for ``stall``).
-    jacobian_terms, reuse_lu: passed to ``NonlinearProblem``.
+    jacobian_terms, reuse_lu, step_limiter: passed to ``NonlinearProblem``.
     safe_predictor: start from the last converged state when the prediction's residual is larger.
     fade_reference: ``"start"`` (R_0, default) or ``"restart"`` (R_ref) for the switch-off.
     check_pseudo_steps: run ``check`` on every pseudo-step too.
@@ -577,7 +635,8 @@ class QuasiStatic:
                  fade_reference: str = "start", check_pseudo_steps: bool = False,
                  rtol: float = 1e-8, atol: float = 1e-10, energy_rtol: float = 1e-12, pseudo_rtol: float = 1e-4,
                  final_max_it: int | None = None, max_step: float | None = None,
-                 jacobian_terms: Callable | None = None, reuse_lu: int = 0):
+                 jacobian_terms: Callable | None = None, reuse_lu: int = 0,
+                 step_limiter: Callable | None = None):
         for name, val in (("dt0", dt0), ("dt_min", dt_min), ("dt_max", dt_max), ("first_increment", first_increment),
                           ("fade", fade), ("rtol", rtol), ("energy_rtol", energy_rtol), ("pseudo_rtol", pseudo_rtol)):
             if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
@@ -609,7 +668,8 @@ class QuasiStatic:
         self.problem = NonlinearProblem(F_c, u, self.bcs, J=J_c, prefix=prefix, options=options,
                                         check=check if check_pseudo_steps else None,
                                         jit_options=jit_options, update=update, max_step=max_step,
-                                        jacobian_terms=jacobian_terms, reuse_lu=reuse_lu)
+                                        jacobian_terms=jacobian_terms, reuse_lu=reuse_lu,
+                                        step_limiter=step_limiter)
         self.problem.snes.setConvergenceTest(self._converged)
         self._step_fraction = 1.0
         self.max_it = int(self.problem.options.get("snes_max_it", 25))

@@ -141,7 +141,7 @@ class CaseA:
                 cutbacks += cuts
         wall = time.perf_counter() - t0
         res = {**self.results(), "steps": n_steps, "newton": newton, "cutbacks": cutbacks, "wall": wall,
-               "last_resorts": dyn.last_resorts,
+               "last_resorts": dyn.last_resorts, "stagnation": dyn.problem.stagnation,
                "time": dyn.time, "contact_updates": self.contact.updates - updates0,
                "kinetic_energy": self.mesh.comm.allreduce(
                    dolfinx.fem.assemble_scalar(compat.form(dyn.kinetic_energy_form())), op=MPI.SUM)}
@@ -223,13 +223,15 @@ def test_adaptive_steps_halve_failures_and_reach_the_quasi_static_state(case8):
 
 def test_adaptive_last_resort_retries_the_smallest_step_with_more_iterations(case8):
     """No halving allowed (dt_min = dt_max) and Newton cut to 6 iterations: the steps that need
-    7-12 pass on the retry with 12, the run reaches the quasi-static state; without the last
-    resort the first such step fails, naming it."""
+    7-12 pass on the retry with 12 (the stagnation test off for it, and on again after), the
+    run reaches the quasi-static state; without the last resort the first such step fails,
+    naming it."""
     case, qs = case8
     dyn = case.generalized_alpha(dt=2e-3, adaptive=True, options={"snes_max_it": 6},
-                                 run_args={"dt_min": 2e-3})
+                                 run_args={"dt_min": 2e-3}, stagnation=5)
     print(f"last resort: {dyn['steps']} steps, {dyn['last_resorts']} retried")
     assert dyn["last_resorts"] > 0 and dyn["cutbacks"] == dyn["last_resorts"]
+    assert dyn["stagnation"] == 5  # off for the retries only
     assert dyn["time"] == pytest.approx(0.2, rel=1e-12)
     _compare(dyn, qs, case.h)
     with pytest.raises(SolverError, match="dt_min"):

@@ -21,7 +21,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenform import compat, meshing
-from fenform.contact import PenaltyContact, all_checks
+from fenform.contact import PenaltyContact, PenetrationLimit, all_checks
 from fenform.kinematics import Sheet
 from fenform.materials import Ogden
 from fenform.solvers import LoadStepper, NonlinearProblem, SolverError
@@ -182,6 +182,92 @@ def test_flat_sheet_pressed_on_plane(comm, degree):
     p1, g1 = contact.output_fields()
     assert np.allclose(p1.x.array, pz, rtol=1e-10) and np.allclose(g1.x.array, -pz / k, rtol=1e-10)
     problem.destroy()
+
+
+# ------------------------------------------------------------------------ shortened Newton steps
+
+def test_step_factors_reach_the_depth_exactly(comm, unit_square):
+    """A flat sheet 0.1 mm above the plane z = 0 (g = 0.1), updates of -0.5 mm along z: the factor
+    brings the linearised gap to -depth = -0.05, (0.1 + 0.05) / 0.5 = 0.3; with scale 2/3 (a
+    generalized-alpha point) 0.45; a node already 0.2 mm inside may go 0.05 mm deeper; an update
+    that stays above the floor, or moves out, is left alone."""
+    sheet = Sheet(unit_square)
+    contact = PenaltyContact(sheet, Plane(), 1.0)
+    sheet.u.x.array.reshape(-1, 3)[:, 2] = 0.1
+    contact.update(sheet.u)
+    n = contact.num_owned
+    down = np.tile([0.0, 0.0, -0.5], (n, 1))
+    assert np.allclose(contact.step_factors(down, 0.05), 0.3, rtol=1e-12)
+    assert np.allclose(contact.step_factors(down, 0.05, scale=2.0 / 3.0), 0.45, rtol=1e-12)
+    assert np.all(contact.step_factors(0.2 * down, 0.05) == 1.0)  # to g = 0: above the floor
+    assert np.all(contact.step_factors(-down, 0.05) == 1.0)  # away from the tool
+    sheet.u.x.array.reshape(-1, 3)[:, 2] = -0.2
+    contact.update(sheet.u)
+    assert np.allclose(contact.step_factors(down, 0.05), 0.05 / 0.5, rtol=1e-12)
+    # the limiter: the whole node update scaled, in place, and counted
+    limit = PenetrationLimit([contact], 0.05)
+    du = np.tile([0.4, 0.0, -0.5], n).astype(float)
+    assert limit(du) == (n > 0)
+    assert np.allclose(du.reshape(-1, 3), [0.04, 0.0, -0.05], rtol=1e-12)
+    assert limit.limited == n and limit.limited_iterations == (n > 0)
+    assert not limit(np.zeros(3 * n))
+
+
+def test_penetration_limit_refuses_bad_input(unit_square):
+    sheet = Sheet(unit_square)
+    contact = PenaltyContact(sheet, Plane(), 1.0)
+    for bad in (0.0, -0.1, float("nan")):
+        with pytest.raises(ValueError, match="penetration limit depth"):
+            PenetrationLimit([contact], bad)
+    with pytest.raises(ValueError, match="PenaltyContact"):
+        PenetrationLimit([], 0.05)
+    with pytest.raises(ValueError, match="block_size"):
+        PenetrationLimit([contact], 0.05, block_size=4)
+    with pytest.raises(ValueError, match="owned entries"):
+        PenetrationLimit([contact], 0.05)(np.zeros(3 * contact.num_owned + 3))
+
+
+def _push_onto_plane_from_above(comm, limit_depth):
+    """A flat free sheet 0.5 mm above the plane z = 0 pushed down by p = 0.02 MPa (softplus penalty,
+    eps = 0.1 mm). Returns (Newton iterations, the lowest gap after the first step, the limiter)."""
+    mesh = dolfinx.mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([10.0, 5.0])], [4, 3])
+    sheet = Sheet(mesh)
+    contact = PenaltyContact(sheet, Plane(), 1.0, smoothing=0.1)
+    v = ufl.TestFunction(sheet.V)
+    F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) - sheet.pressure_virtual_work(-0.02, v) \
+        + contact.residual(v)
+    limit = PenetrationLimit([contact], limit_depth) if limit_depth else None
+    problem = NonlinearProblem(F, sheet.u, _all_vertices_bc_inplane(sheet), prefix="contact_limit_",
+                               update=contact.update, step_limiter=limit,
+                               options={"snes_linesearch_type": "basic", "snes_atol": 1e-12, "snes_rtol": 1e-12})
+    sheet.u.x.array.reshape(-1, 3)[:, 2] = 0.5
+    contact.update(sheet.u)
+    n = contact.num_owned
+    first = []
+
+    def monitor(snes, it, norm):
+        if it == 1:
+            first.append(comm.allreduce(float(contact.gap.x.array[:n].min(initial=np.inf)), op=MPI.MIN))
+    problem.snes.setMonitor(monitor)
+    its = problem.solve()
+    gap = contact.gap.x.array[:n].copy()
+    problem.destroy()
+    return its, first[0], limit, gap, n
+
+
+def test_sheet_pushed_onto_plane_from_above(comm):
+    """The equilibrium gap is g = -eps ln(exp(p / (k eps)) - 1), uniform, with and without the
+    limiter. Off the tool the first Newton step sees only the penalty's exponential tail: the plain
+    step throws the sheet 2.4 mm deep; with the limiter (0.05 mm) every node stops at exactly
+    -0.05 mm (the plane is linear), and Newton needs no more iterations (measured: 7 against 8)."""
+    g_exact = -0.1 * np.log(np.expm1(0.02 / (1.0 * 0.1)))
+    its0, first0, _, gap0, n = _push_onto_plane_from_above(comm, 0.0)
+    its1, first1, limit, gap1, _ = _push_onto_plane_from_above(comm, 0.05)
+    assert np.allclose(gap0, g_exact, rtol=0, atol=1e-10) and np.allclose(gap1, g_exact, rtol=0, atol=1e-10)
+    assert first0 < -1.0
+    assert first1 == pytest.approx(-0.05, abs=1e-12)
+    assert comm.allreduce(limit.limited, op=MPI.SUM) == comm.allreduce(n, op=MPI.SUM)  # the first step only
+    assert its1 <= its0
 
 
 # ----------------------------------------------------------------------------------- Taylor test

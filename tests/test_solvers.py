@@ -215,3 +215,51 @@ def test_changed_dirichlet_values_are_lifted(bar):
     # with f = 0, (1 + u^2) grad u is divergence-free and u = g on the boundary: u = g everywhere
     assert np.allclose(u.x.array, 0.5, atol=1e-10)
     prob.destroy()
+
+
+@pytest.fixture(scope="module")
+def cycle():
+    """f(u) = u^3 - 2u + 2 = 0 in every cell (DG0): Newton from u = 0 cycles 0, 1, 0, 1, ...
+    (|f| = 2, 1, 2, 1, ...); from u = -2 it converges to the real root -1.7693."""
+    mesh = dolfinx.mesh.create_unit_square(MPI.COMM_WORLD, 1, 1)
+    V = compat.function_space(mesh, "DG", 0)
+    u = dolfinx.fem.Function(V)
+    F = (u**3 - 2 * u + 2) * ufl.TestFunction(V) * ufl.dx
+    return u, F
+
+
+def test_stagnation_stops_a_cycling_newton(cycle):
+    """With stagnation = 6 the cycle stops at the 6th iteration, whose |F| (two cells of area 1/2:
+    sqrt(2) at |f| = 2) is above the smallest of three or more iterations back (1/sqrt(2), at
+    |f| = 1); the message says so. PETSc's own
+    tests still decide a solve that converges (the same root, iterations as without the test),
+    and stagnation = None runs the cycle to snes_max_it."""
+    u, F = cycle
+    opts = {"snes_linesearch_type": "basic", "snes_max_it": 15, "snes_rtol": 1e-12, "snes_atol": 1e-13}
+    for bad in (0, -1, 2.5, "6"):
+        with pytest.raises(ValueError, match="stagnation"):
+            NonlinearProblem(F, u, prefix="stag_bad_", options=opts, stagnation=bad)
+    prob = NonlinearProblem(F, u, prefix="stag_", options=opts, stagnation=6)
+    plain = NonlinearProblem(F, u, prefix="stag_plain_", options=opts)
+    u.x.array[:] = 0.0
+    with pytest.raises(SolverError, match=r"after 6 iterations: Newton stagnated: \|F\| = 1.41 is above the "
+                                          r"smallest of three or more iterations back \(0.707;"):
+        prob.solve()
+    assert prob.stagnated == 1 and prob.newton_iterations == 6
+    u.x.array[:] = 0.0
+    with pytest.raises(SolverError, match="after 15 iterations: the maximum number"):
+        plain.solve()
+    prob.stagnation = None  # switched off for a solve
+    u.x.array[:] = 0.0
+    with pytest.raises(SolverError, match="after 15 iterations: the maximum number"):
+        prob.solve()
+    prob.stagnation = 6
+    root = -1.769292354238631  # the real root of u^3 - 2u + 2
+    its = []
+    for p in (prob, plain):
+        u.x.array[:] = -2.0
+        its.append(p.solve())
+        assert np.allclose(u.x.array, root, rtol=0, atol=1e-12)
+    assert its[0] == its[1] and prob.stagnated == 1
+    prob.destroy()
+    plain.destroy()

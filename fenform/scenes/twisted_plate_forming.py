@@ -26,6 +26,11 @@ What this version models (see the README, "Scenes", for what it leaves out)
   tool normal (``PenaltyContact(curvature=...)``): with the normal in place of
   the gradient of the projected gap Newton converged linearly (0.8 per
   iteration) and needed 15-25 iterations per volume step; now 6-8.
+* Newton steps near the tool: a node off the tool has no contact stiffness, so a Newton step
+  moved it as if the tool were not there, deep into it, and Newton spent iterations pulling it
+  back. ``contact_step_limit`` (0.05 mm, ``contact.PenetrationLimit``) scales down the update of
+  a node that would go more than that deeper into the tool or a wall (by its linearised gap);
+  near convergence it changes nothing.
 * the lower chamber's walls: one penalty contact per wall (planes at the rim's edges).
   Without them the stack's corners, hanging between the rim and the floor, ballooned out
   of the chamber (150 mm beyond the rim at 0.0144 MPa under the dynamic driver, measured);
@@ -104,7 +109,7 @@ from petsc4py import PETSc
 from .. import compat, meshing, plot, post
 from ..bending import OrthotropicBending
 from ..config import ConfigError, Param
-from ..contact import CoulombFriction, PenaltyContact, SelfContact, all_checks
+from ..contact import CoulombFriction, PenaltyContact, PenetrationLimit, SelfContact, all_checks
 from ..io import BinaryHistory
 from ..kinematics import LayeredSheet, Sheet
 from ..materials import FibreMembrane, Ogden
@@ -231,6 +236,11 @@ class TwistedPlateForming:
         Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
         Param("max_penetration", 1.0, "mm", "a step penetrating the tool deeper than this fails", min=0.0,
               min_inclusive=False),
+        Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on, a step whose residual "
+              "made no progress in three iterations is cut back (NonlinearProblem(stagnation); 0: only at "
+              "the 15th)", kind="int", min=0),
+        Param("contact_step_limit", 0.05, "mm", "a Newton step moves no node more than this deeper into the "
+              "tool or a wall (contact.PenetrationLimit; 0: off)", min=0.0),
         Param("volume_control_from", 0.002, "MPa", "net pressure at which volume control takes over",
               min=0.0, min_inclusive=False),
         Param("volume_control_to", 0.006, "MPa", "net pressure at which pressure control resumes (the stack "
@@ -380,6 +390,10 @@ class TwistedPlateForming:
 
         # the exact tangent of the self-contact pairs (their coupling, outside the mesh's sparsity)
         pair_terms = None if self_contact is None else self_contact.add_jacobian
+        # a Newton step moved free nodes deep into the tool, and Newton spent iterations pulling
+        # them back (h = 16 mm: 1192 Newton iterations against 1539 without, measured)
+        limiter = PenetrationLimit(contacts, v["contact_step_limit"], block_size=6 if coulomb else 3) \
+            if v["contact_step_limit"] > 0 else None
 
         # the net pressure pushes down (-N0): the upper chamber's pressure exceeds the lower's
         residual = ufl.derivative(energy, sheet.u, vt) - sheet.pressure_virtual_work(-p, vt) + contact_terms
@@ -433,7 +447,8 @@ class TwistedPlateForming:
                                  dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
                                  t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7,
                                  atol=1e-6,  # N: the differenced contact direction carries ~1e-7 of noise
-                                 max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"])
+                                 max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"],
+                                 step_limiter=limiter)
             # volume control: the enclosed volume under the rim plane is the load, the pressure
             # its multiplier (pushing along +n; the forming pressure pushes down: -p)
             volume = None
@@ -455,7 +470,12 @@ class TwistedPlateForming:
                                   # tool (h = 8 mm: 1563 Newton iterations against 982, measured)
                                   predictor="displacement",
                                   max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"],
-                                  prefix="forming_dynamic_", update=update_contacts, check=checks,
+                                  step_limiter=limiter, prefix="forming_dynamic_", update=update_contacts,
+                                  check=checks,
+                                  # a Newton solve that cycles (no progress in three iterations from the
+                                  # sixth on) is cut back there, not at the 15th (h = 4 mm: ~17 % of all
+                                  # iterations were spent after that point in failed attempts, measured)
+                                  stagnation=v["newton_stagnation"] or None,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
                                   options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9, "snes_max_it": 15})
@@ -538,6 +558,8 @@ class TwistedPlateForming:
         # bordered solves: in the steps' counts, not here)
         out.summary["newton_iterations_all"] = sum(pr.newton_iterations for pr in problems)
         out.summary["lu_factorisations"] = sum(pr.factorisations for pr in problems)
+        if limiter is not None:  # node updates shortened by contact_step_limit, all ranks
+            out.summary["contact_limited_node_steps"] = comm.allreduce(limiter.limited, op=MPI.SUM)
         out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
 
         with out.stage("evaluate"):
