@@ -63,6 +63,7 @@ def main():
     write_markdown(out.with_suffix(".md"), table, {
         "h (mm)": ("h_mm", "{:g}"), "ranks": ("ranks", "{}"), "dofs": ("dofs", "{}"),
         "solve (s)": ("solve_s", "{:.0f}"), "steps": ("steps", "{}"), "Newton its": ("newton", "{}"),
+        "all attempts": ("newton_all", "{}"),
         "cut-backs": ("cutbacks", "{}"), "peak MB/rank": ("peak_MB", "{:.0f}"),
         "reached (MPa)": ("pressure_MPa", "{:.4g}"), "distance max / mean (mm)": ("dist", "{}"),
         "penetration part / anywhere (mm)": ("pen", "{}"),

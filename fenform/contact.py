@@ -79,9 +79,11 @@ into the tool (the forming scene's |R| rose 10-300x in that first iteration), an
 spent several iterations pulling them back. ``PenetrationLimit`` is a step filter for
 ``NonlinearProblem(step_limiter=...)``: a node whose linearised gap g + d . du would fall more
 than ``depth`` below min(g, 0) has its whole update scaled down to reach that depth,
-node by node (the others' are left alone). Near convergence the updates are far shorter than
-``depth`` and nothing is changed, so the converged state and Newton's final quadratic rate are
-those of the plain method (tested).
+node by node (the others' are left alone). d is ``direction``, the gap's gradient where it is
+linearised (P1: within 30 eps of the tool) and the normal n elsewhere; so a node far off a tool
+whose gap is not a distance (``GraphTool``) lands near the depth, not exactly at it. Near
+convergence the updates are far shorter than ``depth`` and nothing is changed: the converged
+state is the plain method's (tested).
 
 Regularised Coulomb friction (``CoulombFriction``)
 --------------------------------------------------
@@ -514,6 +516,8 @@ class PenetrationLimit:
         if du.size != n * self.block_size:
             raise ValueError(f"PenetrationLimit: the update has {du.size} owned entries, the contacts' sheet "
                              f"{n} nodes of {self.block_size}")
+        if not du.flags.c_contiguous:  # a reshaped copy would lose the edit
+            raise ValueError("PenetrationLimit: the update must be a contiguous array (it is changed in place)")
         nodes = du.reshape(n, self.block_size)
         f = np.ones(n)
         for c in self.contacts:

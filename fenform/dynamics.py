@@ -119,8 +119,9 @@ class Dynamic:
     factors precondition GMRES while it converges within that many iterations
     (``NonlinearProblem``); ``step_limiter(du, scale)``: shortens Newton updates
     (``NonlinearProblem``; called with scale = 1 - alpha_f: the contacts are evaluated at
-    u_{n+1-alpha_f}); ``stagnation``: a Newton solve without progress in three iterations stops
-    from that iteration on (``NonlinearProblem``), and the step is cut back.
+    u_{n+1-alpha_f}); ``stagnation`` = k: from the k-th Newton iteration on, a solve whose |F| is above
+    its smallest of three or more iterations back stops (``NonlinearProblem``), and the step is
+    cut back.
 
     ``predictor``: the first Newton iterate of a step, ``"acceleration"`` (constant
     acceleration, u_n + dt v_n + dt^2/2 a_n: exact for smooth motion), ``"velocity"``

@@ -110,9 +110,20 @@ class NonlinearProblem:
         1 - alpha_f), and rows of the ``bcs``' dofs must be left alone.
     step_limiter: optional callable ``step_limiter(du, scale) -> bool`` that may shorten the
         Newton update ``du`` (this rank's owned entries, a NumPy array changed in place; the
-        iterate moves by du) after ``max_step``, and returns whether it did
-        (``contact.PenetrationLimit``). ``scale`` is ``jacobian_scale``: how far the point where
-        ``update`` evaluates moves per unit change of u (``Dynamic``: 1 - alpha_f).
+        iterate moves by du; Dirichlet rows included, as with ``max_step``) after ``max_step``,
+        and returns whether it did (``contact.PenetrationLimit``). ``scale`` is
+        ``jacobian_scale``: how far the point where ``update`` evaluates moves per unit change
+        of u (``Dynamic``: 1 - alpha_f).
+    stagnation: None (off) or k >= 3: at every Newton iteration i >= k, a solve with
+        |F_i| > min(|F_0|, ..., |F_{i-3}|) -- no new low in the last three iterations -- stops as
+        failed ("Newton stagnated"). A solve that cycles between states (the forming scene: a
+        contact or self-contact pattern that changes from one iterate to the next) stops there
+        instead of at ``snes_max_it``; ``stagnated`` counts them. It replaces PETSc's convergence
+        test by a Python one that repeats SNESConvergedDefault (NaN, atol also at iteration 0,
+        rtol against |F_0|, stol, the divergence tolerance; ``snes_max_it`` stays Newton's own;
+        not replicated: ``snes_force_iteration`` and ``snes_max_funcs``). The attribute may be set
+        to None for some solves and back (the Python test stays; a problem built without the
+        test does not gain it later).
     """
 
     #: ``reuse_lu``: solves started with fresh factors after old ones failed a start
@@ -125,6 +136,8 @@ class NonlinearProblem:
                  step_limiter: Callable | None = None, stagnation: int | None = None):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
+        if stagnation is not None and not (isinstance(stagnation, (int, np.integer)) and stagnation >= 3):
+            raise ValueError(f"stagnation must be None or an integer >= 3 (Newton iterations), got {stagnation!r}")
         if max_step is not None and not (np.isfinite(max_step) and max_step > 0):
             raise ValueError(f"max_step must be positive or None, got {max_step!r}")
         self.max_step = max_step
@@ -186,11 +199,10 @@ class NonlinearProblem:
         snes.setLineSearchPreCheck(self._precheck)
         if self.reuse_lu:  # a GMRES that failed with old factors still gives a direction
             snes.setMaxLinearSolveFailures(10**9)
-        if stagnation is not None and not (isinstance(stagnation, (int, np.integer)) and stagnation >= 1):
-            raise ValueError(f"stagnation must be None or an integer >= 1 (Newton iterations), got {stagnation!r}")
         self.stagnation = None if stagnation is None else int(stagnation)
         self.stagnated = 0
         self._norms: list[float] = []
+        self._stagnated_now = False  # the last solve stopped by the stagnation test
         if self.stagnation is not None:  # (kept once set: the attribute switches the rule)
             snes.setConvergenceTest(self._converged)
         self.snes = snes
@@ -223,6 +235,7 @@ class NonlinearProblem:
         rtol, atol, stol, _ = snes.getTolerances()
         if it == 0:
             self._norms = [fnorm]
+            self._stagnated_now = False
         else:
             self._norms.append(fnorm)
         if fnorm < atol:
@@ -234,11 +247,13 @@ class NonlinearProblem:
             return _CONVERGED_REL
         if snorm < stol * xnorm:
             return _CONVERGED_SNORM
-        divtol = float(self.options.get("snes_divergence_tolerance", 1e4))
+        # (petsc4py 3.18 has no getter; the options are in the database during a solve)
+        divtol = PETSc.Options().getReal(self.prefix + "snes_divergence_tolerance", 1e4)
         if divtol > 0 and fnorm > divtol * f0:
             return _DIVERGED_DTOL
         if self.stagnation is not None and it >= self.stagnation and fnorm > min(self._norms[:it - 2]):
             self.stagnated += 1
+            self._stagnated_now = True
             return _DIVERGED_STAGNATED
         return _ITERATING
 
@@ -338,7 +353,7 @@ class NonlinearProblem:
         self.linear_iterations += self.snes.getLinearSolveIterations()
         self._update_u(self.x)
         if reason <= 0:
-            why = reason_text(reason) if not (reason == _DIVERGED_STAGNATED and self.stagnation) else \
+            why = reason_text(reason) if not self._stagnated_now else \
                 (f"Newton stagnated: |F| = {self._norms[-1]:.3g} is above the smallest of three or more iterations "
                  f"back ({min(self._norms[:-3]):.3g}; NonlinearProblem(stagnation={self.stagnation}))")
             raise SolverError(f"Newton did not converge after {its} iterations: {why}")
@@ -515,7 +530,8 @@ _DIVERGED_NAN = int(PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN)
 _CONVERGED_REL = int(PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE)
 _CONVERGED_SNORM = int(PETSc.SNES.ConvergedReason.CONVERGED_SNORM_RELATIVE)
 _DIVERGED_DTOL = int(PETSc.SNES.ConvergedReason.DIVERGED_DTOL)
-#: ``NonlinearProblem(stagnation=)``: PETSc has no reason of its own for it
+#: ``NonlinearProblem(stagnation=)``: PETSc has no reason of its own for it (-snes_converged_reason
+#: prints DIVERGED_INNER; ``solve`` names it)
 _DIVERGED_STAGNATED = int(PETSc.SNES.ConvergedReason.DIVERGED_INNER)
 
 
@@ -617,7 +633,8 @@ class QuasiStatic:
     final_max_it: Newton iteration limit of the final solve (default ``snes_max_it``).
     max_step: the bound of ``NonlinearProblem`` on every Newton step (pseudo-steps and final
         solve; a bounded step counts as a partial one for ``stall``).
-    jacobian_terms, reuse_lu, step_limiter: passed to ``NonlinearProblem``.
+    jacobian_terms, reuse_lu, step_limiter: passed to ``NonlinearProblem`` (a step shortened by
+        ``step_limiter`` also counts as a partial one for ``stall``).
     safe_predictor: start from the last converged state when the prediction's residual is larger.
     fade_reference: ``"start"`` (R_0, default) or ``"restart"`` (R_ref) for the switch-off.
     check_pseudo_steps: run ``check`` on every pseudo-step too.

@@ -124,6 +124,13 @@ class CaseA:
         dyn = Dynamic(sheet, self.R, self.v, [self.bc], self.areal_density, dt, rho_inf=rho_inf,
                       rayleigh=(damping, 0.0), update=self.contact.update, prefix="case_g_alpha_",
                       options={**DYN_OPTIONS, **(options or {})}, **dynamic_args)
+        seen = set()  # (snes_max_it, stagnation) of every Newton solve
+        solve = dyn.problem.solve
+
+        def spied_solve():
+            seen.add((dyn.problem.snes.getTolerances()[3], dyn.problem.stagnation))
+            return solve()
+        dyn.problem.solve = spied_solve
         n_steps = int(round((t_ramp + t_hold) / dt))
         newton = cutbacks = 0
         t0 = time.perf_counter()
@@ -141,7 +148,7 @@ class CaseA:
                 cutbacks += cuts
         wall = time.perf_counter() - t0
         res = {**self.results(), "steps": n_steps, "newton": newton, "cutbacks": cutbacks, "wall": wall,
-               "last_resorts": dyn.last_resorts, "stagnation": dyn.problem.stagnation,
+               "last_resorts": dyn.last_resorts, "stagnation": dyn.problem.stagnation, "solves_seen": seen,
                "time": dyn.time, "contact_updates": self.contact.updates - updates0,
                "kinetic_energy": self.mesh.comm.allreduce(
                    dolfinx.fem.assemble_scalar(compat.form(dyn.kinetic_energy_form())), op=MPI.SUM)}
@@ -231,7 +238,8 @@ def test_adaptive_last_resort_retries_the_smallest_step_with_more_iterations(cas
                                  run_args={"dt_min": 2e-3}, stagnation=5)
     print(f"last resort: {dyn['steps']} steps, {dyn['last_resorts']} retried")
     assert dyn["last_resorts"] > 0 and dyn["cutbacks"] == dyn["last_resorts"]
-    assert dyn["stagnation"] == 5  # off for the retries only
+    assert dyn["solves_seen"] == {(6, 5), (12, None)}  # the retries: twice the iterations, no stagnation test
+    assert dyn["stagnation"] == 5  # and on again after
     assert dyn["time"] == pytest.approx(0.2, rel=1e-12)
     _compare(dyn, qs, case.h)
     with pytest.raises(SolverError, match="dt_min"):

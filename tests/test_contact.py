@@ -197,18 +197,18 @@ def test_step_factors_reach_the_depth_exactly(comm, unit_square):
     contact.update(sheet.u)
     n = contact.num_owned
     down = np.tile([0.0, 0.0, -0.5], (n, 1))
-    assert np.allclose(contact.step_factors(down, 0.05), 0.3, rtol=1e-12)
-    assert np.allclose(contact.step_factors(down, 0.05, scale=2.0 / 3.0), 0.45, rtol=1e-12)
+    assert np.allclose(contact.step_factors(down, 0.05), 0.3, rtol=1e-12, atol=0)
+    assert np.allclose(contact.step_factors(down, 0.05, scale=2.0 / 3.0), 0.45, rtol=1e-12, atol=0)
     assert np.all(contact.step_factors(0.2 * down, 0.05) == 1.0)  # to g = 0: above the floor
     assert np.all(contact.step_factors(-down, 0.05) == 1.0)  # away from the tool
     sheet.u.x.array.reshape(-1, 3)[:, 2] = -0.2
     contact.update(sheet.u)
-    assert np.allclose(contact.step_factors(down, 0.05), 0.05 / 0.5, rtol=1e-12)
+    assert np.allclose(contact.step_factors(down, 0.05), 0.05 / 0.5, rtol=1e-12, atol=0)
     # the limiter: the whole node update scaled, in place, and counted
     limit = PenetrationLimit([contact], 0.05)
     du = np.tile([0.4, 0.0, -0.5], n).astype(float)
     assert limit(du) == (n > 0)
-    assert np.allclose(du.reshape(-1, 3), [0.04, 0.0, -0.05], rtol=1e-12)
+    assert np.allclose(du.reshape(-1, 3), [0.04, 0.0, -0.05], rtol=1e-12, atol=1e-15)
     assert limit.limited == n and limit.limited_iterations == (n > 0)
     assert not limit(np.zeros(3 * n))
 

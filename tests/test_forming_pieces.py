@@ -379,6 +379,9 @@ def _values(**kw):
     ({"bending_E1": 0.0}, "bending_E1"),
     ({"tool_table": -0.5}, "tool_table"),
     ({"tool_table": 0.01}, "tool_table"),
+    ({"newton_stagnation": 2}, "newton_stagnation"),
+    ({"newton_stagnation": -1}, "newton_stagnation"),
+    ({"contact_step_limit": -0.1}, "contact_step_limit"),
 ])
 def test_forming_scene_refuses_bad_input(kw, match):
     with pytest.raises(ConfigError, match=match):

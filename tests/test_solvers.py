@@ -236,7 +236,7 @@ def test_stagnation_stops_a_cycling_newton(cycle):
     and stagnation = None runs the cycle to snes_max_it."""
     u, F = cycle
     opts = {"snes_linesearch_type": "basic", "snes_max_it": 15, "snes_rtol": 1e-12, "snes_atol": 1e-13}
-    for bad in (0, -1, 2.5, "6"):
+    for bad in (0, 1, 2, -1, 2.5, "6"):
         with pytest.raises(ValueError, match="stagnation"):
             NonlinearProblem(F, u, prefix="stag_bad_", options=opts, stagnation=bad)
     prob = NonlinearProblem(F, u, prefix="stag_", options=opts, stagnation=6)
@@ -263,3 +263,15 @@ def test_stagnation_stops_a_cycling_newton(cycle):
     assert its[0] == its[1] and prob.stagnated == 1
     prob.destroy()
     plain.destroy()
+
+
+def test_stagnation_window_is_three_iterations_back(cycle):
+    """The rule on a given sequence of norms, fed to the test directly (stagnation = 3): at
+    iteration 3, |F| = 0.55 is below |F_0| = 1 (the only norm three or more back): go on, though
+    it is above |F_1| = 0.5; at 4, 0.52 is above min(|F_0|, |F_1|) = 0.5: stop."""
+    u, F = cycle
+    prob = NonlinearProblem(F, u, prefix="stag_window_", stagnation=3)
+    norms = [1.0, 0.5, 0.6, 0.55, 0.52]
+    reasons = [prob._converged(prob.snes, i, (1.0, 1.0, f)) for i, f in enumerate(norms)]
+    assert reasons[:4] == [0, 0, 0, 0] and reasons[4] < 0 and prob.stagnated == 1
+    prob.destroy()

@@ -236,9 +236,9 @@ class TwistedPlateForming:
         Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
         Param("max_penetration", 1.0, "mm", "a step penetrating the tool deeper than this fails", min=0.0,
               min_inclusive=False),
-        Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on, a step whose residual "
-              "made no progress in three iterations is cut back (NonlinearProblem(stagnation); 0: only at "
-              "the 15th)", kind="int", min=0),
+        Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on (>= 3), a step whose "
+              "residual is above its smallest of three or more iterations back is cut back "
+              "(NonlinearProblem(stagnation); 0: only at the 15th)", kind="int", min=0),
         Param("contact_step_limit", 0.05, "mm", "a Newton step moves no node more than this deeper into the "
               "tool or a wall (contact.PenetrationLimit; 0: off)", min=0.0),
         Param("volume_control_from", 0.002, "MPa", "net pressure at which volume control takes over",
@@ -259,6 +259,9 @@ class TwistedPlateForming:
     # ------------------------------------------------------------------ input checks
     @staticmethod
     def check(v: dict):
+        if v["newton_stagnation"] in (1, 2):
+            raise ConfigError(f"parameter 'newton_stagnation': {v['newton_stagnation']} is below 3 (the test looks "
+                              f"three iterations back); use 0 to switch it off")
         if v["interface"] == "coulomb" and v["driver"] != "dynamic":
             raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
                               "dependent; the quasi-static driver's volume control is written for one field)")
@@ -472,9 +475,10 @@ class TwistedPlateForming:
                                   max_step=0.5 * h, jacobian_terms=pair_terms, reuse_lu=v["reuse_lu"],
                                   step_limiter=limiter, prefix="forming_dynamic_", update=update_contacts,
                                   check=checks,
-                                  # a Newton solve that cycles (no progress in three iterations from the
-                                  # sixth on) is cut back there, not at the 15th (h = 4 mm: ~17 % of all
-                                  # iterations were spent after that point in failed attempts, measured)
+                                  # a Newton solve that cycles (from the sixth iteration on, |F| above its
+                                  # smallest of three or more iterations back) is cut back there, not at the
+                                  # 15th (h = 4 mm: ~17 % of all iterations were spent after that point in
+                                  # failed attempts, measured)
                                   stagnation=v["newton_stagnation"] or None,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
@@ -560,6 +564,8 @@ class TwistedPlateForming:
         out.summary["lu_factorisations"] = sum(pr.factorisations for pr in problems)
         if limiter is not None:  # node updates shortened by contact_step_limit, all ranks
             out.summary["contact_limited_node_steps"] = comm.allreduce(limiter.limited, op=MPI.SUM)
+        if v["driver"] == "dynamic":  # Newton solves stopped by the stagnation test (then cut back)
+            out.summary["newton_stagnated"] = dynamic.problem.stagnated
         out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
 
         with out.stage("evaluate"):
