@@ -229,7 +229,8 @@ def test_penetration_limit_refuses_bad_input(unit_square):
 
 def _push_onto_plane_from_above(comm, limit_depth):
     """A flat free sheet 0.5 mm above the plane z = 0 pushed down by p = 0.02 MPa (softplus penalty,
-    eps = 0.1 mm). Returns (Newton iterations, the lowest gap after the first step, the limiter)."""
+    eps = 0.1 mm). Returns (Newton iterations, the lowest gap after the first step, the limiter,
+    the owned nodes' final gaps, their number)."""
     mesh = dolfinx.mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([10.0, 5.0])], [4, 3])
     sheet = Sheet(mesh)
     contact = PenaltyContact(sheet, Plane(), 1.0, smoothing=0.1)

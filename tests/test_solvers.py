@@ -231,9 +231,9 @@ def cycle():
 def test_stagnation_stops_a_cycling_newton(cycle):
     """With stagnation = 6 the cycle stops at the 6th iteration, whose |F| (two cells of area 1/2:
     sqrt(2) at |f| = 2) is above the smallest of three or more iterations back (1/sqrt(2), at
-    |f| = 1); the message says so. PETSc's own
-    tests still decide a solve that converges (the same root, iterations as without the test),
-    and stagnation = None runs the cycle to snes_max_it."""
+    |f| = 1); the message says so. PETSc's own tests still decide a solve that converges (the
+    same root, iterations as without the test), and stagnation = None runs the cycle to
+    snes_max_it."""
     u, F = cycle
     opts = {"snes_linesearch_type": "basic", "snes_max_it": 15, "snes_rtol": 1e-12, "snes_atol": 1e-13}
     for bad in (0, 1, 2, -1, 2.5, "6"):
