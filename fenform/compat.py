@@ -42,6 +42,44 @@ def expression(expr, V) -> dolfinx.fem.Expression:
     return dolfinx.fem.Expression(expr, interpolation_points(V))
 
 
+def quadrature_points(mesh, degree: int) -> np.ndarray:
+    """The reference points (n, tdim) of basix's default rule of ``degree`` on the mesh's cell: the
+    points FFCx integrates ``dx(metadata={"quadrature_degree": degree})`` with."""
+    import basix
+
+    cell = basix.cell.string_to_type(cell_type_name(mesh))
+    if NEW_API:
+        return np.asarray(basix.make_quadrature(cell, degree)[0])
+    return np.asarray(basix.make_quadrature(basix.QuadratureType.Default, cell, degree)[0])
+
+
+def quadrature_space(mesh, degree: int, shape: tuple[int, ...] | None = None):
+    """A space of values at the points of ``quadrature_points(mesh, degree)`` (one set per cell, in
+    that order), scalar or vector valued; its Functions may only enter forms integrated with that rule."""
+    import ufl
+
+    if NEW_API:
+        import basix
+        import basix.ufl
+
+        cell = basix.cell.string_to_type(cell_type_name(mesh))
+        points, weights = basix.make_quadrature(cell, degree)
+        e = basix.ufl.quadrature_element(cell, value_shape=tuple(shape or ()), points=points, weights=weights,
+                                         degree=degree)
+        return dolfinx.fem.functionspace(mesh, e)
+    if shape is None:
+        e = ufl.FiniteElement("Quadrature", mesh.ufl_cell(), degree, quad_scheme="default")
+    else:
+        e = ufl.VectorElement("Quadrature", mesh.ufl_cell(), degree, dim=shape[0], quad_scheme="default")
+    return dolfinx.fem.FunctionSpace(mesh, e)
+
+
+def eval_expression(expr: dolfinx.fem.Expression, mesh, cells: np.ndarray) -> np.ndarray:
+    """An Expression's values on ``cells``: (len(cells), num_points * value_size)."""
+    cells = np.asarray(cells, dtype=np.int32)
+    return expr.eval(mesh, cells) if NEW_API else expr.eval(cells)
+
+
 def shared_facet_partitioner():
     """The cell partitioner that ghosts cells across process boundaries (shared facets).
 

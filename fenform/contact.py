@@ -16,9 +16,8 @@ i.e. the variation of the penalty energy Pi_c = int k/2 <-g>^2 dA.
 
 Where the gap is evaluated
 --------------------------
-g and n are *nodal* fields, in the Lagrange space of the sheet's degree:
-every node of the sheet is a contact point (node-to-surface). For P1 sheets on
-triangles the contact integral uses the vertex (lumped) quadrature rule
+For P1 sheets on triangles g and n are *nodal* fields: every node of the sheet
+is a contact point (node-to-surface), and the contact integral uses the vertex (lumped) quadrature rule
 ``contact.dx``, so the contact term is exactly node-wise: node i carries the
 force k <-g_i> n_i A_i with A_i its share (a third of each adjacent
 triangle) of the reference area, and the contact tangent is block diagonal.
@@ -27,12 +26,18 @@ That is the robust choice: the alternative tried first, a cell-midpoint
 stiffness B^T B with B the vertex-to-midpoint averaging, which is
 rank-deficient on structured meshes (spurious zero-energy checkerboard modes
 of the pressed sheet: Newton stalled on a flat patch). For P2 sheets (and
-quadrilaterals) the nodal gap is interpolated to the points of a degree-2p
-rule (the contact "mass" matrix is integrated exactly) and <-g> is taken
-there; not the degree-3 rule of ``sheet.dx``, whose six points lie on a
-conic, so that a P2 field vanishing at all of them exists (a singular contact
-tangent). A flat sheet on a plane is reproduced to round-off in
-both cases (patch test).
+quadrilaterals) the contact points are the points of a degree-2p rule (the
+contact "mass" matrix is integrated exactly): the tool is asked for g, n and
+their linearisation at x = X + u there (``at_points``; the Functions live in a
+quadrature space, ``compat.quadrature_space``), and <-g> is taken there; not the
+degree-3 rule of ``sheet.dx``, whose six points lie on a conic, so that a P2
+field vanishing at all of them exists (a singular contact tangent). The nodal
+g and n are still kept (outputs, checks, the step limiter). Interpolating the
+nodal gap to the points instead, as fenform first did, gives a residual whose
+derivative, sum_i phi_i d_i . du_i, is not the linearisation the form takes,
+(sum_i phi_i d_i) . (sum_j phi_j du_j): the two agree for a smooth du, not for
+a Newton update (the forming scene's P2 tangent was 8 % off, Newton cycled).
+A flat sheet on a plane is reproduced to round-off in both cases (patch test).
 
 Refresh and linearisation
 -------------------------
@@ -52,7 +57,7 @@ so at u = u_k (every assembly) the residual is the exact penalty residual, and
 
 (``RigidTool.linearisation``, central differences of the tool's answers; for P1
 triangles at the nodes with g < 30 eps only, where the penalty acts, d = n and
-N = 0 elsewhere; for P2 sheets at every node; the second term only with
+N = 0 elsewhere; for P2 sheets at every quadrature point; the second term only with
 ``curvature=True``). For
 a signed distance (``Plane``, ``Sphere``, ``HeightField``, ...) d is the unit
 normal n. For a gap that is not a distance (``GraphTool``'s projected gap,
@@ -255,7 +260,9 @@ class PenaltyContact(_Penalty):
     ``gap`` (mm), ``normal`` (tool outward unit normal: the direction of the force),
     ``direction`` (grad g, that of the linearised gap; = ``normal`` for a signed
     distance and away from the tool), ``pressure`` (k <-g>, MPa), ``points`` (current
-    node positions). ``dx``: the contact measure.
+    node positions). ``dx``: the contact measure. ``at_points``: True where the forms take the
+    gap, normal and linearisation at ``dx``'s quadrature points instead (P2 sheets, quadrilaterals;
+    not for a closed-form tool), kept in quadrature-space Functions beside the nodal ones.
     """
 
     def __init__(self, sheet, tool, stiffness, smoothing: float = 0.0, curvature: bool = False):
@@ -290,6 +297,22 @@ class PenaltyContact(_Penalty):
         # use it directly, exact at every quadrature point, with no nodal coefficients to pack
         # (the forming scene's four chamber walls carried 76 numbers per node that way)
         self.closed_form = hasattr(tool, "ufl_gap_normal")
+        # P2 sheets and quadrilaterals: the gap, normal and their linearisation at the points of
+        # ``dx``'s rule (x = X + u there), where the penalty is evaluated; see the module docstring
+        self.at_points = not lumped and not self.closed_form
+        if self.at_points:
+            q = 2 * sheet.degree
+            spaces = {shape: compat.quadrature_space(mesh, q, shape) for shape in (None, (3,), (9,))}
+            self._qp = {name: dolfinx.fem.Function(spaces[shape], name=name + "_at_points")
+                        for name, shape in (("gap", None), ("normal", (3,)), ("direction", (3,)),
+                                            ("normal_gradient", (9,)))}
+            tdim = mesh.topology.dim
+            self._cells = np.arange(mesh.topology.index_map(tdim).size_local
+                                    + mesh.topology.index_map(tdim).num_ghosts, dtype=np.int32)
+            # owned and ghost cells alike: every rank fills its local points, no scatter needed
+            self._qp_index = {name: compat.dofmap_array(f.function_space)[self._cells].reshape(-1)
+                              for name, f in self._qp.items()}
+            self._position_at_points = dolfinx.fem.Expression(sheet.position(), compat.quadrature_points(mesh, q))
         self.num_owned = self.Q.dofmap.index_map.size_local
         self.updates = 0
         self.gap.x.array[:] = np.inf
@@ -311,8 +334,11 @@ class PenaltyContact(_Penalty):
         # themselves; else every node (interior quadrature points depend on all nodes of a cell)
         near = np.flatnonzero(g < 30.0 * self.smoothing) if self.lumped else np.arange(len(g))
         if len(near) and not self.closed_form:  # (the closed form is its own linearisation)
-            d[near], N[near] = self.tool.linearisation(x[near], normal_gradient=self.curvature,
+            # (at_points: the nodal direction is the step limiter's; the forms take the points')
+            d[near], N[near] = self.tool.linearisation(x[near], normal_gradient=self.curvature and not self.at_points,
                                                        query=q.subset(near))
+        if self.at_points:
+            self._update_points()
         self.gap.x.array[:] = g
         self.normal.x.array[:] = n.reshape(-1)
         # ghost cells from their owners (interpolation and the tool are purely local); a closed
@@ -327,6 +353,22 @@ class PenaltyContact(_Penalty):
         self._refresh_pressure()
         self.updates += 1
 
+    def _update_points(self):
+        """Gap, normal, direction and normal gradient of the tool at the quadrature points' x = X + u."""
+        x = compat.eval_expression(self._position_at_points, self.mesh, self._cells).reshape(-1, 3)
+        q = self.tool.query(x)
+        d, N = self.tool.linearisation(x, normal_gradient=self.curvature, query=q)
+        values = {"gap": q.gap, "normal": q.normal, "direction": d, "normal_gradient": N}
+        for name, f in self._qp.items():
+            bs = f.function_space.dofmap.index_map_bs
+            f.x.array.reshape(-1, bs)[self._qp_index[name]] = np.asarray(values[name], dtype=float).reshape(-1, bs)
+
+    def _fields(self):
+        """(gap, normal, direction, normal_gradient) the forms use: the points' or the nodal Functions."""
+        if self.at_points:
+            return tuple(self._qp[k] for k in ("gap", "normal", "direction", "normal_gradient"))
+        return self.gap, self.normal, self.direction, self.normal_gradient
+
     def _refresh_pressure(self):
         g = self.gap.x.array
         if self.smoothing > 0:
@@ -337,29 +379,33 @@ class PenaltyContact(_Penalty):
             self.pressure.x.array[:] = self.stiffness * np.maximum(-g, 0.0)
 
     # -- forms -------------------------------------------------------------------------------
-    def gap_ufl(self, u=None):
+    def gap_ufl(self, u=None, nodal: bool = False):
         """The linearised gap g_k + d_k . (u - u_k) (exact at u = u_k; d = grad g); the tool's
-        closed form of the current position where it has one."""
+        closed form of the current position where it has one. ``nodal``: the nodal gap and direction
+        even where the forms take the quadrature points' (``at_points``), for an expression evaluated
+        elsewhere than at those points (``CoulombFriction.on_tool``'s history)."""
         u = self.u if u is None else u
         if self.closed_form:
             return self.tool.ufl_gap_normal(self.sheet.position(u))[0]
-        return self.gap + ufl.dot(self.direction, u - self.u_k)
+        g, _, d, _ = (self.gap, self.normal, self.direction, None) if nodal else self._fields()
+        return g + ufl.dot(d, u - self.u_k)
 
     def normal_ufl(self, u=None):
         """The linearised tool normal n_k + N_k (u - u_k) (exact at u = u_k), or the closed form."""
         u = self.u if u is None else u
         if self.closed_form:
             return self.tool.ufl_gap_normal(self.sheet.position(u))[1]
-        return self.normal + ufl.dot(self._N(), u - self.u_k)
+        return self._fields()[1] + ufl.dot(self._N(), u - self.u_k)
 
     def _N(self):
         """grad n as a 3 x 3 UFL matrix (stored row by row in ``normal_gradient``)."""
-        return ufl.as_matrix([[self.normal_gradient[3 * a + b] for b in range(3)] for a in range(3)])
+        N = self._fields()[3]
+        return ufl.as_matrix([[N[3 * a + b] for b in range(3)] for a in range(3)])
 
-    def pressure_ufl(self, u=None):
-        """k <-g> as UFL (the linearised gap); with ``smoothing`` = eps > 0 the smooth ramp
-        k (<-g> + eps ln(1 + exp(-|g|/eps))) = k eps ln(1 + exp(-g/eps)) (softplus)."""
-        g = self.gap_ufl(u)
+    def pressure_ufl(self, u=None, nodal: bool = False):
+        """k <-g> as UFL (the linearised gap; ``nodal`` as in ``gap_ufl``); with ``smoothing`` = eps > 0
+        the smooth ramp k (<-g> + eps ln(1 + exp(-|g|/eps))) = k eps ln(1 + exp(-g/eps)) (softplus)."""
+        g = self.gap_ufl(u, nodal)
         if self.smoothing > 0:
             eps = self.smoothing
             # two branches, each with its exact derivative (abs/max would lose it at g = 0)
@@ -384,7 +430,8 @@ class PenaltyContact(_Penalty):
         if self.closed_form:  # a linear gap, a constant normal: d = n, N = 0
             n = self.normal_ufl()
             return self._k * active * ufl.dot(n, du) * ufl.dot(n, v) * self.dx
-        return (self._k * active * ufl.dot(self.direction, du) * ufl.dot(self.normal, v)
+        _, n, d, _ = self._fields()
+        return (self._k * active * ufl.dot(d, du) * ufl.dot(n, v)
                 - self.pressure_ufl() * ufl.dot(ufl.dot(self._N(), du), v)) * self.dx
 
     def energy(self):
@@ -409,13 +456,15 @@ class PenaltyContact(_Penalty):
 
     def contact_force(self) -> np.ndarray:
         """Total force of the tool on the sheet, int k <-g> n dA (N), at the last update."""
-        f = [dolfinx.fem.assemble_scalar(compat.form(self.pressure * self.normal[i] * self.dx)) for i in range(3)]
+        # at_points: the residual's own force, the pressure and normal at the quadrature points
+        p, n = (self.pressure_ufl(self.u_k), self._qp["normal"]) if self.at_points else (self.pressure, self.normal)
+        f = [dolfinx.fem.assemble_scalar(compat.form(p * n[i] * self.dx)) for i in range(3)]
         return np.array([self.mesh.comm.allreduce(fi, op=MPI.SUM) for fi in f])
 
     def contact_area(self, projected_on=None) -> float:
         """Reference area in contact (g < 0), or its current area projected on the unit
         vector ``projected_on`` (e.g. e_z: the footprint of the contact zone)."""
-        active = ufl.conditional(ufl.lt(self.gap, 0.0), 1.0, 0.0)
+        active = ufl.conditional(ufl.lt(self._fields()[0], 0.0), 1.0, 0.0)
         if projected_on is None:
             integrand = active
         else:
@@ -541,11 +590,13 @@ def _ramp(s, eps):
 
 
 class SelfContact(_Penalty):
-    """Node-to-node penalty self-contact of a P1 triangle sheet (module docstring).
+    """Node-to-node penalty self-contact of a triangle sheet (module docstring).
 
     Parameters
     ----------
-    sheet: a ``Sheet`` of degree 1 on triangles; contact acts on ``sheet.u``.
+    sheet: a ``Sheet`` on triangles; contact acts on ``sheet.u``. For P2 sheets the contact
+        points are the triangles' vertices (the vertex rule, with its weights, the areas A_i; the
+        edges' midpoint nodes carry no self-contact force): the mesh of the vertices, as for P1.
     stiffness: k > 0 (N/mm^3): the pair pressure k ramp((r - d)/2) per unit reference area.
     reach: the contact distance as a multiple of the local node spacing h_i (>= 1 keeps a node
         from passing between the other wall's nodes).
@@ -570,8 +621,8 @@ class SelfContact(_Penalty):
                  smoothing: float = 0.0):
         from scipy.spatial import cKDTree  # noqa: F401 (fail here, not at the first update)
 
-        if sheet.degree != 1 or compat.cell_type_name(sheet.mesh) != "triangle":
-            raise ValueError("SelfContact: P1 triangle sheets only (the node-wise vertex rule)")
+        if sheet.degree not in (1, 2) or compat.cell_type_name(sheet.mesh) != "triangle":
+            raise ValueError("SelfContact: P1 or P2 triangle sheets only (the node-wise vertex rule)")
         self._k = dolfinx.fem.Constant(sheet.mesh, PETSc.ScalarType(_check_stiffness(stiffness)))
         self.reach = _check_number("self-contact reach", reach, "x node spacing", positive=True)
         self.thickness = _check_number("self-contact thickness", thickness, "mm", positive=False)
@@ -584,7 +635,7 @@ class SelfContact(_Penalty):
         V = sheet.V
         self.dx = ufl.dx(domain=self.mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
         self.force = dolfinx.fem.Function(V, name="self_contact_force")
-        Q9 = compat.function_space(self.mesh, "Lagrange", 1, (9,))
+        Q9 = compat.function_space(self.mesh, "Lagrange", sheet.degree, (9,))
         self.stiffness_matrix = dolfinx.fem.Function(Q9, name="self_contact_stiffness")
         self.points = dolfinx.fem.Function(V, name="self_contact_points")
         self.u_k = dolfinx.fem.Function(V, name="u_at_self_contact_update")
@@ -602,7 +653,12 @@ class SelfContact(_Penalty):
         # (from the owned cells of all ranks: the same numbers serially and in parallel)
         X = V.tabulate_dof_coordinates()[:nloc]
         ncell = self.mesh.topology.index_map(2).size_local
-        local_cells = vdofs[:ncell]
+        local_cells = vdofs[:ncell, :3]  # the vertices (Lagrange numbers a cell's vertices first)
+        # the contact points: the vertex nodes (for P1 every node), local and by global index
+        self._vertices = np.unique(vdofs[:, :3])
+        is_vertex = np.zeros(nloc, bool)
+        is_vertex[self._vertices] = True
+        self._vertices_all = np.flatnonzero(self._gather_owned(is_vertex[:, None].astype(float))[:, 0] > 0.5)
         cells = self._global[local_cells]
         edges = np.concatenate([cells[:, [0, 1]], cells[:, [1, 2]], cells[:, [2, 0]]])  # (3 ncell, 2)
         Xc = X[local_cells]
@@ -649,8 +705,9 @@ class SelfContact(_Penalty):
         r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
         f = np.zeros((n_loc, 3))
         K = np.zeros((n_loc, 3, 3))
-        near = cKDTree(x).sparse_distance_matrix(cKDTree(x_all), r_max, output_type="ndarray")
-        i, j, d = near["i"], near["j"], near["v"]
+        vl, va = self._vertices, self._vertices_all
+        near = cKDTree(x[vl]).sparse_distance_matrix(cKDTree(x_all[va]), r_max, output_type="ndarray")
+        i, j, d = vl[near["i"]], va[near["j"]], near["v"]
         gi = self._global[i]
         r_ij = 0.5 * (self.radius_all[gi] + self.radius_all[j])
         keep = (gi != j) & (d < r_ij) & (d > 0) & \
@@ -859,7 +916,7 @@ class CoulombFriction:
     def on_tool(cls, contact: "PenaltyContact", mu, slip_length) -> "CoulombFriction":
         """Friction of ``contact.sheet`` on the (static) tool of ``contact``: slip = u, n = tool normal,
         p_N = k <-g>; ``commit()`` refreshes the contact at the converged u first."""
-        return cls(contact.u, contact.normal, contact.pressure_ufl(), mu, slip_length, dx=contact.dx,
+        return cls(contact.u, contact.normal, contact.pressure_ufl(nodal=True), mu, slip_length, dx=contact.dx,
                    mesh=contact.mesh, degree=contact.sheet.degree, u=contact.u, contact=contact)
 
     # -- parameters --------------------------------------------------------------------------

@@ -287,14 +287,20 @@ def _taylor_setup(comm, tool, degree=1):
     return sheet, contact, R_rest, v
 
 
-def _taylor_remainders(sheet, contact, R_rest, v, J_form, eps_list, seed=3):
+def _taylor_remainders(sheet, contact, R_rest, v, J_form, eps_list, seed=3, rough=False):
+    """Taylor remainders |R(u + eps du) - R(u) - eps J du| along a smooth direction du, or with
+    ``rough`` one that changes sign from node to node (as a Newton update does), the same on every rank."""
     u = sheet.u
     comm = u.function_space.mesh.comm
     a = np.random.default_rng(seed).standard_normal(5)
     du = dolfinx.fem.Function(sheet.V)
-    # a smooth direction (the same on every rank)
-    du.interpolate(lambda x: np.vstack([a[0] * np.sin(x[1] / 4), a[1] * np.cos(x[0] / 5),
-                                        a[2] + a[3] * x[0] / 10 + a[4] * np.sin(x[0] * x[1] / 30)]))
+    if rough:  # wavelengths ~1 mm on a 1.5 mm mesh: pseudo-random node to node
+        du.interpolate(lambda x: np.vstack([a[0] * np.sin(7.3 * x[0] + 3.1 * x[1]),
+                                            a[1] * np.cos(5.9 * x[1] - 4.7 * x[0]),
+                                            a[2] * np.sin(6.1 * x[0]) * np.cos(8.3 * x[1])]))
+    else:
+        du.interpolate(lambda x: np.vstack([a[0] * np.sin(x[1] / 4), a[1] * np.cos(x[0] / 5),
+                                            a[2] + a[3] * x[0] / 10 + a[4] * np.sin(x[0] * x[1] / 30)]))
     F = R_rest + contact.residual(v)
     u0 = u.x.array.copy()
 
@@ -455,6 +461,11 @@ def test_taylor_partial_contact_graph_tool(comm, degree):
     assert np.all(_rates(rem_n) < 1.3), _rates(rem_n)
     assert rem_n[-1] > 10 * rem[-1], (rem_n, rem)
     _assert_jacobian_is_the_derivative(J, R_rest, contact, sheet, v, dv)
+    # along a direction that changes sign node to node, as a Newton update does: second order too
+    # (P2 with the gap interpolated from the nodes was first order here: the interpolant of the nodal
+    # linearised gaps is not the interpolated gap linearised along the interpolated gradient)
+    rem_rough, _ = _taylor_remainders(sheet, contact, R_rest, v, J, EPS, rough=True)
+    assert np.all(_rates(rem_rough) > 1.8), _rates(rem_rough)
 
 
 # ------------------------------------------------------------------------------ hard case (a)

@@ -15,6 +15,7 @@ import dolfinx.mesh
 import numpy as np
 import pytest
 import ufl
+from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenform import compat
@@ -49,9 +50,9 @@ def patches(comm):
     return _two_patches(comm)
 
 
-def _fold(mesh):
+def _fold(mesh, degree=1):
     """A sheet on the two patches, the second moved onto the first, GAP0 above it."""
-    sheet = Sheet(mesh)
+    sheet = Sheet(mesh, degree=degree)
     second = lambda x: x[0] > 0.5 * SHIFT  # noqa: E731
     sheet.u.interpolate(lambda x: np.vstack([np.where(second(x), -SHIFT, 0.0), 0 * x[0],
                                              np.where(second(x), GAP0, 0.0)]))
@@ -71,6 +72,24 @@ def _bcs(sheet):
     for i, value in ((0, -SHIFT), (1, 0.0)):
         bcs.append(dolfinx.fem.dirichletbc(PETSc.ScalarType(value),
                                            dolfinx.fem.locate_dofs_topological(sheet.V.sub(i), 0, up), sheet.V.sub(i)))
+    return bcs
+
+
+def _stretched_bcs(sheet, stretch):
+    """Both patches stretched in their plane by ``stretch`` (each node of the upper one stays over its
+    twin); the lower clamped so, the upper free along z only. Every dof of a patch, P2 midpoints too."""
+    second = lambda x: x[0] > 0.5 * SHIFT  # noqa: E731
+    bcs = []
+    for i, patch in ((0, lambda x: ~second(x)), (1, lambda x: ~second(x)), (2, lambda x: ~second(x)),
+                     (0, second), (1, second)):
+        Vi, _ = sheet.V.sub(i).collapse()
+        g = dolfinx.fem.Function(Vi)
+        if i == 0:
+            g.interpolate(lambda x: np.where(second(x), -SHIFT + stretch * (x[0] - SHIFT), stretch * x[0]))
+        elif i == 1:
+            g.interpolate(lambda x: stretch * x[1])
+        dofs = dolfinx.fem.locate_dofs_geometrical((sheet.V.sub(i), Vi), patch)
+        bcs.append(dolfinx.fem.dirichletbc(g, dofs, sheet.V.sub(i)))
     return bcs
 
 
@@ -136,12 +155,13 @@ def test_nodewise_tangent_is_the_derivative_with_the_midpoints_held(patches, shi
 
 
 @pytest.mark.parametrize("c, touches", [(1.0, False), (0.7, False), (0.5, True)])
-def test_a_compressed_sheet_touches_itself_below_one_over_exclude(comm, c, touches):
+@pytest.mark.parametrize("degree", [1, 2])
+def test_a_compressed_sheet_touches_itself_below_one_over_exclude(comm, c, touches, degree):
     """A flat sheet compressed uniformly by c: nodes at least exclude x r apart in the reference
     (here 1.6 x 1.5 mm on a 1 mm grid) come within r only where c < 1/1.6; its own neighbours,
-    within r from the start, never count."""
+    within r from the start, never count (P2: the vertices, 1 mm apart as for P1)."""
     mesh = dolfinx.mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([6.0, 6.0])], [6, 6])
-    sheet = Sheet(mesh)
+    sheet = Sheet(mesh, degree=degree)
     sheet.u.interpolate(lambda x: np.vstack([(c - 1) * x[0], (c - 1) * x[1], 0 * x[0]]))
     contact = SelfContact(sheet, 1.0, thickness=1.5, exclude=1.6)
     assert (contact.nodes_in_contact() > 0) == touches
@@ -157,15 +177,48 @@ def test_bad_parameters_are_refused_by_name(unit_square, kw, word):
         SelfContact(Sheet(unit_square), **args)
 
 
-def test_p2_sheets_are_refused(unit_square):
-    with pytest.raises(ValueError, match="P1"):
-        SelfContact(Sheet(unit_square, degree=2), 1.0)
+def test_quadrilateral_sheets_are_refused(comm):
+    quads = dolfinx.mesh.create_unit_square(comm, 2, 2, dolfinx.mesh.CellType.quadrilateral)
+    with pytest.raises(ValueError, match="triangle"):
+        SelfContact(Sheet(quads), 1.0)
 
 
-def test_assembled_tangent_with_the_pair_coupling_is_the_derivative(patches):
+def test_p2_patch_rests_on_its_vertices_at_the_closed_form_gap(patches):
+    """P2: the contact points are the vertices. Both patches stretched by 5 % in their plane (the
+    tension carries the edges' midpoint nodes, which have no contact force), the upper one pushed
+    down by q at its vertices (the vertex rule): every vertex rests at the closed-form gap, the
+    midpoints on the flat patch between them, and the vertex pressure is q exactly."""
+    sheet = _fold(patches, degree=2)
+    r, k, eps, q, stretch = 0.6, 10.0, 0.004, 0.05, 0.05
+    contact = SelfContact(sheet, k, reach=0.1, thickness=r, smoothing=eps)
+    assert contact.nodes_in_contact() == 2 * (N + 1) ** 2  # the vertices of both patches, no midpoint
+    v = ufl.TestFunction(sheet.V)
+    F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) + q * v[2] * contact.dx + contact.residual(v)
+    second = lambda x: x[0] > 0.5 * SHIFT  # noqa: E731
+    sheet.u.interpolate(lambda x: np.vstack([np.where(second(x), -SHIFT + stretch * (x[0] - SHIFT), stretch * x[0]),
+                                             stretch * x[1], np.where(second(x), GAP0, 0.0)]))
+    bcs = _stretched_bcs(sheet, stretch)
+    problem = NonlinearProblem(F, sheet.u, bcs, prefix="self_contact_p2_patch_", update=contact.update,
+                               jacobian_terms=contact.add_jacobian,
+                               options={"snes_atol": 1e-13, "snes_rtol": 0.0, "snes_max_it": 30})
+    assert problem.solve() <= 8
+    x = contact.points.x.array.reshape(-1, 3)[: contact.num_owned]
+    top = x[:, 2] > 0.25
+    d_exact = r - 2 * (q / k + eps / 2)
+    assert np.allclose(x[top, 2], d_exact, rtol=0, atol=1e-10)  # vertices and midpoints alike
+    f = contact.force.x.array.reshape(-1, 3)[: contact.num_owned]
+    on_vertex = np.linalg.norm(f, axis=1) > 0
+    n_vertex = patches.comm.allreduce(int(np.count_nonzero(on_vertex & top)), op=MPI.SUM)
+    assert n_vertex == (N + 1) ** 2  # every upper vertex pushed, no midpoint
+    assert np.allclose(f[on_vertex & top], [0.0, 0.0, q], rtol=0, atol=1e-10)
+    problem.destroy()
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_assembled_tangent_with_the_pair_coupling_is_the_derivative(patches, degree):
     """Both walls free, moved by a random field: J du = (R(u + t du) - R(u - t du)) / 2t to O(t^2).
     Every pair stays on the ramp's smooth quadratic start (overlap 0.005 +- 0.002 mm, eps = 0.02)."""
-    sheet = _fold(patches)
+    sheet = _fold(patches, degree)
     contact = SelfContact(sheet, 10.0, reach=0.1, thickness=0.6, smoothing=0.02)
     v = ufl.TestFunction(sheet.V)
     F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) + contact.residual(v)

@@ -84,8 +84,8 @@ such in summary.json and the pictures' titles) and then reports the failure.
 
 * ``bending`` (off by default): the preform's Kirchhoff-Love bending (``OrthotropicBending``,
   D11 = 33 MPa t^3/12, D22 = 5 MPa t^3/12) on its cells and interior facets. Its curvature
-  needs a P2 stack (``degree = 2``: 4x the dofs, a consistent mass), without self-contact and
-  with the tied interface (both P1 only).
+  needs a P2 stack (``degree = 2``: 4x the dofs, a consistent mass) with the tied interface
+  (the coulomb one is P1 only); self-contact acts at the P2 stack's vertices.
 
 ``wrinkling = "relaxed"``
 (tension-field diaphragms) and ``compression_factor < 1`` exist but are not the
@@ -180,10 +180,9 @@ class TwistedPlateForming:
         Param("nu12", 0.0, "", "preform Poisson ratio", min=-1.0, max=1.0),
         Param("preform_thickness", 0.25, "mm", "preform thickness", min=0.0, min_inclusive=False),
         Param("degree", 1, "", "Lagrange degree of the stack's displacement (2: 4x the dofs, needed by bending; "
-              "self-contact and the coulomb interface are P1 only). Experimental: a P2 stack fails at "
-              "0.0106 MPa at h = 16 mm (Newton cycles; see the README)", kind="int", choices=(1, 2)),
+              "self-contact acts at the vertices; the coulomb interface is P1 only)", kind="int", choices=(1, 2)),
         Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; DESIGN 3.2): needs "
-              "degree = 2 (experimental, see degree), self_contact = false and interface = tied", kind="bool"),
+              "degree = 2 and interface = tied", kind="bool"),
         Param("bending_E1", 33.0, "MPa", "preform bending modulus along the fibres (Sun et al., the shell row): "
               "D11 = E1 t^3/12", min=0.0, min_inclusive=False),
         Param("bending_E2", 5.0, "MPa", "preform bending modulus across the fibres: D22 = E2 t^3/12 (D12 = 0, "
@@ -271,9 +270,7 @@ class TwistedPlateForming:
                               "on the part); 0 evaluates the mould itself")
         if v["bending"] and v["degree"] != 2:
             raise ConfigError("parameter 'bending': preform bending needs the curvature of a P2 stack: set "
-                              "degree = 2 (with self_contact = false and interface = tied) with bending = true")
-        if v["degree"] == 2 and v["self_contact"]:
-            raise ConfigError("parameter 'degree': self-contact is P1 only: set self_contact = false with degree = 2")
+                              "degree = 2 (with interface = tied) with bending = true")
         if v["degree"] == 2 and v["interface"] != "tied":
             raise ConfigError("parameter 'degree': the coulomb interface is P1 only: set interface = tied with "
                               "degree = 2")
