@@ -47,7 +47,7 @@ def quadrature_points(mesh, degree: int) -> np.ndarray:
     points FFCx integrates ``dx(metadata={"quadrature_degree": degree})`` with."""
     import basix
 
-    cell = basix.cell.string_to_type(cell_type_name(mesh))
+    cell = getattr(basix.CellType, cell_type_name(mesh))
     if NEW_API:
         return np.asarray(basix.make_quadrature(cell, degree)[0])
     return np.asarray(basix.make_quadrature(basix.QuadratureType.Default, cell, degree)[0])
@@ -62,7 +62,7 @@ def quadrature_space(mesh, degree: int, shape: tuple[int, ...] | None = None):
         import basix
         import basix.ufl
 
-        cell = basix.cell.string_to_type(cell_type_name(mesh))
+        cell = getattr(basix.CellType, cell_type_name(mesh))
         points, weights = basix.make_quadrature(cell, degree)
         e = basix.ufl.quadrature_element(cell, value_shape=tuple(shape or ()), points=points, weights=weights,
                                          degree=degree)
