@@ -44,7 +44,8 @@ def expression(expr, V) -> dolfinx.fem.Expression:
 
 def quadrature_points(mesh, degree: int) -> np.ndarray:
     """The reference points (n, tdim) of basix's default rule of ``degree`` on the mesh's cell: the
-    points FFCx integrates ``dx(metadata={"quadrature_degree": degree})`` with."""
+    points FFCx integrates ``dx(metadata={"quadrature_degree": degree})`` with (FFCx 0.9: with
+    its default ``sum_factorization=False``; with it on, quadrilaterals take a tensor ordering)."""
     import basix
 
     cell = getattr(basix.CellType, cell_type_name(mesh))

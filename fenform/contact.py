@@ -154,6 +154,13 @@ exact when the two walls move symmetrically and a factor 1/2 short (linear conve
 1/2) when the partner is held; the coupling of i and j would need matrix entries outside
 the mesh's sparsity. The term is the UFL form - (f + K (u - u_k)) . v over the vertex rule,
 so it goes wherever ``PenaltyContact.residual`` does (dynamic and quasi-static drivers).
+On a P2 sheet the contact points are the triangles' vertices (the vertex rule reads a P2 field
+at its vertex nodes only): the pairs, distances and node spacings are those of the vertex mesh,
+as for P1, and the edges' midpoint nodes carry no self-contact force. Under a consistent
+pressure load (``Sheet.pressure_virtual_work``, which loads the midpoints of a flat P2 triangle
+only) the midpoints of a wall resting on another sag between its held vertices (by 0.15-0.2 mm
+of a 0.6 mm contact distance in a patch with unit cells: the walls do not cross, tested); a
+nodal rule with positive weights at the midpoints would hold them too (not in FFCx).
 """
 
 from __future__ import annotations
@@ -306,10 +313,8 @@ class PenaltyContact(_Penalty):
             self._qp = {name: dolfinx.fem.Function(spaces[shape], name=name + "_at_points")
                         for name, shape in (("gap", None), ("normal", (3,)), ("direction", (3,)),
                                             ("normal_gradient", (9,)))}
-            tdim = mesh.topology.dim
-            self._cells = np.arange(mesh.topology.index_map(tdim).size_local
-                                    + mesh.topology.index_map(tdim).num_ghosts, dtype=np.int32)
-            # owned and ghost cells alike: every rank fills its local points, no scatter needed
+            # the owned cells: the ones a rank integrates (ghost cells' values stay unused)
+            self._cells = np.arange(mesh.topology.index_map(mesh.topology.dim).size_local, dtype=np.int32)
             self._qp_index = {name: compat.dofmap_array(f.function_space)[self._cells].reshape(-1)
                               for name, f in self._qp.items()}
             self._position_at_points = dolfinx.fem.Expression(sheet.position(), compat.quadrature_points(mesh, q))
@@ -323,20 +328,21 @@ class PenaltyContact(_Penalty):
 
     # -- refresh -----------------------------------------------------------------------------
     def update(self, u=None):
-        """Gap and normal of the tool at the current nodes x = X + u; stores u_k = u."""
+        """Gap and normal of the tool at the current nodes x = X + u (and, ``at_points``, at the
+        quadrature points with their linearisation); stores u_k = u."""
         x = _positions_at(self, u)
         q = self.tool.query(x)
         g = q.gap
         n = np.asarray(q.normal, dtype=float).reshape(-1, 3)
         d = n.copy()
         N = np.zeros((len(n), 3, 3))
-        # where the penalty acts (g < 0 unsmoothed): with the vertex rule (P1 triangles) the nodes
-        # themselves; else every node (interior quadrature points depend on all nodes of a cell)
-        near = np.flatnonzero(g < 30.0 * self.smoothing) if self.lumped else np.arange(len(g))
+        # linearised where the penalty acts (g < 0 unsmoothed), d = n and N = 0 elsewhere: with the
+        # vertex rule (P1 triangles) that is the nodal linearisation of the forms; at_points the
+        # forms take the points' (``_update_points``), and the nodal one serves the step limiter
+        # and ``gap_ufl`` (nodal)
+        near = np.flatnonzero(g < 30.0 * self.smoothing)
         if len(near) and not self.closed_form:  # (the closed form is its own linearisation)
-            # (at_points: the nodal direction is the step limiter's; the forms take the points')
-            d[near], N[near] = self.tool.linearisation(x[near], normal_gradient=self.curvature and not self.at_points,
-                                                       query=q.subset(near))
+            d[near], N[near] = self.tool.linearisation(x[near], normal_gradient=self.curvature, query=q.subset(near))
         if self.at_points:
             self._update_points()
         self.gap.x.array[:] = g
@@ -357,15 +363,17 @@ class PenaltyContact(_Penalty):
         """Gap, normal, direction and normal gradient of the tool at the quadrature points' x = X + u."""
         x = compat.eval_expression(self._position_at_points, self.mesh, self._cells).reshape(-1, 3)
         q = self.tool.query(x)
+        self._qp_points, self._qp_gap = x, np.asarray(q.gap, dtype=float)
         d, N = self.tool.linearisation(x, normal_gradient=self.curvature, query=q)
         values = {"gap": q.gap, "normal": q.normal, "direction": d, "normal_gradient": N}
         for name, f in self._qp.items():
             bs = f.function_space.dofmap.index_map_bs
             f.x.array.reshape(-1, bs)[self._qp_index[name]] = np.asarray(values[name], dtype=float).reshape(-1, bs)
 
-    def _fields(self):
-        """(gap, normal, direction, normal_gradient) the forms use: the points' or the nodal Functions."""
-        if self.at_points:
+    def _fields(self, at_points: bool = True):
+        """(gap, normal, direction, normal_gradient): the quadrature points' Functions where the forms
+        use them (``at_points`` and the contact's ``at_points``), else the nodal ones."""
+        if at_points and self.at_points:
             return tuple(self._qp[k] for k in ("gap", "normal", "direction", "normal_gradient"))
         return self.gap, self.normal, self.direction, self.normal_gradient
 
@@ -379,33 +387,38 @@ class PenaltyContact(_Penalty):
             self.pressure.x.array[:] = self.stiffness * np.maximum(-g, 0.0)
 
     # -- forms -------------------------------------------------------------------------------
-    def gap_ufl(self, u=None, nodal: bool = False):
-        """The linearised gap g_k + d_k . (u - u_k) (exact at u = u_k; d = grad g); the tool's
-        closed form of the current position where it has one. ``nodal``: the nodal gap and direction
-        even where the forms take the quadrature points' (``at_points``), for an expression evaluated
-        elsewhere than at those points (``CoulombFriction.on_tool``'s history)."""
+    def gap_ufl(self, u=None, at_points: bool = False):
+        """The linearised gap g_k + d_k . (u - u_k) (exact at u = u_k; d = grad g) of the nodal
+        Functions; the tool's closed form of the current position where it has one.
+
+        ``at_points``: where the contact is evaluated at ``dx``'s quadrature points (the attribute
+        ``at_points``: P2 sheets, quadrilaterals), the values there: what ``residual`` and
+        ``jacobian`` integrate. Such an expression is only valid in a form integrated with ``dx``
+        (FFCx checks only the number of points: with another rule of as many points, or
+        interpolated, it silently reads the wrong values)."""
         u = self.u if u is None else u
         if self.closed_form:
             return self.tool.ufl_gap_normal(self.sheet.position(u))[0]
-        g, _, d, _ = (self.gap, self.normal, self.direction, None) if nodal else self._fields()
+        g, _, d, _ = self._fields(at_points)
         return g + ufl.dot(d, u - self.u_k)
 
-    def normal_ufl(self, u=None):
-        """The linearised tool normal n_k + N_k (u - u_k) (exact at u = u_k), or the closed form."""
+    def normal_ufl(self, u=None, at_points: bool = False):
+        """The linearised tool normal n_k + N_k (u - u_k) (exact at u = u_k), or the closed form;
+        ``at_points`` as in ``gap_ufl``."""
         u = self.u if u is None else u
         if self.closed_form:
             return self.tool.ufl_gap_normal(self.sheet.position(u))[1]
-        return self._fields()[1] + ufl.dot(self._N(), u - self.u_k)
+        return self._fields(at_points)[1] + ufl.dot(self._N(at_points), u - self.u_k)
 
-    def _N(self):
+    def _N(self, at_points: bool = True):
         """grad n as a 3 x 3 UFL matrix (stored row by row in ``normal_gradient``)."""
-        N = self._fields()[3]
+        N = self._fields(at_points)[3]
         return ufl.as_matrix([[N[3 * a + b] for b in range(3)] for a in range(3)])
 
-    def pressure_ufl(self, u=None, nodal: bool = False):
-        """k <-g> as UFL (the linearised gap; ``nodal`` as in ``gap_ufl``); with ``smoothing`` = eps > 0
+    def pressure_ufl(self, u=None, at_points: bool = False):
+        """k <-g> as UFL (the linearised gap; ``at_points`` as in ``gap_ufl``); with ``smoothing`` = eps > 0
         the smooth ramp k (<-g> + eps ln(1 + exp(-|g|/eps))) = k eps ln(1 + exp(-g/eps)) (softplus)."""
-        g = self.gap_ufl(u, nodal)
+        g = self.gap_ufl(u, at_points)
         if self.smoothing > 0:
             eps = self.smoothing
             # two branches, each with its exact derivative (abs/max would lose it at g = 0)
@@ -415,24 +428,24 @@ class PenaltyContact(_Penalty):
 
     def residual(self, v):
         """The term to add to R(u; v): - int k <-g> n . v dA (the tool pushes along +n)."""
-        return -self.pressure_ufl() * ufl.dot(self.normal_ufl(), v) * self.dx
+        return -self.pressure_ufl(at_points=True) * ufl.dot(self.normal_ufl(at_points=True), v) * self.dx
 
     def jacobian(self, du, v):
         """Its tangent k H(-g) (d . du)(n . v) dA - k <-g> (N du) . v dA (d = grad g, = n for a signed
         distance; N = grad n); smoothed: H -> the logistic function 1/(1 + exp(g/eps)). The same as
         ``ufl.derivative(residual(v), u, du)``."""
+        g = self.gap_ufl(at_points=True)
         if self.smoothing > 0:
-            g = self.gap_ufl()
             e = ufl.exp(-abs(g) / self.smoothing)
             active = ufl.conditional(ufl.lt(g, 0.0), 1.0 / (1.0 + e), e / (1.0 + e))
         else:
-            active = ufl.conditional(ufl.lt(self.gap_ufl(), 0.0), 1.0, 0.0)
+            active = ufl.conditional(ufl.lt(g, 0.0), 1.0, 0.0)
         if self.closed_form:  # a linear gap, a constant normal: d = n, N = 0
             n = self.normal_ufl()
             return self._k * active * ufl.dot(n, du) * ufl.dot(n, v) * self.dx
         _, n, d, _ = self._fields()
         return (self._k * active * ufl.dot(d, du) * ufl.dot(n, v)
-                - self.pressure_ufl() * ufl.dot(ufl.dot(self._N(), du), v)) * self.dx
+                - self.pressure_ufl(at_points=True) * ufl.dot(ufl.dot(self._N(), du), v)) * self.dx
 
     def energy(self):
         """Penalty energy int k/2 <-g>^2 dA (a form; its derivative is ``residual`` where the gap is a
@@ -441,23 +454,32 @@ class PenaltyContact(_Penalty):
         Without smoothing only: the softplus ramp's antiderivative is a dilogarithm."""
         if self.smoothing > 0:
             raise ValueError("PenaltyContact.energy: no closed-form energy with smoothing > 0; use residual()")
-        return 0.5 * self._k * ufl.max_value(-self.gap_ufl(), 0.0) ** 2 * self.dx
+        return 0.5 * self._k * ufl.max_value(-self.gap_ufl(at_points=True), 0.0) ** 2 * self.dx
 
     # -- results -----------------------------------------------------------------------------
+    def _owned_gaps(self):
+        """(gaps, current positions) of the owned contact points at the last update: the nodes and,
+        ``at_points``, the quadrature points of the owned cells too (where the penalty acts)."""
+        g, x = self.gap.x.array[: self.num_owned], self.points.x.array.reshape(-1, 3)[: self.num_owned]
+        if self.at_points:
+            g, x = np.concatenate([g, self._qp_gap]), np.concatenate([x, self._qp_points])
+        return g, x
+
     def max_penetration(self, where=None) -> float:
-        """max <-g> over the nodes (mm, all ranks), at the last update; ``where``: a callable
-        taking the nodes' current positions (n, 3) and returning a bool mask of the nodes to
-        count (e.g. those over the part region)."""
-        g = self.gap.x.array[: self.num_owned]
+        """max <-g> over the nodes and, ``at_points``, the quadrature points (mm, all ranks), at the
+        last update; ``where``: a callable taking the points' current positions (n, 3) and
+        returning a bool mask of those to count (e.g. those over the part region)."""
+        g, x = self._owned_gaps()
         if where is not None:
-            g = g[np.asarray(where(self.points.x.array.reshape(-1, 3)[: self.num_owned]), bool)]
+            g = g[np.asarray(where(x), bool)]
         local = float(np.max(-g)) if len(g) else -np.inf
         return max(self.mesh.comm.allreduce(local, op=MPI.MAX), 0.0)
 
     def contact_force(self) -> np.ndarray:
         """Total force of the tool on the sheet, int k <-g> n dA (N), at the last update."""
         # at_points: the residual's own force, the pressure and normal at the quadrature points
-        p, n = (self.pressure_ufl(self.u_k), self._qp["normal"]) if self.at_points else (self.pressure, self.normal)
+        p, n = (self.pressure_ufl(self.u_k, at_points=True), self._qp["normal"]) if self.at_points \
+            else (self.pressure, self.normal)
         f = [dolfinx.fem.assemble_scalar(compat.form(p * n[i] * self.dx)) for i in range(3)]
         return np.array([self.mesh.comm.allreduce(fi, op=MPI.SUM) for fi in f])
 
@@ -518,10 +540,9 @@ class PenaltyContact(_Penalty):
 
         def check(u):
             self.update(u)
-            n = self.num_owned
-            g = self.gap.x.array[:n]
-            i = int(np.argmin(g)) if n else -1
-            local = (float(-g[i]), *self.points.x.array.reshape(-1, 3)[i]) if n else (-np.inf, 0.0, 0.0, 0.0)
+            g, x = self._owned_gaps()
+            i = int(np.argmin(g)) if len(g) else -1
+            local = (float(-g[i]), *x[i]) if len(g) else (-np.inf, 0.0, 0.0, 0.0)
             worst = max(self.mesh.comm.allgather(local))
             if not np.isfinite(worst[0]):
                 return f"contact with {self.tool!r}: the gap is NaN or infinite"
@@ -915,8 +936,13 @@ class CoulombFriction:
     @classmethod
     def on_tool(cls, contact: "PenaltyContact", mu, slip_length) -> "CoulombFriction":
         """Friction of ``contact.sheet`` on the (static) tool of ``contact``: slip = u, n = tool normal,
-        p_N = k <-g>; ``commit()`` refreshes the contact at the converged u first."""
-        return cls(contact.u, contact.normal, contact.pressure_ufl(nodal=True), mu, slip_length, dx=contact.dx,
+        p_N = k <-g>; ``commit()`` refreshes the contact at the converged u first.
+
+        With the nodal gap and normal (``pressure_ufl()``) on every sheet: on a P2 sheet, where the
+        normal contact is evaluated at the quadrature points (``at_points``), the friction's p_N
+        is the interpolated nodal one, close to the contact's pressure but not equal, and its
+        tangent is not exact along a rough du (the history lives in DG_p, not at the points)."""
+        return cls(contact.u, contact.normal, contact.pressure_ufl(), mu, slip_length, dx=contact.dx,
                    mesh=contact.mesh, degree=contact.sheet.degree, u=contact.u, contact=contact)
 
     # -- parameters --------------------------------------------------------------------------

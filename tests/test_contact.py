@@ -155,14 +155,19 @@ def test_stiffness_must_be_positive(unit_square):
 
 # ----------------------------------------------------------------------------------- patch test
 
+@pytest.mark.parametrize("closed_form", [True, False])
 @pytest.mark.parametrize("degree", [1, 2])
-def test_flat_sheet_pressed_on_plane(comm, degree):
-    """Uniform pressure p pushes a flat free sheet onto a plane: p_c = p, penetration p/k, exactly."""
+def test_flat_sheet_pressed_on_plane(comm, degree, closed_form):
+    """Uniform pressure p pushes a flat free sheet onto a plane: p_c = p, penetration p/k, exactly;
+    with the plane's closed-form gap in the forms, and without it (the nodal gap for P1, the
+    quadrature points' for P2: ``at_points``)."""
     mesh = dolfinx.mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([10.0, 5.0])], [4, 3])
     sheet = Sheet(mesh, degree=degree)
     pz, k, z_plane = 0.02, 50.0, -1.0
-    tool = Plane(point=(0.0, 0.0, z_plane), normal=(0.0, 0.0, 1.0))
+    point, normal = (0.0, 0.0, z_plane), (0.0, 0.0, 1.0)
+    tool = Plane(point=point, normal=normal) if closed_form else _NodalPlane(normal, point)
     contact = PenaltyContact(sheet, tool, k)
+    assert contact.at_points == (degree == 2 and not closed_form)
     v = ufl.TestFunction(sheet.V)
     F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) - sheet.pressure_virtual_work(-pz, v) \
         + contact.residual(v)
@@ -179,6 +184,7 @@ def test_flat_sheet_pressed_on_plane(comm, degree):
     assert contact.max_penetration(where=lambda x: x[:, 0] < 5.0) == pytest.approx(pz / k, rel=1e-10)
     assert contact.max_penetration(where=lambda x: x[:, 0] > 100.0) == 0.0  # no node there
     assert contact.contact_force() == pytest.approx([0.0, 0.0, pz * 50.0], rel=1e-10, abs=1e-12)
+    assert contact.contact_area() == pytest.approx(50.0, rel=1e-12)
     p1, g1 = contact.output_fields()
     assert np.allclose(p1.x.array, pz, rtol=1e-10) and np.allclose(g1.x.array, -pz / k, rtol=1e-10)
     problem.destroy()
@@ -371,8 +377,8 @@ class _NodalPlane(RigidTool):
     """A plane without its closed form: ``PenaltyContact`` takes the nodal, linearised gap."""
     gap_gradient_is_normal = True
 
-    def __init__(self, normal):
-        self.plane, self.name = Plane(normal=normal), "nodal plane"
+    def __init__(self, normal, point=(0.0, 0.0, 0.0)):
+        self.plane, self.name = Plane(point=point, normal=normal), "nodal plane"
 
     def _query(self, x):
         return self.plane._query(x)

@@ -556,13 +556,13 @@ def test_coulomb_interface_sticking_is_the_tied_stack(tmp_path_factory, coarse_d
 
 @pytest.mark.slow
 def test_forming_with_preform_bending_on_the_p2_stack(tmp_path_factory, coarse_dynamic, comm):
-    """``bending=true`` (with ``degree=2``): the preform's C0-IP bending on its region of a P2 stack
+    """``bending=true`` (with ``degree=2``, self-contact at the vertices): the preform's C0-IP bending on its region of a P2 stack
     (``OrthotropicBending.energy_form(region=)``, tested in test_bending.py) runs to 0.004 MPa and ends
     at the P1 tied stack's state to discretisation error: enclosed volume within 2 % (measured 1.05 %),
     mean fibre angle within 0.5 deg (measured -0.25 deg). The bending energy is reported (the term's
     own effect on the state is ~1e-5 deg: README)."""
     _, p1 = coarse_dynamic
-    _, s = _coarse_forming(tmp_path_factory, comm, degree=2, bending=True, self_contact=False, **COARSE_DYNAMIC)
+    _, s = _coarse_forming(tmp_path_factory, comm, degree=2, bending=True, **COARSE_DYNAMIC)  # self-contact on
     assert s["status"] == "completed"
     key = "stack (diaphragms + preform, tied)"
     assert s["dofs"][key] > 3.5 * p1["dofs"][key]  # P2: vertices and edges

@@ -183,21 +183,59 @@ def test_quadrilateral_sheets_are_refused(comm):
         SelfContact(Sheet(quads), 1.0)
 
 
+def _p2_stretched_fold(patches, k, r, eps, stretch):
+    sheet = _fold(patches, degree=2)
+    contact = SelfContact(sheet, k, reach=0.1, thickness=r, smoothing=eps)
+    second = lambda x: x[0] > 0.5 * SHIFT  # noqa: E731
+    sheet.u.interpolate(lambda x: np.vstack([np.where(second(x), -SHIFT + stretch * (x[0] - SHIFT), stretch * x[0]),
+                                             stretch * x[1], np.where(second(x), GAP0, 0.0)]))
+    return sheet, contact, _stretched_bcs(sheet, stretch)
+
+
+def test_p2_walls_hold_under_a_consistent_load(patches):
+    """The same P2 fold under a consistent load q (``dx_load``: on a flat P2 triangle all of it on
+    the edges' midpoints, which have no self-contact force): the vertices carry the whole load
+    (their forces f_i A_i sum to q x the patch's area, to 1e-10), the midpoints sag between them
+    (the documented limitation) and the walls do not cross."""
+    r, k, eps, q = 0.6, 10.0, 0.004, 0.05
+    sheet, contact, bcs = _p2_stretched_fold(patches, k, r, eps, 0.05)
+    v = ufl.TestFunction(sheet.V)
+    F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) + q * v[2] * sheet.dx_load \
+        + contact.residual(v)
+    problem = NonlinearProblem(F, sheet.u, bcs, prefix="self_contact_p2_load_", update=contact.update,
+                               jacobian_terms=contact.add_jacobian,
+                               options={"snes_atol": 1e-12, "snes_rtol": 0.0, "snes_max_it": 40})
+    problem.solve()
+    comm = patches.comm
+    n = contact.num_owned
+    x = contact.points.x.array.reshape(-1, 3)[:n]
+    top = x[:, 2] > 0.1
+    vertex = np.zeros(len(contact._global), bool)
+    vertex[contact._vertices] = True
+    vertex = vertex[:n]
+    fz = contact.force.x.array.reshape(-1, 3)[:n, 2]
+    total = comm.allreduce(float(np.sum(fz[top] * contact._area[top])), op=MPI.SUM)
+    assert total == pytest.approx(q * N * N, rel=1e-10)
+    lowest = comm.allreduce(float(x[top, 2].min()) if top.any() else np.inf, op=MPI.MIN)
+    lowest_vertex = comm.allreduce(float(x[top & vertex, 2].min()) if (top & vertex).any() else np.inf, op=MPI.MIN)
+    highest_mid = comm.allreduce(float(x[top & ~vertex, 2].max()) if (top & ~vertex).any() else -np.inf,
+                                 op=MPI.MAX)
+    assert comm.allreduce(int(np.count_nonzero(top)), op=MPI.SUM) == (2 * N + 1) ** 2  # no node fell through
+    assert lowest > 0.3  # the walls do not cross
+    assert highest_mid < lowest_vertex  # the midpoints sag between the vertices
+    problem.destroy()
+
+
 def test_p2_patch_rests_on_its_vertices_at_the_closed_form_gap(patches):
     """P2: the contact points are the vertices. Both patches stretched by 5 % in their plane (the
     tension carries the edges' midpoint nodes, which have no contact force), the upper one pushed
     down by q at its vertices (the vertex rule): every vertex rests at the closed-form gap, the
     midpoints on the flat patch between them, and the vertex pressure is q exactly."""
-    sheet = _fold(patches, degree=2)
-    r, k, eps, q, stretch = 0.6, 10.0, 0.004, 0.05, 0.05
-    contact = SelfContact(sheet, k, reach=0.1, thickness=r, smoothing=eps)
+    r, k, eps, q = 0.6, 10.0, 0.004, 0.05
+    sheet, contact, bcs = _p2_stretched_fold(patches, k, r, eps, 0.05)
     assert contact.nodes_in_contact() == 2 * (N + 1) ** 2  # the vertices of both patches, no midpoint
     v = ufl.TestFunction(sheet.V)
     F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) + q * v[2] * contact.dx + contact.residual(v)
-    second = lambda x: x[0] > 0.5 * SHIFT  # noqa: E731
-    sheet.u.interpolate(lambda x: np.vstack([np.where(second(x), -SHIFT + stretch * (x[0] - SHIFT), stretch * x[0]),
-                                             stretch * x[1], np.where(second(x), GAP0, 0.0)]))
-    bcs = _stretched_bcs(sheet, stretch)
     problem = NonlinearProblem(F, sheet.u, bcs, prefix="self_contact_p2_patch_", update=contact.update,
                                jacobian_terms=contact.add_jacobian,
                                options={"snes_atol": 1e-13, "snes_rtol": 0.0, "snes_max_it": 30})
