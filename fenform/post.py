@@ -54,6 +54,38 @@ def nodal(expr_or_function, mesh, shape=None, name: str = "") -> dolfinx.fem.Fun
     return f
 
 
+def covered(points: np.ndarray, triangles: np.ndarray, comm=None, tol: float = 1e-9) -> np.ndarray:
+    """Which of the points (m, 2) lie in at least one of the triangles (n, 3, 2) (on the edges
+    within ``tol`` in barycentric coordinates); with ``comm``, in a triangle of any rank (the points
+    the same on every rank, each rank's own triangles). A bool array (m,)."""
+    from scipy.spatial import cKDTree
+
+    points = np.asarray(points, dtype=float).reshape(-1, 2)
+    tri = np.asarray(triangles, dtype=float).reshape(-1, 3, 2)
+    hit = np.zeros(len(points), dtype=bool)
+    if len(tri) and len(points):
+        centre = tri.mean(axis=1)
+        reach = float(np.max(np.linalg.norm(tri - centre[:, None, :], axis=2)))
+        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+        e1, e2 = b - a, c - a
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        ok = np.abs(det) > 0  # degenerate (zero-area) triangles cover nothing
+        for i, cand in enumerate(cKDTree(centre).query_ball_point(points, reach * (1 + 1e-12))):
+            cand = np.asarray(cand, dtype=int)
+            cand = cand[ok[cand]]
+            if not len(cand):
+                continue
+            d = points[i] - a[cand]
+            l1 = (d[:, 0] * e2[cand, 1] - d[:, 1] * e2[cand, 0]) / det[cand]
+            l2 = (e1[cand, 0] * d[:, 1] - e1[cand, 1] * d[:, 0]) / det[cand]
+            hit[i] = bool(np.any((l1 >= -tol) & (l2 >= -tol) & (l1 + l2 <= 1 + tol)))
+    if comm is not None:
+        flags = hit.astype(np.int8)
+        comm.Allreduce(MPI.IN_PLACE, flags, op=MPI.MAX)
+        hit = flags.astype(bool)
+    return hit
+
+
 def max_principal_stretch(C):
     """Largest in-plane principal stretch sqrt(lambda_max(C)) of a 2x2 C (UFL)."""
     m = 0.5 * ufl.tr(C)

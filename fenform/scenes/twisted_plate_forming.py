@@ -756,6 +756,27 @@ def _fibre_angle_cells(plate, sheet, preform_cells, u=None):
     return f
 
 
+def _part_coverage(plate, sheet, preform_cells, u=None, n: int = 48) -> float:
+    """Fraction of the part's area under the formed preform (all ranks): the points of an n x n
+    Gauss rule on the part, each weighted by its area, count where their (x, y) lies in the
+    (x, y) projection of a formed preform cell (the mould is a height field over (x, y)). 1: the
+    preform covers the whole part; the part's edge is resolved to about the rule's spacing."""
+    mesh = sheet.mesh
+    V1 = compat.function_space(mesh, "Lagrange", 1, (3,))
+    x = dolfinx.fem.Function(V1)
+    x.interpolate(compat.expression(sheet.position(u), V1))  # vertex positions (P1 or P2 stack)
+    cells = np.asarray(preform_cells, dtype=np.int64)
+    tri = x.x.array.reshape(-1, 3)[compat.dofmap_array(V1)[cells]][:, :, :2]
+    r, w = np.polynomial.legendre.leggauss(n)
+    eta = 0.5 * (r + 1.0)
+    s = r[None, :] * plate.chord(eta)[:, None] / 2
+    d_eta, d_s = plate.tangents(eta[:, None], s)
+    weight = (w[:, None] * plate.chord(eta)[:, None] * w[None, :]) * np.linalg.norm(np.cross(d_eta, d_s), axis=-1)
+    p = plate.point(eta[:, None], s)[..., :2].reshape(-1, 2)
+    hit = post.covered(p, tri, comm=mesh.comm)
+    return float(np.sum(weight.reshape(-1)[hit]) / np.sum(weight))
+
+
 def _formed_figures(plate, sheet, contact, preform_cells, offset, u=None):
     """Conformity and fibre-angle figures over the part region (all ranks); ``u``: the preform's
     displacement where it is not the sheet's (the coulomb interface)."""
@@ -785,6 +806,7 @@ def _formed_figures(plate, sheet, contact, preform_cells, offset, u=None):
     var_a = comm.allreduce(float(((ang - mean_a) ** 2).sum()), op=MPI.SUM) / max(count, 1)
     return {
         "part_cells": count,
+        "part_coverage": _part_coverage(plate, sheet, preform_cells, u),
         "distance_to_part_max_mm": red(np.abs(d), np.max, 0.0),
         "distance_to_part_mean_mm": mean_d,
         "max_penetration_mm": contact.max_penetration(),
