@@ -42,32 +42,37 @@ def expression(expr, V) -> dolfinx.fem.Expression:
     return dolfinx.fem.Expression(expr, interpolation_points(V))
 
 
-def quadrature_points(mesh, degree: int) -> np.ndarray:
-    """The reference points (n, tdim) of basix's default rule of ``degree`` on the mesh's cell: the
-    points FFCx integrates ``dx(metadata={"quadrature_degree": degree})`` with (FFCx 0.9: with
-    its default ``sum_factorization=False``; with it on, quadrilaterals take a tensor ordering)."""
+def _default_rule(mesh, degree: int):
+    """basix's default rule of ``degree`` on the mesh's cell: (cell type, points, weights)."""
     import basix
 
     cell = getattr(basix.CellType, cell_type_name(mesh))
     if NEW_API:
-        return np.asarray(basix.make_quadrature(cell, degree)[0])
-    return np.asarray(basix.make_quadrature(basix.QuadratureType.Default, cell, degree)[0])
+        points, weights = basix.make_quadrature(cell, degree)
+    else:
+        points, weights = basix.make_quadrature(basix.QuadratureType.Default, cell, degree)
+    return cell, np.asarray(points), np.asarray(weights)
+
+
+def quadrature_points(mesh, degree: int) -> np.ndarray:
+    """The reference points (n, tdim) of basix's default rule of ``degree`` on the mesh's cell: the
+    points FFCx integrates ``dx(metadata={"quadrature_degree": degree})`` with (FFCx 0.9: with
+    its default ``sum_factorization=False``; with it on, quadrilaterals take a tensor ordering)."""
+    return _default_rule(mesh, degree)[1]
 
 
 def quadrature_space(mesh, degree: int, shape: tuple[int, ...] | None = None):
     """A space of values at the points of ``quadrature_points(mesh, degree)`` (one set per cell, in
     that order), scalar or vector valued; its Functions may only enter forms integrated with that rule."""
-    import ufl
-
     if NEW_API:
-        import basix
         import basix.ufl
 
-        cell = getattr(basix.CellType, cell_type_name(mesh))
-        points, weights = basix.make_quadrature(cell, degree)
+        cell, points, weights = _default_rule(mesh, degree)
         e = basix.ufl.quadrature_element(cell, value_shape=tuple(shape or ()), points=points, weights=weights,
                                          degree=degree)
         return dolfinx.fem.functionspace(mesh, e)
+    import ufl
+
     if shape is None:
         e = ufl.FiniteElement("Quadrature", mesh.ufl_cell(), degree, quad_scheme="default")
     else:

@@ -553,15 +553,21 @@ class TwistedPlate:
         Txy = 0.5 * ((gyp[..., 0] - gym[..., 0]) + (gxp[..., 1] - gxm[..., 1])) / (2 * eps)
         return (Txx * Tyy - Txy**2) / (1.0 + g[..., 0] ** 2 + g[..., 1] ** 2) ** 2
 
-    def part_area(self, n: int = 64) -> float:
-        """The part's area, int int |dx/deta x dx/ds| ds deta, by n x n Gauss-Legendre quadrature."""
+    def part_quadrature(self, n: int = 64):
+        """An n x n Gauss-Legendre rule on the part: points (n^2, 3) on its surface and their area
+        weights (n^2,) (|dx/deta x dx/ds| ds deta; they sum to the part's area)."""
         r, wts = np.polynomial.legendre.leggauss(n)
         eta = 0.5 * (r + 1.0)
         c = self.chord(eta)
         s = r[None, :] * c[:, None] / 2
         d_eta, d_s = self.tangents(eta[:, None], s)
         J = np.linalg.norm(np.cross(d_eta, d_s), axis=-1)
-        return float(np.sum(0.5 * wts[:, None] * (c[:, None] / 2) * wts[None, :] * J))
+        weights = 0.5 * wts[:, None] * (c[:, None] / 2) * wts[None, :] * J
+        return self.point(eta[:, None], s).reshape(-1, 3), weights.reshape(-1)
+
+    def part_area(self, n: int = 64) -> float:
+        """The part's area, int int |dx/deta x dx/ds| ds deta, by n x n Gauss-Legendre quadrature."""
+        return float(np.sum(self.part_quadrature(n)[1]))
 
     def outline(self, which: str = "platform", n: int | None = None) -> np.ndarray:
         """Closed outline points (n, 2), counter-clockwise, in the x-y plane.

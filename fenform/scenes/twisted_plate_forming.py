@@ -762,19 +762,12 @@ def _part_coverage(plate, sheet, preform_cells, u=None, n: int = 48) -> float:
     (x, y) projection of a formed preform cell (the mould is a height field over (x, y)). 1: the
     preform covers the whole part; the part's edge is resolved to about the rule's spacing."""
     mesh = sheet.mesh
-    V1 = compat.function_space(mesh, "Lagrange", 1, (3,))
-    x = dolfinx.fem.Function(V1)
-    x.interpolate(compat.expression(sheet.position(u), V1))  # vertex positions (P1 or P2 stack)
+    x = post.nodal(sheet.position(u), mesh, (3,))  # vertex positions (P1 or P2 stack)
     cells = np.asarray(preform_cells, dtype=np.int64)
-    tri = x.x.array.reshape(-1, 3)[compat.dofmap_array(V1)[cells]][:, :, :2]
-    r, w = np.polynomial.legendre.leggauss(n)
-    eta = 0.5 * (r + 1.0)
-    s = r[None, :] * plate.chord(eta)[:, None] / 2
-    d_eta, d_s = plate.tangents(eta[:, None], s)
-    weight = (w[:, None] * plate.chord(eta)[:, None] * w[None, :]) * np.linalg.norm(np.cross(d_eta, d_s), axis=-1)
-    p = plate.point(eta[:, None], s)[..., :2].reshape(-1, 2)
-    hit = post.covered(p, tri, comm=mesh.comm)
-    return float(np.sum(weight.reshape(-1)[hit]) / np.sum(weight))
+    tri = x.x.array.reshape(-1, 3)[compat.dofmap_array(x.function_space)[cells]][:, :, :2]
+    points, weights = plate.part_quadrature(n)
+    hit = post.covered(points[:, :2], tri, comm=mesh.comm)
+    return float(np.sum(weights[hit]) / np.sum(weights))
 
 
 def _formed_figures(plate, sheet, contact, preform_cells, offset, u=None):
