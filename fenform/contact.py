@@ -147,8 +147,10 @@ triangle is within r of one of its vertices (its circumradius is below h/sqrt(3)
 the near-equilateral triangles of gmsh): a node cannot pass between the nodes of the
 other wall; the walls of a closed fold stay about r apart (a mesh-size gap, not the
 stack's thickness, unless the mesh is finer than the thickness). The pairs are found at every
-``update`` from all nodes' current positions (gathered on every rank: a few 10^4 nodes) with a
-k-d tree; the residual is exact at each iterate. Its tangent is node-wise: node i's own
+``update`` from all nodes' current positions (gathered on every rank: a few 10^4 nodes) among
+the candidates of a k-d tree search within r_max + ``skin`` (a Verlet list, searched again once
+a node has moved more than skin/2 since: the same pairs as a search at every update, taken in
+one order); the residual is exact at each iterate. Its tangent is node-wise: node i's own
 motion with the pair's midpoint held (K_i = sum_j [-k ramp' n n + p (I - n n)/s], s = d/2),
 exact when the two walls move symmetrically and a factor 1/2 short (linear convergence at
 1/2) when the partner is held; the coupling of i and j would need matrix entries outside
@@ -636,6 +638,8 @@ class SelfContact(_Penalty):
 
     After ``update(u)``: ``force`` (nodal f, MPa), ``stiffness_matrix`` (nodal K = df/dx with the
     midpoint held, row by row), ``max_overlap()``, ``nodes_in_contact()``, ``region()``.
+    ``skin`` (mm; default the largest contact distance r_max): the Verlet list's margin, the
+    candidates searched within r_max + skin; ``searches`` counts the k-d tree searches.
     """
 
     def __init__(self, sheet, stiffness, reach: float = 1.0, thickness: float = 0.0, exclude: float = 1.6,
@@ -698,6 +702,11 @@ class SelfContact(_Penalty):
         self._area = area.getArray()[0::3].copy()  # owned nodes
         area.destroy()
         self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
+        # the candidate pairs of the last k-d tree search (a Verlet list): searched again once a
+        # node has moved more than skin/2 (the search was 40 % of the forming scene's self-contact time)
+        self._r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
+        self.skin = self._r_max
+        self._cand, self._x_search, self.searches = None, None, 0
         self._constrained = {}
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
         #: that of an unknown whose blocks start with the sheet's displacement (the forming scene's
@@ -710,29 +719,47 @@ class SelfContact(_Penalty):
         """(n_global, 3) array of the owned rows of every rank, by global node index (on every rank)."""
         comm = self.mesh.comm
         n = self.num_owned
-        ids = np.concatenate(comm.allgather(self._global[:n]))
+        ids = getattr(self, "_gathered_ids", None)
+        if ids is None:
+            ids = self._gathered_ids = np.concatenate(comm.allgather(self._global[:n]))
         vals = np.concatenate(comm.allgather(np.ascontiguousarray(values[:n])))
         out = np.empty((self.sheet.V.dofmap.index_map.size_global, values.shape[1]))
         out[ids] = vals
         return out
 
-    def update(self, u=None):
-        """Pairs, forces and node-wise tangent at the current nodes x = X + u; stores u_k = u."""
+    def _candidates(self, x, x_all):
+        """The pairs (i local, j global) that may be in contact while no node has moved more than
+        ``skin``/2 from the positions of this search: current distance below r_max + skin, and
+        not excluded (reference distance at least ``exclude`` x r_ij: a pair's own test, fixed)."""
         from scipy.spatial import cKDTree
 
+        vl, va = self._vertices, self._vertices_all
+        near = cKDTree(x[vl]).sparse_distance_matrix(cKDTree(x_all[va]), self._r_max + self.skin,
+                                                     output_type="ndarray")
+        i, j = vl[near["i"]], va[near["j"]]
+        gi = self._global[i]
+        r_ij = 0.5 * (self.radius_all[gi] + self.radius_all[j])
+        far = (gi != j) & (np.linalg.norm(self.X_all[gi] - self.X_all[j], axis=1) >= self.exclude * r_ij)
+        self._cand = (i[far], j[far], r_ij[far])
+        self._x_search = x_all.copy()
+        self.searches += 1
+
+    def update(self, u=None):
+        """Pairs, forces and node-wise tangent at the current nodes x = X + u; stores u_k = u."""
         x = _positions_at(self, u)
         x_all = self._gather_owned(x)
         n_loc = len(x)
-        r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
         f = np.zeros((n_loc, 3))
         K = np.zeros((n_loc, 3, 3))
-        vl, va = self._vertices, self._vertices_all
-        near = cKDTree(x[vl]).sparse_distance_matrix(cKDTree(x_all[va]), r_max, output_type="ndarray")
-        i, j, d = vl[near["i"]], va[near["j"]], near["v"]
-        gi = self._global[i]
-        r_ij = 0.5 * (self.radius_all[gi] + self.radius_all[j])
-        keep = (gi != j) & (d < r_ij) & (d > 0) & \
-            (np.linalg.norm(self.X_all[gi] - self.X_all[j], axis=1) >= self.exclude * r_ij)
+        # a new k-d tree search only when some node (of any rank: x_all is everyone's) has moved
+        # more than skin/2 since the last: until then every pair closer than r_ij is a candidate
+        if self._cand is None or \
+                np.max(np.einsum("ij,ij->i", d := x_all - self._x_search, d)) > (0.5 * self.skin) ** 2:
+            self._candidates(x, x_all)
+        i, j, r_ij = self._cand
+        d = np.linalg.norm(x[i] - x_all[j], axis=1)
+        keep = np.flatnonzero((d < r_ij) & (d > 0))
+        keep = keep[np.lexsort((j[keep], i[keep]))]  # one order, whichever search found them
         i, j, d, r_ij = i[keep], j[keep], d[keep], r_ij[keep]
         k = self.stiffness
         n = (x[i] - x_all[j]) / d[:, None]

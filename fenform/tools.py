@@ -1107,33 +1107,50 @@ class HermiteTable:
 
     @staticmethod
     def _basis(t):
-        """Cubic Hermite basis (value at 0, slope at 0, value at 1, slope at 1) and derivatives."""
+        """Cubic Hermite basis (value at 0, slope at 0, value at 1, slope at 1), first and second
+        derivatives."""
         t2, t3 = t * t, t * t * t
         h = np.stack([2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2])
         d = np.stack([6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t])
-        return h, d
+        dd = np.stack([12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2])
+        return h, d, dd
 
-    def __call__(self, x, y):
+    #: ``hessian=True`` off the grid: forward differences of ``evaluate``'s gradient with this
+    #: step relative to max(1, |x|, |y|) (as ``HeightField`` differences a gradient)
+    FD_STEP = 1e-6
+
+    def __call__(self, x, y, hessian: bool = False):
+        """(f, grad f) at the points, shapes x.shape and x.shape + (2,); ``hessian``: also
+        (f_xx, f_xy, f_yy), the interpolant's own second derivatives (in a cell; they jump
+        across the grid lines, where the interpolant is C1), each of shape x.shape."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
         shape = x.shape
         x, y = x.ravel(), y.ravel()
-        f, grad = np.empty(len(x)), np.empty((len(x), 2))
+        f, grad, hess = np.empty(len(x)), np.empty((len(x), 2)), np.empty((3, len(x)))
         xmin, xmax, ymin, ymax = self.bounds
         inside = (x >= xmin) & (x <= xmax) & (y >= ymin) & (y <= ymax)
         out = np.flatnonzero(~inside)
         if len(out):
-            fo, go = self._evaluate(x[out], y[out])
-            f[out], grad[out] = np.asarray(fo, float).reshape(-1), np.asarray(go, float).reshape(-1, 2)
+            fo, go = self._outside(x[out], y[out])
+            f[out], grad[out] = fo, go
+            if hessian:
+                h = self.FD_STEP * np.maximum(1.0, np.maximum(np.abs(x[out]), np.abs(y[out])))
+                gu, gv = self._outside(x[out] + h, y[out])[1], self._outside(x[out], y[out] + h)[1]
+                hess[:, out] = np.stack([(gu[:, 0] - go[:, 0]) / h,
+                                         0.5 * ((gu[:, 1] - go[:, 1]) + (gv[:, 0] - go[:, 0])) / h,
+                                         (gv[:, 1] - go[:, 1]) / h])
         idx = np.flatnonzero(inside)
         if len(idx):
             s, (nx, ny) = self.spacing, self.shape
             u, w = (x[idx] - xmin) / s, (y[idx] - ymin) / s
             i = np.minimum(u.astype(np.int64), nx - 2)
             j = np.minimum(w.astype(np.int64), ny - 2)
-            hu, du = self._basis(u - i)
-            hw, dw = self._basis(w - j)
+            hu, du, ddu = self._basis(u - i)
+            hw, dw, ddw = self._basis(w - j)
             N = self._nodes
-            val, gx, gy = np.zeros(len(idx)), np.zeros(len(idx)), np.zeros(len(idx))
+            m = len(idx)
+            val, gx, gy = np.zeros(m), np.zeros(m), np.zeros(m)
+            hxx, hxy, hyy = (np.zeros(m), np.zeros(m), np.zeros(m)) if hessian else (None, None, None)
             for a in (0, 1):
                 for b in (0, 1):
                     c = N[i + a, j + b]  # (m, 4): f, s f_x, s f_y, s^2 f_xy at the corner
@@ -1143,8 +1160,21 @@ class HermiteTable:
                     val += c[:, 0] * pu * pw + c[:, 1] * su * pw + c[:, 2] * pu * sw + c[:, 3] * su * sw
                     gx += c[:, 0] * dpu * pw + c[:, 1] * dsu * pw + c[:, 2] * dpu * sw + c[:, 3] * dsu * sw
                     gy += c[:, 0] * pu * dpw + c[:, 1] * su * dpw + c[:, 2] * pu * dsw + c[:, 3] * su * dsw
+                    if hessian:
+                        qu, tu, qw, tw = ddu[2 * a], ddu[2 * a + 1], ddw[2 * b], ddw[2 * b + 1]
+                        hxx += c[:, 0] * qu * pw + c[:, 1] * tu * pw + c[:, 2] * qu * sw + c[:, 3] * tu * sw
+                        hxy += c[:, 0] * dpu * dpw + c[:, 1] * dsu * dpw + c[:, 2] * dpu * dsw + c[:, 3] * dsu * dsw
+                        hyy += c[:, 0] * pu * qw + c[:, 1] * su * qw + c[:, 2] * pu * tw + c[:, 3] * su * tw
             f[idx], grad[idx, 0], grad[idx, 1] = val, gx / s, gy / s
-        return f.reshape(shape), grad.reshape(shape + (2,))
+            if hessian:
+                hess[0, idx], hess[1, idx], hess[2, idx] = hxx / (s * s), hxy / (s * s), hyy / (s * s)
+        if not hessian:
+            return f.reshape(shape), grad.reshape(shape + (2,))
+        return f.reshape(shape), grad.reshape(shape + (2,)), tuple(hk.reshape(shape) for hk in hess)
+
+    def _outside(self, x, y):
+        fo, go = self._evaluate(x, y)
+        return np.asarray(fo, float).reshape(-1), np.asarray(go, float).reshape(-1, 2)
 
 
 class GraphTool(RigidTool):
@@ -1196,20 +1226,28 @@ class GraphTool(RigidTool):
                                  f"{distance_within!r}")
             self.distance_within = w
             self._last = None
+            # a ``HermiteTable`` has its own second derivatives: the closest-point Newton and grad n
+            # take them with f and grad f in one evaluation (else forward differences of grad f,
+            # two more evaluations per Newton iteration)
+            self._with_hessian = isinstance(evaluate, HermiteTable)
             self._distance = HeightField(
                 lambda u, v: self._evaluate_once(u, v)[0],
                 lambda u, v: tuple(np.moveaxis(self._evaluate_once(u, v)[1], -1, 0)),
+                hess_f=(lambda u, v: self._evaluate_once(u, v)[2]) if self._with_hessian else None,
                 samples=0, name=f"{name} (distance)")
 
     def _evaluate_once(self, u, v):
         """``evaluate`` with a one-entry cache: the closest-point Newton asks for f and grad f
-        at the same points one after the other."""
+        (and the Hessian) at the same points one after the other."""
         last = self._last
         if last is not None and last[0].shape == u.shape and np.array_equal(last[0], u) \
                 and np.array_equal(last[1], v):
             return last[2]
-        f, g = self._evaluate(u, v)
-        out = (np.asarray(f, dtype=float), np.asarray(g, dtype=float))
+        if self._with_hessian:
+            f, g, H = self._evaluate(u, v, hessian=True)
+        else:
+            (f, g), H = self._evaluate(u, v), None
+        out = (np.asarray(f, dtype=float), np.asarray(g, dtype=float), H)
         self._last = (u.copy(), v.copy(), out)
         return out
 

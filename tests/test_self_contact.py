@@ -301,3 +301,36 @@ def test_the_coupling_is_added_when_only_some_ranks_have_pairs(patches, comm):
     problem._jacobian(problem.snes, x, problem.A, problem.A)
     assert problem.A.norm() > 0
     problem.destroy()
+
+
+def test_the_candidate_list_gives_the_pairs_of_a_fresh_search(patches):
+    """The pairs come from a Verlet list (the k-d tree searched within r_max + skin, again only
+    once a node has moved more than skin/2): along a random walk of the upper patch over the lower
+    (steps of 0.2 mm, some pairs made and broken) the forces, tangents and pairs are those of a
+    contact that searches at every update (skin 0), and the list was searched again fewer times."""
+    k, r = 1.0, 0.9
+    walkers = []
+    for skin in (None, 0.0):
+        sheet = _fold(patches)
+        sc = SelfContact(sheet, k, reach=r, smoothing=0.05)
+        if skin is not None:
+            sc.skin = skin
+        walkers.append((sheet, sc))
+    rng = np.random.default_rng(7)
+    up = walkers[0][0].V.tabulate_dof_coordinates()[:, 0] > 0.5 * SHIFT
+    touched = set()
+    for step in range(25):
+        move = rng.normal(scale=0.2 / np.sqrt(3), size=3) * np.array([1.0, 1.0, 0.5])
+        for sheet, sc in walkers:
+            u = sheet.u.x.array.reshape(-1, 3)
+            u[up] += move
+            sc.update(sheet.u)
+        (_, a), (_, b) = walkers
+        np.testing.assert_array_equal(a.force.x.array, b.force.x.array)
+        np.testing.assert_array_equal(a.stiffness_matrix.x.array, b.stiffness_matrix.x.array)
+        for pa, pb in zip(a._pairs, b._pairs):
+            np.testing.assert_array_equal(pa, pb)
+        touched.add(a.nodes_in_contact())
+    (_, a), (_, b) = walkers
+    assert len(touched) > 1, touched  # the walk made and broke pairs
+    assert a.searches < b.searches == b.updates, (a.searches, b.searches, b.updates)

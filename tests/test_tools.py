@@ -648,6 +648,49 @@ def test_hermite_table_reproduces_cubics_and_converges():
         HermiteTable(lambda x, y: (np.where(x > 0.5, np.nan, x), np.stack([x, y], -1)), (0, 1, 0, 1), 0.1)
 
 
+def test_hermite_table_hessian():
+    """``hessian=True``: the interpolant's own second derivatives. Of the cubic above (reproduced
+    exactly) they are the cubic's, to round-off; of a smooth height they are the derivatives of the
+    table's gradient (central differences inside the cells, 1e-7); off the grid the forward
+    differences of ``evaluate``'s gradient; f and grad f are those of the plain call."""
+    def cubic(x, y):
+        f = x**3 - 2 * x * x * y + 0.5 * y**3 + 3 * x * y - y
+        return f, np.stack([3 * x**2 - 4 * x * y + 3 * y, -2 * x**2 + 1.5 * y**2 + 3 * x - 1], -1)
+    r = rng(4)
+    x, y = r.uniform(-1.0, 2.0, 500), r.uniform(0.0, 1.5, 500)
+    t = HermiteTable(cubic, (-1.0, 2.0, 0.0, 1.5), 0.25)
+    f, g, (hxx, hxy, hyy) = t(x, y, hessian=True)
+    np.testing.assert_allclose(hxx, 6 * x - 4 * y, atol=1e-10)
+    np.testing.assert_allclose(hxy, -4 * x + 3, atol=1e-10)
+    np.testing.assert_allclose(hyy, 3 * y, atol=1e-10)
+    f1, g1 = t(x, y)
+    np.testing.assert_array_equal(f, f1)
+    np.testing.assert_array_equal(g, g1)
+
+    def bump(x, y):
+        e = np.exp(-(x * x + 2 * y * y))
+        return e, np.stack([-2 * x * e, -4 * y * e], -1)
+    s = 0.2
+    t = HermiteTable(bump, (-1.5, 1.5, -1.5, 1.5), s)
+    # points away from the grid lines (the second derivatives jump across them)
+    i, j = r.integers(0, 14, 300), r.integers(0, 14, 300)
+    x, y = -1.5 + s * (i + r.uniform(0.1, 0.9, 300)), -1.5 + s * (j + r.uniform(0.1, 0.9, 300))
+    _, _, (hxx, hxy, hyy) = t(x, y, hessian=True)
+    e = 1e-6
+    gxp, gxm, gyp, gym = t(x + e, y)[1], t(x - e, y)[1], t(x, y + e)[1], t(x, y - e)[1]
+    np.testing.assert_allclose(hxx, (gxp[:, 0] - gxm[:, 0]) / (2 * e), atol=1e-7)
+    np.testing.assert_allclose(hxy, (gyp[:, 0] - gym[:, 0]) / (2 * e), atol=1e-7)
+    np.testing.assert_allclose(hxy, (gxp[:, 1] - gxm[:, 1]) / (2 * e), atol=1e-7)
+    np.testing.assert_allclose(hyy, (gyp[:, 1] - gym[:, 1]) / (2 * e), atol=1e-7)
+    # outside the grid: forward differences of the exact gradient (step 1e-6 x max(1, |x|, |y|))
+    xo, yo = np.array([3.0, -2.0]), np.array([0.0, 5.0])
+    _, _, (hxx, hxy, hyy) = t(xo, yo, hessian=True)
+    ex = np.exp(-(xo * xo + 2 * yo * yo))
+    np.testing.assert_allclose(hxx, (4 * xo * xo - 2) * ex, rtol=1e-4, atol=1e-8)  # O(step) differences
+    np.testing.assert_allclose(hxy, 8 * xo * yo * ex, rtol=1e-4, atol=1e-8)  # O(step) differences
+    np.testing.assert_allclose(hyy, (16 * yo * yo - 4) * ex, rtol=1e-4, atol=1e-8)  # O(step) differences
+
+
 def test_twisted_plate_table_against_the_mould():
     """The forming scene's tabulated mould (``GraphTool.from_mould(table=0.5)``) against the mould's own
     evaluation: exact to 1e-7 mm on the smooth part, within 5e-3 mm (gradient 4e-2) where the regions
