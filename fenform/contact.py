@@ -349,15 +349,15 @@ class PenaltyContact(_Penalty):
             self._update_points()
         self.gap.x.array[:] = g
         self.normal.x.array[:] = n.reshape(-1)
-        # ghost cells from their owners (interpolation and the tool are purely local); a closed
-        # form's forms have no nodal linearisation: its direction and normal gradient stay unused
-        fields = [self.gap, self.normal]
+        # ghosts from their owners: a tool's iterations (closest points) stop by batch, so a ghost
+        # node's answer may differ in the last bits from its owner's. A closed form (a plane) is
+        # the same arithmetic on both ranks, and its forms have no nodal linearisation: its
+        # direction and normal gradient stay unused, its gap and normal need no scatter
         if not self.closed_form:
             self.direction.x.array[:] = d.reshape(-1)
             self.normal_gradient.x.array[:] = N.reshape(-1)
-            fields += [self.direction, self.normal_gradient]
-        for f in fields:
-            f.x.scatter_forward()
+            for f in (self.gap, self.normal, self.direction, self.normal_gradient):
+                f.x.scatter_forward()
         self._refresh_pressure()
         self.updates += 1
 
@@ -707,6 +707,7 @@ class SelfContact(_Penalty):
         self._r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
         self.skin = self._r_max
         self._cand, self._x_search, self.searches = None, None, 0
+        self._reserved = {}  # by matrix: the candidate pairs (global i, global j) given entries in it
         self._constrained = {}
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
         #: that of an unknown whose blocks start with the sheet's displacement (the forming scene's
@@ -795,9 +796,6 @@ class SelfContact(_Penalty):
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
         A.assemblyBegin(PETSc.Mat.AssemblyType.FLUSH)
         A.assemblyEnd(PETSc.Mat.AssemblyType.FLUSH)
-        i, j, K_pair = self._pairs
-        if not len(i):
-            return
         bs = self.block_size
         key = tuple(id(bc) for bc in bcs)
         if key not in self._constrained:
@@ -806,17 +804,33 @@ class SelfContact(_Penalty):
                 mask[compat.bc_dofs(bc)] = True
             self._constrained[key] = mask
         free = ~self._constrained[key]
-        B = scale * self._area[i][:, None, None] * K_pair
         idx = PETSc.IntType
         comp = np.arange(3, dtype=idx)
-        for q in range(len(i)):
-            keep = free[bs * i[q] + comp]
-            if not keep.any():
-                continue
-            rows = (bs * self._global[i[q]] + comp)[keep].astype(idx)
-            cols = np.concatenate([bs * self._global[i[q]] + comp, bs * j[q] + comp]).astype(idx)
-            block = B[q][keep]
-            A.setValues(rows, cols, np.hstack([block, block]), addv=PETSc.InsertMode.ADD_VALUES)
+
+        def add(i, j, blocks):
+            for q in range(len(i)):
+                keep = free[bs * i[q] + comp]
+                if not keep.any():
+                    continue
+                rows = (bs * self._global[i[q]] + comp)[keep].astype(idx)
+                cols = np.concatenate([bs * self._global[i[q]] + comp, bs * j[q] + comp]).astype(idx)
+                block = blocks[q][keep]
+                A.setValues(rows, cols, np.hstack([block, block]), addv=PETSc.InsertMode.ADD_VALUES)
+
+        # the couplings of the candidate pairs not yet in A's pattern, as zeros: the pattern then
+        # grows at a new search only, not whenever a pair closes (each change of the pattern
+        # costs the LU a new symbolic factorisation: 219 of 800 at h = 4 mm, measured)
+        ci, cj = self._cand[0], self._cand[1]
+        mine = ci < self.num_owned
+        ci, cj = ci[mine], cj[mine]
+        reserved = self._reserved.setdefault(A.handle, set())
+        new = [q for q, pair in enumerate(zip(self._global[ci].tolist(), cj.tolist())) if pair not in reserved]
+        if new:
+            add(ci[new], cj[new], np.zeros((len(new), 3, 3)))
+            reserved.update(zip(self._global[ci[new]].tolist(), cj[new].tolist()))
+        i, j, K_pair = self._pairs
+        if len(i):
+            add(i, j, scale * self._area[i][:, None, None] * K_pair)
 
     def max_overlap(self) -> float:
         """The largest nodal self-contact pressure |f| (MPa) over all ranks, at the last update."""
