@@ -148,9 +148,9 @@ the near-equilateral triangles of gmsh): a node cannot pass between the nodes of
 other wall; the walls of a closed fold stay about r apart (a mesh-size gap, not the
 stack's thickness, unless the mesh is finer than the thickness). The pairs are found at every
 ``update`` from all nodes' current positions (gathered on every rank: a few 10^4 nodes) among
-the candidates of a k-d tree search within r_max + ``skin`` (a Verlet list, searched again once
-a node has moved more than skin/2 since: the same pairs as a search at every update, taken in
-one order); the residual is exact at each iterate. Its tangent is node-wise: node i's own
+the candidates of a k-d tree search, the pairs closer than (1 + ``skin``) r_ij (a Verlet list,
+searched again once a node has moved more than skin r_min / 2 since: the same pairs as a search
+at every update, taken in one order); the residual is exact at each iterate. Its tangent is node-wise: node i's own
 motion with the pair's midpoint held (K_i = sum_j [-k ramp' n n + p (I - n n)/s], s = d/2),
 exact when the two walls move symmetrically and a factor 1/2 short (linear convergence at
 1/2) when the partner is held; the coupling of i and j would need matrix entries outside
@@ -638,8 +638,9 @@ class SelfContact(_Penalty):
 
     After ``update(u)``: ``force`` (nodal f, MPa), ``stiffness_matrix`` (nodal K = df/dx with the
     midpoint held, row by row), ``max_overlap()``, ``nodes_in_contact()``, ``region()``.
-    ``skin`` (mm; default the largest contact distance r_max): the Verlet list's margin, the
-    candidates searched within r_max + skin; ``searches`` counts the k-d tree searches.
+    ``skin`` (default 0.5, below ``exclude`` - 1): the Verlet list's margin, as a fraction of the
+    contact distance: the candidates are the pairs closer than (1 + skin) r_ij at a search, searched
+    again once a node has moved skin x r_min / 2; ``searches`` counts the k-d tree searches.
     """
 
     def __init__(self, sheet, stiffness, reach: float = 1.0, thickness: float = 0.0, exclude: float = 1.6,
@@ -703,11 +704,11 @@ class SelfContact(_Penalty):
         area.destroy()
         self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
         # the candidate pairs of the last k-d tree search (a Verlet list): searched again once a
-        # node has moved more than skin/2 (the search was 40 % of the forming scene's self-contact time)
+        # node has moved skin x r_min / 2 (the search was 40 % of the forming scene's self-contact time)
         self._r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
-        self.skin = self._r_max
+        self._r_min = float(self.radius_all.min()) if len(self.radius_all) else 0.0
+        self.skin = 0.5
         self._cand, self._x_search, self.searches = None, None, 0
-        self._reserved = {}  # by matrix: the candidate pairs (global i, global j) given entries in it
         self._constrained = {}
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
         #: that of an unknown whose blocks start with the sheet's displacement (the forming scene's
@@ -730,18 +731,21 @@ class SelfContact(_Penalty):
 
     def _candidates(self, x, x_all):
         """The pairs (i local, j global) that may be in contact while no node has moved more than
-        ``skin``/2 from the positions of this search: current distance below r_max + skin, and
-        not excluded (reference distance at least ``exclude`` x r_ij: a pair's own test, fixed)."""
+        skin x r_min / 2 (r_min the smallest contact distance) from the positions of this search:
+        now closer than (1 + skin) r_ij, and not excluded (reference distance at least ``exclude``
+        x r_ij: fixed). With skin < exclude - 1 the pairs of a smooth, unfolded sheet (d >= |X_i - X_j|
+        where it is stretched) are no candidates: the list holds the folds' pairs only."""
         from scipy.spatial import cKDTree
 
         vl, va = self._vertices, self._vertices_all
-        near = cKDTree(x[vl]).sparse_distance_matrix(cKDTree(x_all[va]), self._r_max + self.skin,
-                                                     output_type="ndarray")
-        i, j = vl[near["i"]], va[near["j"]]
+        grow = 1.0 + self.skin
+        near = cKDTree(x[vl]).sparse_distance_matrix(cKDTree(x_all[va]), grow * self._r_max, output_type="ndarray")
+        i, j, d = vl[near["i"]], va[near["j"]], near["v"]
         gi = self._global[i]
         r_ij = 0.5 * (self.radius_all[gi] + self.radius_all[j])
-        far = (gi != j) & (np.linalg.norm(self.X_all[gi] - self.X_all[j], axis=1) >= self.exclude * r_ij)
-        self._cand = (i[far], j[far], r_ij[far])
+        keep = (gi != j) & (d < grow * r_ij) & \
+            (np.linalg.norm(self.X_all[gi] - self.X_all[j], axis=1) >= self.exclude * r_ij)
+        self._cand = (i[keep], j[keep], r_ij[keep])
         self._x_search = x_all.copy()
         self.searches += 1
 
@@ -755,7 +759,7 @@ class SelfContact(_Penalty):
         # a new k-d tree search only when some node (of any rank: x_all is everyone's) has moved
         # more than skin/2 since the last: until then every pair closer than r_ij is a candidate
         if self._cand is None or \
-                np.max(np.einsum("ij,ij->i", d := x_all - self._x_search, d)) > (0.5 * self.skin) ** 2:
+                np.max(np.einsum("ij,ij->i", d := x_all - self._x_search, d)) > (0.5 * self.skin * self._r_min) ** 2:
             self._candidates(x, x_all)
         i, j, r_ij = self._cand
         d = np.linalg.norm(x[i] - x_all[j], axis=1)
@@ -796,6 +800,9 @@ class SelfContact(_Penalty):
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
         A.assemblyBegin(PETSc.Mat.AssemblyType.FLUSH)
         A.assemblyEnd(PETSc.Mat.AssemblyType.FLUSH)
+        i, j, K_pair = self._pairs
+        if not len(i):
+            return
         bs = self.block_size
         key = tuple(id(bc) for bc in bcs)
         if key not in self._constrained:
@@ -804,33 +811,17 @@ class SelfContact(_Penalty):
                 mask[compat.bc_dofs(bc)] = True
             self._constrained[key] = mask
         free = ~self._constrained[key]
+        B = scale * self._area[i][:, None, None] * K_pair
         idx = PETSc.IntType
         comp = np.arange(3, dtype=idx)
-
-        def add(i, j, blocks):
-            for q in range(len(i)):
-                keep = free[bs * i[q] + comp]
-                if not keep.any():
-                    continue
-                rows = (bs * self._global[i[q]] + comp)[keep].astype(idx)
-                cols = np.concatenate([bs * self._global[i[q]] + comp, bs * j[q] + comp]).astype(idx)
-                block = blocks[q][keep]
-                A.setValues(rows, cols, np.hstack([block, block]), addv=PETSc.InsertMode.ADD_VALUES)
-
-        # the couplings of the candidate pairs not yet in A's pattern, as zeros: the pattern then
-        # grows at a new search only, not whenever a pair closes (each change of the pattern
-        # costs the LU a new symbolic factorisation: 219 of 800 at h = 4 mm, measured)
-        ci, cj = self._cand[0], self._cand[1]
-        mine = ci < self.num_owned
-        ci, cj = ci[mine], cj[mine]
-        reserved = self._reserved.setdefault(A.handle, set())
-        new = [q for q, pair in enumerate(zip(self._global[ci].tolist(), cj.tolist())) if pair not in reserved]
-        if new:
-            add(ci[new], cj[new], np.zeros((len(new), 3, 3)))
-            reserved.update(zip(self._global[ci[new]].tolist(), cj[new].tolist()))
-        i, j, K_pair = self._pairs
-        if len(i):
-            add(i, j, scale * self._area[i][:, None, None] * K_pair)
+        for q in range(len(i)):
+            keep = free[bs * i[q] + comp]
+            if not keep.any():
+                continue
+            rows = (bs * self._global[i[q]] + comp)[keep].astype(idx)
+            cols = np.concatenate([bs * self._global[i[q]] + comp, bs * j[q] + comp]).astype(idx)
+            block = B[q][keep]
+            A.setValues(rows, cols, np.hstack([block, block]), addv=PETSc.InsertMode.ADD_VALUES)
 
     def max_overlap(self) -> float:
         """The largest nodal self-contact pressure |f| (MPa) over all ranks, at the last update."""

@@ -307,9 +307,7 @@ def test_the_candidate_list_gives_the_pairs_of_a_fresh_search(patches):
     """The pairs come from a Verlet list (the k-d tree searched within r_max + skin, again only
     once a node has moved more than skin/2): along a random walk of the upper patch over the lower
     (steps of 0.2 mm, some pairs made and broken) the forces, tangents and pairs are those of a
-    contact that searches at every update (skin 0), and the list was searched again fewer times.
-    The assembled tangents are equal, and the matrix's pattern (``add_jacobian`` gives the candidate
-    pairs zero entries) grows only at a search: a pair closing needs no new symbolic LU."""
+    contact that searches at every update (skin 0), and the list was searched again fewer times."""
     k, r = 1.0, 0.9
     walkers = []
     for skin in (None, 0.0):
@@ -325,8 +323,7 @@ def test_the_candidate_list_gives_the_pairs_of_a_fresh_search(patches):
                                          jacobian_terms=sc.add_jacobian))
     rng = np.random.default_rng(7)
     up = walkers[0][0].V.tabulate_dof_coordinates()[:, 0] > 0.5 * SHIFT
-    touched, grew, searched = set(), 0, 0
-    nz = problems[0].A.getInfo()["nz_used"]
+    touched = set()
     for step in range(25):
         move = rng.normal(scale=0.2 / np.sqrt(3), size=3) * np.array([1.0, 1.0, 0.5])
         for sheet, sc in walkers:
@@ -339,23 +336,15 @@ def test_the_candidate_list_gives_the_pairs_of_a_fresh_search(patches):
         for pa, pb in zip(a._pairs, b._pairs):
             np.testing.assert_array_equal(pa, pb)
         touched.add(a.nodes_in_contact())
-        # the tangents are equal; the pattern of the first (zeros for its candidates) grows at its
-        # searches only
+        # and so are the assembled tangents (with the pairs' coupling)
         for pr in problems:
             x = compat.petsc_vec(pr.u).copy()
             pr._jacobian(pr.snes, x, pr.A, pr.A)
         D = problems[1].A.copy()
         D.axpy(-1.0, problems[0].A, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
         assert D.norm() <= 1e-14 * problems[1].A.norm()
-        nz_now = problems[0].A.getInfo()["nz_used"]
-        s_now = a.mesh.comm.allreduce(a.searches, op=MPI.MAX)
-        if nz_now != nz:
-            grew += 1
-            assert s_now > searched, f"step {step}: the pattern grew without a search"
-        nz, searched = nz_now, s_now
     (_, a), (_, b) = walkers
     assert len(touched) > 1, touched  # the walk made and broke pairs
     assert a.searches < b.searches == b.updates, (a.searches, b.searches, b.updates)
-    assert grew >= 1
     for pr in problems:
         pr.destroy()
