@@ -208,7 +208,11 @@ class TwistedPlateForming:
               choices=("dynamic", "quasi-static")),
         Param("ramp_time", 1.0, "s", "dynamic driver: time over which the net pressure rises to the forming "
               "pressure", min=0.0, min_inclusive=False),
-        Param("time_steps", 100, "", "dynamic driver: time steps over the ramp (a failing step is halved)",
+        # 50, not 100: at h = 8 and 4 mm the end state is one of two nearby static equilibria
+        # (0.02 and 0.06 deg apart in the mean angle) whichever the step (8 mm: 25, 35, 50 one,
+        # 100, 200 the other; 4 mm: 50, 200 one, 100 the other), and 50 takes 11-12 % fewer
+        # Newton iterations (measured, session 11)
+        Param("time_steps", 50, "", "dynamic driver: time steps over the ramp (a failing step is halved)",
               kind="int", min=1),
         Param("hold_time", 0.1, "s", "dynamic driver: the forming pressure held after the ramp before the static "
               "equilibrium is sought", min=0.0),
