@@ -149,7 +149,7 @@ other wall; the walls of a closed fold stay about r apart (a mesh-size gap, not 
 stack's thickness, unless the mesh is finer than the thickness). The pairs are found at every
 ``update`` from all nodes' current positions (gathered on every rank: a few 10^4 nodes) among
 the candidates of a k-d tree search, the pairs closer than (1 + ``skin``) r_ij (a Verlet list,
-searched again once a node has moved more than skin r_min / 2 since: the same pairs as a search
+searched again once a vertex i has moved more than skin r_i / 2 since: the same pairs as a search
 at every update, taken in one order); the residual is exact at each iterate. Its tangent is node-wise: node i's own
 motion with the pair's midpoint held (K_i = sum_j [-k ramp' n n + p (I - n n)/s], s = d/2),
 exact when the two walls move symmetrically and a factor 1/2 short (linear convergence at
@@ -349,15 +349,15 @@ class PenaltyContact(_Penalty):
             self._update_points()
         self.gap.x.array[:] = g
         self.normal.x.array[:] = n.reshape(-1)
-        # ghosts from their owners: a tool's iterations (closest points) stop by batch, so a ghost
-        # node's answer may differ in the last bits from its owner's. A closed form (a plane) is
-        # the same arithmetic on both ranks, and its forms have no nodal linearisation: its
-        # direction and normal gradient stay unused, its gap and normal need no scatter
+        # ghost cells from their owners (interpolation and the tool are purely local); a closed
+        # form's forms have no nodal linearisation: its direction and normal gradient stay unused
+        fields = [self.gap, self.normal]
         if not self.closed_form:
             self.direction.x.array[:] = d.reshape(-1)
             self.normal_gradient.x.array[:] = N.reshape(-1)
-            for f in (self.gap, self.normal, self.direction, self.normal_gradient):
-                f.x.scatter_forward()
+            fields += [self.direction, self.normal_gradient]
+        for f in fields:
+            f.x.scatter_forward()
         self._refresh_pressure()
         self.updates += 1
 
@@ -627,6 +627,10 @@ class SelfContact(_Penalty):
     exclude: nodes closer than ``exclude`` x r_ij in the reference configuration never interact
         (the sheet's own neighbours; > 1).
     smoothing: eps >= 0 (mm), the length of the quadratic start of the ramp.
+    skin: the margin of the pairs' Verlet list, as a fraction of the contact distance, 0 <= skin <
+        exclude - 1 (default 0.5): the candidates are the pairs closer than (1 + skin) r_ij at a k-d
+        tree search, searched again once a vertex i has moved skin x r_i / 2; 0 searches at every
+        update. ``searches`` counts the searches.
 
     Pass ``add_jacobian`` as ``NonlinearProblem(jacobian_terms=...)`` (``Dynamic`` and
     ``QuasiStatic`` take it too) for the consistent tangent: the UFL term carries the
@@ -638,13 +642,10 @@ class SelfContact(_Penalty):
 
     After ``update(u)``: ``force`` (nodal f, MPa), ``stiffness_matrix`` (nodal K = df/dx with the
     midpoint held, row by row), ``max_overlap()``, ``nodes_in_contact()``, ``region()``.
-    ``skin`` (default 0.5, below ``exclude`` - 1): the Verlet list's margin, as a fraction of the
-    contact distance: the candidates are the pairs closer than (1 + skin) r_ij at a search, searched
-    again once a node has moved skin x r_min / 2; ``searches`` counts the k-d tree searches.
     """
 
     def __init__(self, sheet, stiffness, reach: float = 1.0, thickness: float = 0.0, exclude: float = 1.6,
-                 smoothing: float = 0.0):
+                 smoothing: float = 0.0, skin: float = 0.5):
         from scipy.spatial import cKDTree  # noqa: F401 (fail here, not at the first update)
 
         if sheet.degree not in (1, 2) or compat.cell_type_name(sheet.mesh) != "triangle":
@@ -656,6 +657,8 @@ class SelfContact(_Penalty):
         if not self.exclude > 1.0:
             raise ValueError(f"self-contact exclude must be above 1 (x contact distance), got {exclude!r}")
         self.smoothing = _check_number("self-contact smoothing", smoothing, "mm", positive=False)
+        self._cand = None
+        self.skin = skin
         self.sheet, self.mesh, self.u = sheet, sheet.mesh, sheet.u
         comm = self.mesh.comm
         V = sheet.V
@@ -704,11 +707,9 @@ class SelfContact(_Penalty):
         area.destroy()
         self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
         # the candidate pairs of the last k-d tree search (a Verlet list): searched again once a
-        # node has moved skin x r_min / 2 (the search was 40 % of the forming scene's self-contact time)
-        self._r_max = float(self.radius_all.max()) if len(self.radius_all) else 0.0
-        self._r_min = float(self.radius_all.min()) if len(self.radius_all) else 0.0
-        self.skin = 0.5
-        self._cand, self._x_search, self.searches = None, None, 0
+        # vertex i has moved skin x r_i / 2 (the search was 40 % of the forming scene's self-contact time)
+        self._r_max = float(self.radius_all[self._vertices_all].max()) if len(self._vertices_all) else 0.0
+        self._x_search, self.searches = None, 0
         self._constrained = {}
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
         #: that of an unknown whose blocks start with the sheet's displacement (the forming scene's
@@ -729,9 +730,23 @@ class SelfContact(_Penalty):
         out[ids] = vals
         return out
 
+    @property
+    def skin(self) -> float:
+        """The Verlet list's margin as a fraction of the contact distance, 0 <= skin < exclude - 1;
+        setting it discards the list (the next update searches)."""
+        return self._skin
+
+    @skin.setter
+    def skin(self, value):
+        s = _check_number("self-contact skin", value, "x contact distance", positive=False)
+        if not s < self.exclude - 1.0:
+            raise ValueError(f"self-contact skin must be below exclude - 1 = {self.exclude - 1.0:g} (else a "
+                             f"smooth sheet's own neighbours become candidates), got {value!r}")
+        self._skin, self._cand = s, None
+
     def _candidates(self, x, x_all):
-        """The pairs (i local, j global) that may be in contact while no node has moved more than
-        skin x r_min / 2 (r_min the smallest contact distance) from the positions of this search:
+        """The pairs (i local, j global) that may be in contact while no vertex i has moved more than
+        skin x r_i / 2 from the positions of this search:
         now closer than (1 + skin) r_ij, and not excluded (reference distance at least ``exclude``
         x r_ij: fixed). With skin < exclude - 1 the pairs of a smooth, unfolded sheet (d >= |X_i - X_j|
         where it is stretched) are no candidates: the list holds the folds' pairs only."""
@@ -756,10 +771,12 @@ class SelfContact(_Penalty):
         n_loc = len(x)
         f = np.zeros((n_loc, 3))
         K = np.zeros((n_loc, 3, 3))
-        # a new k-d tree search only when some node (of any rank: x_all is everyone's) has moved
-        # more than skin/2 since the last: until then every pair closer than r_ij is a candidate
-        if self._cand is None or \
-                np.max(np.einsum("ij,ij->i", d := x_all - self._x_search, d)) > (0.5 * self.skin * self._r_min) ** 2:
+        # a new k-d tree search only when some vertex i (of any rank: x_all is everyone's) has moved
+        # more than skin r_i / 2 since the last: until then a pair closer than r_ij (<= its distance
+        # at the search less skin (r_i + r_j) / 2 = skin r_ij) is a candidate
+        va = self._vertices_all
+        if self._cand is None or np.any(np.einsum("ij,ij->i", dx := x_all[va] - self._x_search[va], dx)
+                                        > (0.5 * self.skin * self.radius_all[va]) ** 2):
             self._candidates(x, x_all)
         i, j, r_ij = self._cand
         d = np.linalg.norm(x[i] - x_all[j], axis=1)

@@ -170,7 +170,8 @@ def test_a_compressed_sheet_touches_itself_below_one_over_exclude(comm, c, touch
 
 @pytest.mark.parametrize("kw, word", [({"stiffness": 0.0}, "stiffness"), ({"reach": -1.0}, "reach"),
                                       ({"exclude": 0.9}, "exclude"), ({"thickness": -0.1}, "thickness"),
-                                      ({"smoothing": float("nan")}, "smoothing")])
+                                      ({"smoothing": float("nan")}, "smoothing"), ({"skin": -0.1}, "skin"),
+                                      ({"skin": 0.7}, "skin")])
 def test_bad_parameters_are_refused_by_name(unit_square, kw, word):
     args = {"stiffness": 1.0, **kw}
     with pytest.raises(ValueError, match=word):
@@ -304,18 +305,16 @@ def test_the_coupling_is_added_when_only_some_ranks_have_pairs(patches, comm):
 
 
 def test_the_candidate_list_gives_the_pairs_of_a_fresh_search(patches):
-    """The pairs come from a Verlet list (the k-d tree searched within r_max + skin, again only
-    once a node has moved more than skin/2): along a random walk of the upper patch over the lower
-    (steps of 0.2 mm, some pairs made and broken) the forces, tangents and pairs are those of a
-    contact that searches at every update (skin 0), and the list was searched again fewer times."""
+    """The pairs come from a Verlet list (the k-d tree searched for pairs closer than (1 + skin)
+    r_ij, again only once a vertex i has moved more than skin r_i / 2): along a random walk of both
+    patches towards and past each other (each by half of a step of 0.2 mm, every node jittered by
+    0.01 mm; pairs made and broken) the forces, pairs and assembled tangents are those of a contact
+    that searches at every update (skin 0), and the list was searched again, fewer times."""
     k, r = 1.0, 0.9
     walkers = []
-    for skin in (None, 0.0):
+    for skin in (0.5, 0.0):
         sheet = _fold(patches)
-        sc = SelfContact(sheet, k, reach=r, smoothing=0.05)
-        if skin is not None:
-            sc.skin = skin
-        walkers.append((sheet, sc))
+        walkers.append((sheet, SelfContact(sheet, k, reach=r, smoothing=0.05, skin=skin)))
     problems = []
     for sheet, sc in walkers:
         v = ufl.TestFunction(sheet.V)
@@ -326,9 +325,13 @@ def test_the_candidate_list_gives_the_pairs_of_a_fresh_search(patches):
     touched = set()
     for step in range(25):
         move = rng.normal(scale=0.2 / np.sqrt(3), size=3) * np.array([1.0, 1.0, 0.5])
+        jitter = rng.normal(scale=0.01, size=walkers[0][0].u.x.array.shape).reshape(-1, 3)
         for sheet, sc in walkers:
             u = sheet.u.x.array.reshape(-1, 3)
-            u[up] += move
+            u[up] += 0.5 * move
+            u[~up] -= 0.5 * move
+            u += jitter  # (ghosts alike: the same generator on every rank, one layout)
+            sheet.u.x.scatter_forward()
             sc.update(sheet.u)
         (_, a), (_, b) = walkers
         np.testing.assert_array_equal(a.force.x.array, b.force.x.array)
@@ -345,6 +348,33 @@ def test_the_candidate_list_gives_the_pairs_of_a_fresh_search(patches):
         assert D.norm() <= 1e-14 * problems[1].A.norm()
     (_, a), (_, b) = walkers
     assert len(touched) > 1, touched  # the walk made and broke pairs
-    assert a.searches < b.searches == b.updates, (a.searches, b.searches, b.updates)
+    assert 1 < a.searches < b.searches == b.updates, (a.searches, b.searches, b.updates)
     for pr in problems:
         pr.destroy()
+
+
+def test_the_candidate_list_is_searched_again_in_time(patches):
+    """The bound of the Verlet list is tight: the patches 1.5 mm apart (beyond (1 + skin) r = 1.35 mm:
+    no candidates), then each moved 0.31 mm towards the other (0.88 mm apart, within r = 0.9 mm:
+    every twin pair in contact). Each moved more than skin r / 2 = 0.225 mm, so the list is searched
+    again and the forces are those of a search at every update (a rule of skin r would have kept
+    the empty list: no force)."""
+    up = None
+    walkers = []
+    for skin in (0.5, 0.0):
+        sheet = _fold(patches)
+        if up is None:
+            up = sheet.V.tabulate_dof_coordinates()[:, 0] > 0.5 * SHIFT
+        sheet.u.x.array.reshape(-1, 3)[up, 2] = 1.5
+        sc = SelfContact(sheet, 1.0, reach=0.9, smoothing=0.05, skin=skin)
+        assert sc.nodes_in_contact() == 0
+        walkers.append((sheet, sc))
+    for sheet, sc in walkers:
+        u = sheet.u.x.array.reshape(-1, 3)
+        u[up, 2] -= 0.31
+        u[~up, 2] += 0.31
+        sc.update(sheet.u)
+    (_, a), (_, b) = walkers
+    assert a.searches == 2
+    assert a.nodes_in_contact() == 2 * (N + 1) ** 2
+    np.testing.assert_array_equal(a.force.x.array, b.force.x.array)

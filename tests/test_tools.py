@@ -683,12 +683,26 @@ def test_hermite_table_hessian():
     np.testing.assert_allclose(hxy, (gxp[:, 1] - gxm[:, 1]) / (2 * e), atol=1e-7)
     np.testing.assert_allclose(hyy, (gyp[:, 1] - gym[:, 1]) / (2 * e), atol=1e-7)
     # outside the grid: forward differences of the exact gradient (step 1e-6 x max(1, |x|, |y|))
-    xo, yo = np.array([3.0, -2.0]), np.array([0.0, 5.0])
+    xo, yo = np.array([1.7, -1.6, 0.3]), np.array([0.4, -0.45, 1.62])  # just off the grid
     _, _, (hxx, hxy, hyy) = t(xo, yo, hessian=True)
     ex = np.exp(-(xo * xo + 2 * yo * yo))
-    np.testing.assert_allclose(hxx, (4 * xo * xo - 2) * ex, rtol=1e-4, atol=1e-8)  # O(step) differences
-    np.testing.assert_allclose(hxy, 8 * xo * yo * ex, rtol=1e-4, atol=1e-8)  # O(step) differences
-    np.testing.assert_allclose(hyy, (16 * yo * yo - 4) * ex, rtol=1e-4, atol=1e-8)  # O(step) differences
+    np.testing.assert_allclose(hxx, (4 * xo * xo - 2) * ex, rtol=1e-4, atol=1e-5)  # O(step) differences
+    np.testing.assert_allclose(hxy, 8 * xo * yo * ex, rtol=1e-4, atol=1e-5)  # O(step) differences
+    np.testing.assert_allclose(hyy, (16 * yo * yo - 4) * ex, rtol=1e-4, atol=1e-5)  # O(step) differences
+    assert np.all(np.abs(hxy) > 1e-2)  # a mixed term that a wrong formula would miss
+
+    # a GraphTool on the table takes these second derivatives in its closest-point Newton and grad n:
+    # the same distances, normals and grad n as on the table read without them (differenced grad f)
+    with_h = GraphTool(t, distance_within=1.0)
+    without = GraphTool(lambda x, y: t(x, y), distance_within=1.0)
+    assert with_h._with_hessian and not without._with_hessian
+    px, py = r.uniform(-1.2, 1.2, 200), r.uniform(-1.2, 1.2, 200)
+    P = np.column_stack([px, py, bump(px, py)[0] + r.uniform(-0.5, 0.5, 200)])
+    qa, qb = with_h.query(P), without.query(P)
+    assert np.all(qa.distance) and np.all(qb.distance)
+    np.testing.assert_allclose(qa.gap, qb.gap, atol=1e-9)
+    np.testing.assert_allclose(qa.normal, qb.normal, atol=1e-8)
+    np.testing.assert_allclose(with_h.linearisation(P)[1], without.linearisation(P)[1], atol=1e-5)
 
 
 def test_twisted_plate_table_against_the_mould():

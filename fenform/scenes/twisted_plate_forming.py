@@ -210,9 +210,10 @@ class TwistedPlateForming:
               "pressure", min=0.0, min_inclusive=False),
         # 50, not 100: at h = 8 and 4 mm the end state is one of two nearby static equilibria
         # (0.02 and 0.06 deg apart in the mean angle) whichever the step (8 mm: 25, 35, 50 one,
-        # 100, 200 the other; 4 mm: 50, 200 one, 100 the other), and 50 takes 11-12 % fewer
-        # Newton iterations (measured, session 11)
-        Param("time_steps", 50, "", "dynamic driver: time steps over the ramp (a failing step is halved)",
+        # 100, 200 the other; 4 mm: 50, 200 one, 100 the other), and 50 takes 7-13 % fewer
+        # Newton iterations at 16, 8 and 4 mm (measured, session 11)
+        Param("time_steps", 50, "", "dynamic driver: time steps over the ramp: the largest step is "
+              "ramp_time / time_steps, in the hold too (a failing step is halved, down to 1/256 of it)",
               kind="int", min=1),
         Param("hold_time", 0.1, "s", "dynamic driver: the forming pressure held after the ramp before the static "
               "equilibrium is sought", min=0.0),
