@@ -657,8 +657,7 @@ class SelfContact(_Penalty):
         if not self.exclude > 1.0:
             raise ValueError(f"self-contact exclude must be above 1 (x contact distance), got {exclude!r}")
         self.smoothing = _check_number("self-contact smoothing", smoothing, "mm", positive=False)
-        self._cand = None
-        self.skin = skin
+        self.skin = skin  # (no candidate list yet)
         self.sheet, self.mesh, self.u = sheet, sheet.mesh, sheet.u
         comm = self.mesh.comm
         V = sheet.V
@@ -677,6 +676,8 @@ class SelfContact(_Penalty):
         self._to_q9 = np.empty(nloc, dtype=np.int64)
         self._to_q9[vdofs.ravel()] = qdofs.ravel()
         self._global = np.asarray(imap.local_to_global(np.arange(nloc, dtype=np.int32)), dtype=np.int64)
+        # the global indices of every rank's owned nodes, in the order ``_gather_owned`` receives them
+        self._gathered_ids = np.concatenate(comm.allgather(self._global[:self.num_owned]))
         n_global = imap.size_global
         # the reference positions and the mean reference edge length at every node, on every rank
         # (from the owned cells of all ranks: the same numbers serially and in parallel)
@@ -722,12 +723,9 @@ class SelfContact(_Penalty):
         """(n_global, 3) array of the owned rows of every rank, by global node index (on every rank)."""
         comm = self.mesh.comm
         n = self.num_owned
-        ids = getattr(self, "_gathered_ids", None)
-        if ids is None:
-            ids = self._gathered_ids = np.concatenate(comm.allgather(self._global[:n]))
         vals = np.concatenate(comm.allgather(np.ascontiguousarray(values[:n])))
         out = np.empty((self.sheet.V.dofmap.index_map.size_global, values.shape[1]))
-        out[ids] = vals
+        out[self._gathered_ids] = vals
         return out
 
     @property

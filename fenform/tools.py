@@ -290,6 +290,15 @@ class Cylinder(RigidTool):
         return r - self.radius, e, c
 
 
+def _differenced_hessian(grad, u, v, gx, gy, rel: float):
+    """(f_xx, f_xy, f_yy) by forward differences of ``grad(u, v) -> (f_x, f_y)`` from its values
+    (gx, gy) at (u, v), with the step rel x max(1, |u|, |v|); f_xy the mean of both differences."""
+    h = rel * np.maximum(1.0, np.maximum(np.abs(u), np.abs(v)))
+    gxu, gyu = grad(u + h, v)
+    gxv, gyv = grad(u, v + h)
+    return (gxu - gx) / h, 0.5 * ((gyu - gy) + (gxv - gx)) / h, (gyv - gy) / h
+
+
 class HeightField(RigidTool):
     """The solid below the graph z = f(x, y); outward = upward normal (-f_x, -f_y, 1)/sqrt(1 + |grad f|^2).
 
@@ -357,10 +366,7 @@ class HeightField(RigidTool):
             return tuple(np.broadcast_to(np.asarray(a, dtype=np.float64), u.shape) for a in (hxx, hxy, hyy))
         # forward differences of the gradient; of a finite-difference gradient, a larger step
         rel = 1e-6 if self.grad_f is not None else 10 * self.fd_step
-        h = rel * np.maximum(1.0, np.maximum(np.abs(u), np.abs(v)))
-        gxu, gyu = self._grad(u + h, v)
-        gxv, gyv = self._grad(u, v + h)
-        return (gxu - gx) / h, 0.5 * ((gyu - gy) + (gxv - gx)) / h, (gyv - gy) / h
+        return _differenced_hessian(self._grad, u, v, gx, gy, rel)
 
     def normal_at(self, u, v) -> np.ndarray:
         gx, gy = self._grad(np.asarray(u, float), np.asarray(v, float))
@@ -1106,13 +1112,13 @@ class HermiteTable:
         self._nodes = np.stack([v[..., 0], s * v[..., 1], s * v[..., 2], s * s * fxy], axis=-1)
 
     @staticmethod
-    def _basis(t):
-        """Cubic Hermite basis (value at 0, slope at 0, value at 1, slope at 1), first and second
-        derivatives."""
+    def _basis(t, second: bool = False):
+        """Cubic Hermite basis (value at 0, slope at 0, value at 1, slope at 1), its first and
+        (``second``, else None) second derivatives."""
         t2, t3 = t * t, t * t * t
         h = np.stack([2 * t3 - 3 * t2 + 1, t3 - 2 * t2 + t, -2 * t3 + 3 * t2, t3 - t2])
         d = np.stack([6 * t2 - 6 * t, 3 * t2 - 4 * t + 1, -6 * t2 + 6 * t, 3 * t2 - 2 * t])
-        dd = np.stack([12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2])
+        dd = np.stack([12 * t - 6, 6 * t - 4, -12 * t + 6, 6 * t - 2]) if second else None
         return h, d, dd
 
     #: ``hessian=True`` off the grid: forward differences of ``evaluate``'s gradient with this
@@ -1134,19 +1140,16 @@ class HermiteTable:
             fo, go = self._outside(x[out], y[out])
             f[out], grad[out] = fo, go
             if hessian:
-                h = self.FD_STEP * np.maximum(1.0, np.maximum(np.abs(x[out]), np.abs(y[out])))
-                gu, gv = self._outside(x[out] + h, y[out])[1], self._outside(x[out], y[out] + h)[1]
-                hess[:, out] = np.stack([(gu[:, 0] - go[:, 0]) / h,
-                                         0.5 * ((gu[:, 1] - go[:, 1]) + (gv[:, 0] - go[:, 0])) / h,
-                                         (gv[:, 1] - go[:, 1]) / h])
+                hess[:, out] = _differenced_hessian(lambda a, b: tuple(self._outside(a, b)[1].T), x[out], y[out],
+                                                    go[:, 0], go[:, 1], self.FD_STEP)
         idx = np.flatnonzero(inside)
         if len(idx):
             s, (nx, ny) = self.spacing, self.shape
             u, w = (x[idx] - xmin) / s, (y[idx] - ymin) / s
             i = np.minimum(u.astype(np.int64), nx - 2)
             j = np.minimum(w.astype(np.int64), ny - 2)
-            hu, du, ddu = self._basis(u - i)
-            hw, dw, ddw = self._basis(w - j)
+            hu, du, ddu = self._basis(u - i, hessian)
+            hw, dw, ddw = self._basis(w - j, hessian)
             N = self._nodes
             m = len(idx)
             val, gx, gy = np.zeros(m), np.zeros(m), np.zeros(m)
