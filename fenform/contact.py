@@ -276,7 +276,7 @@ class PenaltyContact(_Penalty):
 
     def __init__(self, sheet, tool, stiffness, smoothing: float = 0.0, curvature: bool = False):
         k = _check_stiffness(stiffness)
-        self.smoothing = _check_number("contact smoothing", smoothing, "mm", positive=False)
+        eps = _check_number("contact smoothing", smoothing, "mm", positive=False)
         if not (hasattr(tool, "query") and hasattr(tool, "linearisation")):
             raise ValueError(f"tool must be a RigidTool (with query and linearisation), got {tool!r}")
         self.sheet = sheet
@@ -286,6 +286,9 @@ class PenaltyContact(_Penalty):
         self.mesh = mesh
         self.u = sheet.u
         self._k = dolfinx.fem.Constant(mesh, PETSc.ScalarType(k))
+        # the smoothing length, a Constant in the forms when there is one (``smoothing`` may then change)
+        self._smoothed = eps > 0
+        self._eps = dolfinx.fem.Constant(mesh, PETSc.ScalarType(eps if eps > 0 else 1.0))
         lumped = sheet.degree == 1 and compat.cell_type_name(mesh) == "triangle"
         self.lumped = lumped
         self.dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"}) \
@@ -326,6 +329,23 @@ class PenaltyContact(_Penalty):
         self.update(self.u)
 
     def _stiffness_changed(self):
+        self._refresh_pressure()
+
+    @property
+    def smoothing(self) -> float:
+        """The smoothing length eps (mm; 0: the plain ramp <-g>). A contact built with eps > 0 may
+        change it to another eps > 0 at any time (a Constant in its forms; the pressure is refreshed
+        now, the linearisation at the next ``update``): the forming scene ramps with a wide one and
+        narrows it for the final equilibrium."""
+        return float(self._eps.value) if self._smoothed else 0.0
+
+    @smoothing.setter
+    def smoothing(self, value):
+        eps = _check_number("contact smoothing", value, "mm", positive=False)
+        if not self._smoothed or eps <= 0:
+            raise ValueError(f"contact smoothing: {self.smoothing:g} mm -> {eps:g} mm: a contact's forms are "
+                             f"built with or without smoothing, so it can only change between values > 0")
+        self._eps.value = eps
         self._refresh_pressure()
 
     # -- refresh -----------------------------------------------------------------------------
@@ -421,8 +441,8 @@ class PenaltyContact(_Penalty):
         """k <-g> as UFL (the linearised gap; ``at_points`` as in ``gap_ufl``); with ``smoothing`` = eps > 0
         the smooth ramp k (<-g> + eps ln(1 + exp(-|g|/eps))) = k eps ln(1 + exp(-g/eps)) (softplus)."""
         g = self.gap_ufl(u, at_points)
-        if self.smoothing > 0:
-            eps = self.smoothing
+        if self._smoothed:
+            eps = self._eps
             # two branches, each with its exact derivative (abs/max would lose it at g = 0)
             return self._k * ufl.conditional(ufl.ge(g, 0.0), eps * ufl.ln(1.0 + ufl.exp(-g / eps)),
                                              -g + eps * ufl.ln(1.0 + ufl.exp(g / eps)))
@@ -437,8 +457,8 @@ class PenaltyContact(_Penalty):
         distance; N = grad n); smoothed: H -> the logistic function 1/(1 + exp(g/eps)). The same as
         ``ufl.derivative(residual(v), u, du)``."""
         g = self.gap_ufl(at_points=True)
-        if self.smoothing > 0:
-            e = ufl.exp(-abs(g) / self.smoothing)
+        if self._smoothed:
+            e = ufl.exp(-abs(g) / self._eps)
             active = ufl.conditional(ufl.lt(g, 0.0), 1.0 / (1.0 + e), e / (1.0 + e))
         else:
             active = ufl.conditional(ufl.lt(g, 0.0), 1.0, 0.0)

@@ -318,6 +318,33 @@ def test_smoothed_penalty_gap_of_a_pressed_sheet(comm, eps):
         PenaltyContact(sheet, Plane(), 1.0, smoothing=-1.0)
 
 
+def test_smoothing_narrowed_between_solves(comm):
+    """The forming scene's continuation: the pressed sheet solved with eps = 0.2, then eps
+    narrowed to 0.05 (the same compiled forms) and solved again sits at the new closed-form gap."""
+    mesh = dolfinx.mesh.create_unit_square(comm, 2, 2)
+    sheet = Sheet(mesh, degree=1)
+    k, p = 1.0, 0.02
+    contact = PenaltyContact(sheet, Plane((0, 0, 0), (0, 0, 1)), k, smoothing=0.2)
+    v = ufl.TestFunction(sheet.V)
+    pc = dolfinx.fem.Constant(mesh, PETSc.ScalarType(p))
+    R = contact.residual(v) + pc * v[2] * sheet.dx_load + 1e-3 * (sheet.u[0] * v[0] + sheet.u[1] * v[1]) * contact.dx
+    sheet.u.x.array[:] = 0.0
+    prob = NonlinearProblem(R, sheet.u, [], update=contact.update,
+                            options={"ksp_type": "preonly", "pc_type": "lu", "snes_rtol": 1e-12, "snes_atol": 1e-14})
+    uz = sheet.u.x.array.reshape(-1, 3)[:, 2]
+    for eps in (0.2, 0.05):
+        contact.smoothing = eps
+        assert contact.smoothing == pytest.approx(eps)
+        prob.solve()
+        assert np.allclose(uz, -eps * math.log(math.expm1(p / (k * eps))), rtol=1e-9, atol=1e-12)
+    prob.destroy()
+    # the forms are built with smoothing or without: no switching between the two
+    with pytest.raises(ValueError, match="contact smoothing"):
+        contact.smoothing = 0.0
+    with pytest.raises(ValueError, match="contact smoothing"):
+        PenaltyContact(sheet, Plane(), 1.0).smoothing = 0.1
+
+
 # ------------------------------------------------------------------------------ mesh and I/O
 
 def test_chamber_sheet_groups_tile_the_rectangle(comm):

@@ -238,6 +238,9 @@ class TwistedPlateForming:
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
               min_inclusive=False),
         Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
+        Param("ramp_smoothing", 0.0, "mm", "dynamic driver: smoothing length of the tool and wall contacts' "
+              "ramp during the pressure ramp and hold, narrowed to contact_smoothing for the final "
+              "equilibrium (a soft onset: fewer Newton iterations; 0: contact_smoothing throughout)", min=0.0),
         Param("max_penetration", 1.0, "mm", "a step penetrating the tool deeper than this fails", min=0.0,
               min_inclusive=False),
         Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on (>= 3), a step whose "
@@ -269,6 +272,10 @@ class TwistedPlateForming:
         if v["interface"] == "coulomb" and v["driver"] != "dynamic":
             raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
                               "dependent; the quasi-static driver's volume control is written for one field)")
+        if v["ramp_smoothing"] > 0 and (v["contact_smoothing"] == 0 or v["driver"] != "dynamic"):
+            raise ConfigError("parameter 'ramp_smoothing': a wide ramp narrowed for the final equilibrium needs "
+                              "driver = dynamic and contact_smoothing > 0 (the forms are built with or without "
+                              "smoothing)")
         if 0 < v["tool_table"] < 0.1:
             raise ConfigError(f"parameter 'tool_table': {v['tool_table']} mm is below 0.1 mm (the table of the "
                               "chamber would need more than 18 M nodes on every rank; 0.5 mm is exact to 3e-9 mm "
@@ -540,7 +547,7 @@ class TwistedPlateForming:
             t0 = time.perf_counter()
             try:
                 if v["driver"] == "dynamic":
-                    _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record)
+                    _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record)
                 else:
                     _quasi_static_forming(v, driver, volume, contact, set_load, record, on_pressure_step, p_switch)
             except SolverError as err:
@@ -648,15 +655,22 @@ def _quasi_static_forming(v, driver, volume, contact, set_load, record, on_press
         driver.run(on_pressure_step, converged_start=sheet_u.x.array.copy())
 
 
-def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
+def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
     """Driver ``dynamic``: the net pressure ramped linearly over ``ramp_time`` from rest
     (generalized-alpha, rho_inf = 0.5, lumped mass, mass damping), held for ``hold_time``,
     then the static equilibrium at the forming pressure from the last dynamic state
     (``QuasiStatic.equilibrate``): the reported end state is a static equilibrium whatever
-    the inertia did on the way."""
+    the inertia did on the way. With ``ramp_smoothing`` the tool and wall contacts ramp with
+    that smoothing length; the final equilibrium narrows it to ``contact_smoothing`` by
+    factors of at most ``_NARROWING`` (an equilibrium each), so the end state is the sharp
+    penalty's whatever the ramp used."""
     comm = driver.comm
     T, n, pmax = v["ramp_time"], v["time_steps"], v["forming_pressure"]
-    contact.curvature = True
+    contacts[0].curvature = True
+    eps, eps_end = v["ramp_smoothing"], v["contact_smoothing"]
+    if eps > 0:
+        for c in contacts:
+            c.smoothing = eps
 
     def recorder(stage):
         def on_step(t, its, cut, wall):
@@ -669,9 +683,23 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contact, set_load, record):
     dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"), dt_min=dt_min)
     if v["hold_time"] > 0:  # the forming pressure held: the motion the ramp left dies out
         dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"), dt_min=dt_min)
-    rec = driver.equilibrate(1.0)
-    record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
-           final_newton_iterations=rec.final_newton_iterations)
+    # the smoothing lengths of the final equilibria: eps narrowed geometrically to eps_end
+    stages = [eps_end]
+    if eps > eps_end:
+        m = int(np.ceil(np.log(eps / eps_end) / np.log(_NARROWING) - 1e-9))
+        stages = [eps * (eps_end / eps) ** (i / m) for i in range(1, m + 1)]
+        stages[-1] = eps_end
+    for eps_i in stages:
+        if eps > 0:  # (the driver refreshes the contacts' linearisation before its first residual)
+            for c in contacts:
+                c.smoothing = eps_i
+        rec = driver.equilibrate(1.0)
+        record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
+               final_newton_iterations=rec.final_newton_iterations, contact_smoothing_mm=eps_i)
+
+
+#: the largest factor by which the final equilibria of ``_dynamic_forming`` narrow the smoothing
+_NARROWING = 4.0
 
 
 def _coulomb_interface(v, layered, in_preform):
