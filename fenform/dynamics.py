@@ -41,6 +41,7 @@ initial kinetic energy) detects an unstable run; it and NaN raise
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass
@@ -55,6 +56,8 @@ from petsc4py import PETSc
 
 from . import compat
 from .solvers import NonlinearProblem, SolverError
+
+log = logging.getLogger("fenform")
 
 
 @dataclass(frozen=True)
@@ -297,6 +300,7 @@ class Dynamic:
                 except SolverError as err:
                     self.sheet.u.x.array[:] = self.u_n.x.array
                     cutbacks += 1
+                    log.debug("step from t = %.6g s with dt = %.3g s cut back: %s", self.time, h, err)
                     if 0.5 * h >= dt_min:
                         dt = 0.5 * h
                     elif last_resort and not resort:

@@ -408,6 +408,7 @@ def _values(**kw):
     ({"newton_stagnation": 2}, "newton_stagnation"),
     ({"newton_stagnation": -1}, "newton_stagnation"),
     ({"contact_step_limit": -0.1}, "contact_step_limit"),
+    ({"ramp_smoothing": 0.1, "contact_smoothing": 0.0}, "ramp_smoothing"),
 ])
 def test_forming_scene_refuses_bad_input(kw, match):
     with pytest.raises(ConfigError, match=match):
@@ -560,8 +561,17 @@ def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(coarse_dyna
     _, dyn = coarse_dynamic
     assert dyn["status"] == "completed"
     stages = [r["stage"] for r in dyn["steps"]]
-    n, m = stages.count("dynamic"), stages.count("hold")
-    assert n >= 10 and m >= 2 and stages == ["dynamic"] * n + ["hold"] * m + ["equilibrium"]
+    n, m, k = stages.count("dynamic"), stages.count("hold"), stages.count("equilibrium")
+    assert n >= 10 and m >= 2 and stages == ["dynamic"] * n + ["hold"] * m + ["equilibrium"] * k
+    # one equilibrium per smoothing length, narrowed by factors of at most 4 to contact_smoothing
+    eps = [r["contact_smoothing_mm"] for r in dyn["steps"][n + m:]]
+    eps_ramp, eps_end = dyn["parameters"]["ramp_smoothing"], dyn["parameters"]["contact_smoothing"]
+    assert eps[-1] == eps_end
+    if eps_ramp > eps_end:
+        assert k == math.ceil(math.log(eps_ramp / eps_end) / math.log(4.0) - 1e-9)
+        assert all(4.0 * (1 + 1e-12) * b >= a > b for a, b in zip([eps_ramp] + eps, eps))
+    else:
+        assert k == 1
     times = [r["time_s"] for r in dyn["steps"][:n + m]]
     assert all(b > a for a, b in zip(times, times[1:]))
     assert times[n - 1] == pytest.approx(0.1, rel=1e-12) and times[-1] == pytest.approx(0.12, rel=1e-12)
@@ -585,7 +595,8 @@ def test_forming_failure_keeps_the_last_converged_state(tmp_path_factory, comm):
     folder = comm.bcast(str(tmp_path_factory.mktemp("failing")) if comm.rank == 0 else None, root=0)
     with pytest.raises(SolverError, match="penetrat"):
         run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004, driver="dynamic",
-            time_steps=10, ramp_time=0.1, hold_time=0.0, max_penetration=1e-3, fields=False)
+            time_steps=10, ramp_time=0.1, hold_time=0.0, max_penetration=1e-3, fields=False,
+            ramp_smoothing=0.0)  # (the sharp ramp: the bound breaks within the first steps)
     s = json.loads((Path(folder) / "summary.json").read_text())
     assert s["status"] == "failed" and "penetrat" in s["error"]
     assert 0 < len(s["steps"]) < 10 and s["steps"][-1]["stage"] == "dynamic"

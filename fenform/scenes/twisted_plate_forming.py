@@ -238,7 +238,7 @@ class TwistedPlateForming:
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
               min_inclusive=False),
         Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
-        Param("ramp_smoothing", 0.0, "mm", "dynamic driver: smoothing length of the tool and wall contacts' "
+        Param("ramp_smoothing", 0.1, "mm", "dynamic driver: smoothing length of the tool and wall contacts' "
               "ramp during the pressure ramp and hold, narrowed to contact_smoothing for the final "
               "equilibrium (a soft onset: fewer Newton iterations; 0: contact_smoothing throughout)", min=0.0),
         Param("max_penetration", 1.0, "mm", "a step penetrating the tool deeper than this fails", min=0.0,
@@ -272,10 +272,10 @@ class TwistedPlateForming:
         if v["interface"] == "coulomb" and v["driver"] != "dynamic":
             raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
                               "dependent; the quasi-static driver's volume control is written for one field)")
-        if v["ramp_smoothing"] > 0 and (v["contact_smoothing"] == 0 or v["driver"] != "dynamic"):
-            raise ConfigError("parameter 'ramp_smoothing': a wide ramp narrowed for the final equilibrium needs "
-                              "driver = dynamic and contact_smoothing > 0 (the forms are built with or without "
-                              "smoothing)")
+        if v["ramp_smoothing"] > 0 and v["contact_smoothing"] == 0:
+            raise ConfigError("parameter 'ramp_smoothing': a ramp smoothing narrowed for the final equilibrium "
+                              "needs contact_smoothing > 0 (the forms are built with or without smoothing); "
+                              "set ramp_smoothing = 0")
         if 0 < v["tool_table"] < 0.1:
             raise ConfigError(f"parameter 'tool_table': {v['tool_table']} mm is below 0.1 mm (the table of the "
                               "chamber would need more than 18 M nodes on every rank; 0.5 mm is exact to 3e-9 mm "
