@@ -255,7 +255,8 @@ class PenaltyContact(_Penalty):
     smoothing: eps >= 0 (mm); eps > 0 replaces the ramp <-g> by the softplus
         eps ln(1 + exp(-g/eps)) (C-infinity; pressure k eps ln 2 at g = 0): for a
         sheet engaging a large tool over many Newton iterations (the forming scene),
-        where the kink of <-g> makes the active set cycle. Off (0) by default.
+        where the kink of <-g> makes the active set cycle. Off (0) by default. A contact
+        built with eps > 0 may change it later to another eps > 0 (the property ``smoothing``).
     stiffness: penalty k > 0 in N/mm^3 (MPa/mm): p_c = k <-g>. May be changed
         later through the ``stiffness`` property (a Constant in the forms).
     curvature: also linearise the tool normal (the term - k <-g> (N du) . v of the

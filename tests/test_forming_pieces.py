@@ -418,6 +418,9 @@ def test_forming_scene_refuses_bad_input(kw, match):
 def test_forming_scene_defaults_accepted():
     _, v = _values()
     assert v["forming_pressure"] == 0.02 and v["interface"] == "tied"
+    # ramp_smoothing is the dynamic driver's: the quasi-static driver takes a plain penalty ramp
+    _, v = _values(driver="quasi-static", contact_smoothing=0.0)
+    assert v["ramp_smoothing"] > 0 and v["contact_smoothing"] == 0.0
 
 
 def test_fibre_angle_measure():
@@ -563,15 +566,17 @@ def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(coarse_dyna
     stages = [r["stage"] for r in dyn["steps"]]
     n, m, k = stages.count("dynamic"), stages.count("hold"), stages.count("equilibrium")
     assert n >= 10 and m >= 2 and stages == ["dynamic"] * n + ["hold"] * m + ["equilibrium"] * k
-    # one equilibrium per smoothing length, narrowed by factors of at most 4 to contact_smoothing
-    eps = [r["contact_smoothing_mm"] for r in dyn["steps"][n + m:]]
+    # the contacts' smoothing: ramp_smoothing through the ramp and hold, then one equilibrium per
+    # smoothing length, narrowed by factors of at most 4 to contact_smoothing
     eps_ramp, eps_end = dyn["parameters"]["ramp_smoothing"], dyn["parameters"]["contact_smoothing"]
-    assert eps[-1] == eps_end
-    if eps_ramp > eps_end:
-        assert k == math.ceil(math.log(eps_ramp / eps_end) / math.log(4.0) - 1e-9)
-        assert all(4.0 * (1 + 1e-12) * b >= a > b for a, b in zip([eps_ramp] + eps, eps))
-    else:
-        assert k == 1
+    assert eps_ramp > eps_end > 0  # (the defaults: the continuation is what this test checks)
+    assert all(r["contact_smoothing_mm"] == pytest.approx(eps_ramp, rel=1e-12) for r in dyn["steps"][:n + m])
+    eps = [r["contact_smoothing_mm"] for r in dyn["steps"][n + m:]]
+    assert eps[-1] == pytest.approx(eps_end, rel=1e-12)
+    # the fewest equal factors of at most 4: (0.1 / 0.02)^(1/2) = 2.24 at the defaults
+    ratio = eps_ramp / eps_end
+    assert ratio ** (1 / k) <= 4.0 * (1 + 1e-12) and (k == 1 or ratio ** (1 / (k - 1)) > 4.0)
+    assert all(a / b == pytest.approx(ratio ** (1 / k), rel=1e-9) for a, b in zip([eps_ramp] + eps, eps))
     times = [r["time_s"] for r in dyn["steps"][:n + m]]
     assert all(b > a for a, b in zip(times, times[1:]))
     assert times[n - 1] == pytest.approx(0.1, rel=1e-12) and times[-1] == pytest.approx(0.12, rel=1e-12)

@@ -238,9 +238,10 @@ class TwistedPlateForming:
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
               min_inclusive=False),
         Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
-        Param("ramp_smoothing", 0.1, "mm", "dynamic driver: smoothing length of the tool and wall contacts' "
-              "ramp during the pressure ramp and hold, narrowed to contact_smoothing for the final "
-              "equilibrium (a soft onset: fewer Newton iterations; 0: contact_smoothing throughout)", min=0.0),
+        Param("ramp_smoothing", 0.1, "mm", "dynamic driver: smoothing length of the tool and wall contacts "
+              "while the pressure rises and is held, then contact_smoothing in the final equilibria "
+              "(narrowed by factors of at most 4, an equilibrium each): a soft contact onset, fewer Newton "
+              "iterations (0: contact_smoothing throughout)", min=0.0),
         Param("max_penetration", 1.0, "mm", "a step penetrating the tool deeper than this fails", min=0.0,
               min_inclusive=False),
         Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on (>= 3), a step whose "
@@ -272,7 +273,7 @@ class TwistedPlateForming:
         if v["interface"] == "coulomb" and v["driver"] != "dynamic":
             raise ConfigError("parameter 'interface': 'coulomb' needs driver = dynamic (friction is path-"
                               "dependent; the quasi-static driver's volume control is written for one field)")
-        if v["ramp_smoothing"] > 0 and v["contact_smoothing"] == 0:
+        if v["driver"] == "dynamic" and v["ramp_smoothing"] > 0 and v["contact_smoothing"] == 0:
             raise ConfigError("parameter 'ramp_smoothing': a ramp smoothing narrowed for the final equilibrium "
                               "needs contact_smoothing > 0 (the forms are built with or without smoothing); "
                               "set ramp_smoothing = 0")
@@ -661,9 +662,9 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
     then the static equilibrium at the forming pressure from the last dynamic state
     (``QuasiStatic.equilibrate``): the reported end state is a static equilibrium whatever
     the inertia did on the way. With ``ramp_smoothing`` the tool and wall contacts ramp with
-    that smoothing length; the final equilibrium narrows it to ``contact_smoothing`` by
-    factors of at most ``_NARROWING`` (an equilibrium each), so the end state is the sharp
-    penalty's whatever the ramp used."""
+    that smoothing length; the final equilibria narrow it to ``contact_smoothing`` by
+    factors of at most ``_NARROWING`` (an equilibrium each), so the end state is that of
+    ``contact_smoothing`` whatever the ramp used."""
     comm = driver.comm
     T, n, pmax = v["ramp_time"], v["time_steps"], v["forming_pressure"]
     contacts[0].curvature = True
@@ -675,7 +676,8 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
     def recorder(stage):
         def on_step(t, its, cut, wall):
             ke = comm.allreduce(dolfinx.fem.assemble_scalar(kinetic), op=MPI.SUM)
-            record(stage, pmax * min(t / T, 1.0), its, cut, wall, time_s=t, kinetic_energy_mJ=ke)
+            record(stage, pmax * min(t / T, 1.0), its, cut, wall, time_s=t, kinetic_energy_mJ=ke,
+                   contact_smoothing_mm=contacts[0].smoothing)
         return on_step
 
     # dt_min: a fold of the diaphragms toppling at h = 4 mm needed steps below dt_max/64 (measured)
@@ -686,16 +688,23 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
     # the smoothing lengths of the final equilibria: eps narrowed geometrically to eps_end
     stages = [eps_end]
     if eps > eps_end:
-        m = int(np.ceil(np.log(eps / eps_end) / np.log(_NARROWING) - 1e-9))
+        m = max(1, int(np.ceil(np.log(eps / eps_end) / np.log(_NARROWING) - 1e-9)))
         stages = [eps * (eps_end / eps) ** (i / m) for i in range(1, m + 1)]
         stages[-1] = eps_end
     for eps_i in stages:
+        eps_before = contacts[0].smoothing
         if eps > 0:  # (the driver refreshes the contacts' linearisation before its first residual)
             for c in contacts:
                 c.smoothing = eps_i
-        rec = driver.equilibrate(1.0)
+        try:
+            rec = driver.equilibrate(1.0)
+        except SolverError:
+            if eps > 0:  # the last converged state's smoothing, for its figures
+                for c in contacts:
+                    c.smoothing = eps_before
+            raise
         record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
-               final_newton_iterations=rec.final_newton_iterations, contact_smoothing_mm=eps_i)
+               final_newton_iterations=rec.final_newton_iterations, contact_smoothing_mm=contacts[0].smoothing)
 
 
 #: the largest factor by which the final equilibria of ``_dynamic_forming`` narrow the smoothing
