@@ -669,9 +669,10 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
     T, n, pmax = v["ramp_time"], v["time_steps"], v["forming_pressure"]
     contacts[0].curvature = True
     eps, eps_end = v["ramp_smoothing"], v["contact_smoothing"]
-    if eps > 0:
-        for c in contacts:
-            c.smoothing = eps
+    # the contacts whose smoothing changes (none without ramp_smoothing)
+    smoothed = contacts if eps > 0 else []
+    for c in smoothed:
+        c.smoothing = eps
 
     def recorder(stage):
         def on_step(t, its, cut, wall):
@@ -693,15 +694,13 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
         stages[-1] = eps_end
     for eps_i in stages:
         eps_before = contacts[0].smoothing
-        if eps > 0:  # (the driver refreshes the contacts' linearisation before its first residual)
-            for c in contacts:
-                c.smoothing = eps_i
+        for c in smoothed:  # (the driver refreshes the contacts' linearisation before its first residual)
+            c.smoothing = eps_i
         try:
             rec = driver.equilibrate(1.0)
         except SolverError:
-            if eps > 0:  # the last converged state's smoothing, for its figures
-                for c in contacts:
-                    c.smoothing = eps_before
+            for c in smoothed:  # the last converged state's smoothing, for its figures
+                c.smoothing = eps_before
             raise
         record("equilibrium", pmax, rec.newton_iterations, 0, rec.wall_time, pseudo_steps=rec.pseudo_steps,
                final_newton_iterations=rec.final_newton_iterations, contact_smoothing_mm=contacts[0].smoothing)
