@@ -126,10 +126,19 @@ def cells_containing(mesh, points: np.ndarray) -> np.ndarray:
     return cells
 
 
+#: the C compiler's flags for every form's kernels (FFCx JIT; dolfinx's default is -O2): -O3 with
+#: the machine's own vector instructions makes the forming scene's Ogden tangent about 2x faster
+#: (18.8 k cells: 0.033 s against 0.048-0.085 s a matrix, measured; -O3 or -march=native alone
+#: gain little). The flags enter the JIT cache's key; the cache (~/.cache/fenics) is the machine's.
+JIT_COMPILE_ARGS = ["-O3", "-march=native"]
+
+
 def form(expr, jit_options: dict | None = None):
-    """Compile a UFL form (or a list of forms)."""
-    return dolfinx.fem.form(expr, jit_options=jit_options) if NEW_API else \
-        dolfinx.fem.form(expr, jit_params=jit_options or {})
+    """Compile a UFL form (or a list of forms), with ``JIT_COMPILE_ARGS`` unless ``jit_options``
+    gives its own ``cffi_extra_compile_args``."""
+    options = {"cffi_extra_compile_args": list(JIT_COMPILE_ARGS), **(jit_options or {})}
+    return dolfinx.fem.form(expr, jit_options=options) if NEW_API else \
+        dolfinx.fem.form(expr, jit_params=options)
 
 
 def create_matrix(a):

@@ -154,3 +154,45 @@ def test_predictors_change_the_start_not_the_step():
     assert 3 * first["acceleration"] < first["velocity"] < first["displacement"] / 3
     with pytest.raises(ValueError, match="predictor"):
         Dynamic(sheet, dyn._residual, dyn._v_test, [], RHO * H, 1e-3, predictor="zero")
+
+
+def test_kinetic_reset_stops_the_motion_at_its_kinetic_peaks():
+    """Kinetic damping (``kinetic_reset``): the undamped (1,1) mode released from rest with
+    amplitude A. Without it the mode swings through; with kinetic_reset = 0 the run is the same
+    step for step up to the first step whose kinetic energy is below the one before (the
+    discrete peak, at a quarter period), where the membrane is stopped: from then on it swings
+    about the flat state with the amplitude it had there, |cos(omega t_reset)| A ~ 0.3 A,
+    and the vibration energy is the strain energy it had at that step."""
+    from fenform import post
+
+    T = _period(1)
+    centre = [[L / 2, L / 2, 0.0]]
+    runs = {}
+    for reset in (None, 0.0):
+        sheet, dyn, energy, e_flat = _setup(8, 1.0, T / 20, 1, 0.5)
+        dyn.kinetic_reset = reset
+        w, ke, e = [], [], []
+
+        def on_step(t, its, cut, wall):
+            w.append(post.point_values(sheet.u, centre)[0, 2])
+            ke.append(dyn.kinetic_energy())
+            e.append(_total(energy) - e_flat)
+
+        dyn.run(T, T / 20, on_step=on_step)
+        runs[reset] = (np.array(w), np.array(ke), np.array(e), dyn.kinetic_resets)
+    (w0, ke0, e0, n0), (w1, ke1, e1, n1) = runs[None], runs[0.0]
+    print("centre deflection (mm), free:", np.round(w0, 3), "reset:", np.round(w1, 3), "resets", n1)
+    first = int(np.flatnonzero(np.diff(ke0) < 0)[0]) + 1  # the first step past the kinetic peak
+    assert n0 == 0 and n1 >= 1
+    assert first == 5  # omega dt = 2 pi / 20: the peak at a quarter period, step 5 of 20
+    assert np.allclose(w1[:first + 1], w0[:first + 1], rtol=0, atol=1e-10)
+    assert ke1[first] == 0.0 and ke0[first] > 0.8 * ke0.max()
+    stopped = abs(w1[first])
+    assert 0.2 * 0.5 < stopped < 0.4 * 0.5
+    assert np.abs(w1[first:]).max() <= stopped * (1 + 1e-6)  # never swings further than where it stopped
+    assert np.abs(w0).max() > 0.95 * 0.5  # (without: the full swing)
+    # the vibration energy after the stop: the strain energy there (no kinetic energy is made)
+    assert e1[first + 1:].max() <= e1[first] * (1 + 1e-3)
+    assert e1[first] == pytest.approx(e0[0] * (stopped / 0.5) ** 2, rel=0.05)
+    with pytest.raises(ValueError, match="kinetic_reset"):
+        Dynamic(sheet, dyn._residual, dyn._v_test, [], RHO * H, 1e-3, kinetic_reset=-1.0)

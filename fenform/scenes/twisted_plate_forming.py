@@ -217,6 +217,9 @@ class TwistedPlateForming:
               kind="int", min=1),
         Param("hold_time", 0.1, "s", "dynamic driver: the forming pressure held after the ramp before the static "
               "equilibrium is sought", min=0.0),
+        Param("kinetic_reset", 0.0, "mJ", "dynamic driver: kinetic damping: after a step past a peak of the "
+              "kinetic energy above this, the stack restarts from rest (a fold snapping through is stopped "
+              "at its peaks; 0: off)", min=0.0),
         Param("mass_damping", 300.0, "1/s", "dynamic driver: mass-proportional (Rayleigh) damping a_M", min=0.0),
         Param("diaphragm_density", 1.15e-9, "t/mm^3", "diaphragm density (dynamic driver)", min=0.0,
               min_inclusive=False),
@@ -490,10 +493,10 @@ class TwistedPlateForming:
                                   # 15th (h = 4 mm: ~17 % of all iterations were spent after that point in
                                   # failed attempts, measured)
                                   stagnation=v["newton_stagnation"] or None,
+                                  kinetic_reset=v["kinetic_reset"] or None,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
                                   options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9, "snes_max_it": 15})
-                kinetic = compat.form(dynamic.kinetic_energy_form())
 
         # output: fields on P1, the diaphragm history in one binary file
         u_out = post.nodal(sheet.u, mesh, (3,), name="displacement")
@@ -548,7 +551,7 @@ class TwistedPlateForming:
             t0 = time.perf_counter()
             try:
                 if v["driver"] == "dynamic":
-                    _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record)
+                    _dynamic_forming(v, dynamic, driver, contacts, set_load, record)
                 else:
                     _quasi_static_forming(v, driver, volume, contact, set_load, record, on_pressure_step, p_switch)
             except SolverError as err:
@@ -576,6 +579,7 @@ class TwistedPlateForming:
             out.summary["contact_limited_node_steps"] = comm.allreduce(limiter.limited, op=MPI.SUM)
         if v["driver"] == "dynamic":  # Newton solves stopped by the stagnation test (then cut back)
             out.summary["newton_stagnated"] = dynamic.problem.stagnated
+            out.summary["kinetic_resets"] = dynamic.kinetic_resets  # restarts from rest (kinetic_reset)
         out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
 
         with out.stage("evaluate"):
@@ -656,7 +660,7 @@ def _quasi_static_forming(v, driver, volume, contact, set_load, record, on_press
         driver.run(on_pressure_step, converged_start=sheet_u.x.array.copy())
 
 
-def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
+def _dynamic_forming(v, dynamic, driver, contacts, set_load, record):
     """Driver ``dynamic``: the net pressure ramped linearly over ``ramp_time`` from rest
     (generalized-alpha, rho_inf = 0.5, lumped mass, mass damping), held for ``hold_time``,
     then the static equilibrium at the forming pressure from the last dynamic state
@@ -665,7 +669,6 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
     that smoothing length; the final equilibria narrow it to ``contact_smoothing`` by
     factors of at most ``_NARROWING`` (an equilibrium each), so the end state is that of
     ``contact_smoothing`` whatever the ramp used."""
-    comm = driver.comm
     T, n, pmax = v["ramp_time"], v["time_steps"], v["forming_pressure"]
     contacts[0].curvature = True
     eps, eps_end = v["ramp_smoothing"], v["contact_smoothing"]
@@ -676,9 +679,8 @@ def _dynamic_forming(v, dynamic, kinetic, driver, contacts, set_load, record):
 
     def recorder(stage):
         def on_step(t, its, cut, wall):
-            ke = comm.allreduce(dolfinx.fem.assemble_scalar(kinetic), op=MPI.SUM)
-            record(stage, pmax * min(t / T, 1.0), its, cut, wall, time_s=t, kinetic_energy_mJ=ke,
-                   contact_smoothing_mm=contacts[0].smoothing)
+            record(stage, pmax * min(t / T, 1.0), its, cut, wall, time_s=t,
+                   kinetic_energy_mJ=dynamic.kinetic_energy(), contact_smoothing_mm=contacts[0].smoothing)
         return on_step
 
     # dt_min: a fold of the diaphragms toppling at h = 4 mm needed steps below dt_max/64 (measured)
