@@ -143,7 +143,7 @@ class Dynamic:
                  lumped: bool = False, rayleigh: tuple[float, float] = (0.0, 0.0), prefix: str = "dynamic_",
                  options: dict | None = None, update=None, check=None, max_step: float | None = None,
                  predictor: str = "acceleration", jacobian_terms=None, reuse_lu: int = 0, step_limiter=None,
-                 stagnation: int | None = None, kinetic_reset: float | None = None):
+                 stagnation: int | None = None):
         if not dt > 0:
             raise ValueError(f"dt must be positive, got {dt!r}")
         if predictor not in self.PREDICTORS:
@@ -190,12 +190,7 @@ class Dynamic:
         self._a_tmp, self._v_tmp = dolfinx.fem.Function(V), dolfinx.fem.Function(V)
         self.time = 0.0
         self.last_resorts = 0
-        if kinetic_reset is not None and not (np.isfinite(kinetic_reset) and kinetic_reset >= 0):
-            raise ValueError(f"kinetic_reset must be None or a kinetic energy >= 0 (N mm), got {kinetic_reset!r}")
-        self.kinetic_reset = kinetic_reset
-        self.kinetic_resets = 0
         self._kinetic_form = None
-        self._kinetic_before = 0.0
 
     def _update_at_alpha(self, u):
         """The refresh hook (e.g. ``PenaltyContact.update``) at u_{n+1-alpha_f}, where R is evaluated.
@@ -321,8 +316,6 @@ class Dynamic:
                     if resort:
                         snes.setTolerances(max_it=max_it)
                         self.problem.stagnation = stagnation
-            if self.kinetic_reset is not None:
-                self._reset_at_kinetic_peak()
             wall = time.perf_counter() - start
             steps.append((self.time, h, its, cutbacks, wall))
             if on_step is not None:
@@ -341,21 +334,6 @@ class Dynamic:
             self._kinetic_form = compat.form(self.kinetic_energy_form())
         comm = self.sheet.mesh.comm
         return comm.allreduce(dolfinx.fem.assemble_scalar(self._kinetic_form), op=MPI.SUM)
-
-    def _reset_at_kinetic_peak(self):
-        """``kinetic_reset``: after a step whose kinetic energy fell below the last step's, and that
-        one was above ``kinetic_reset``, the motion restarts from rest (v = a = 0): kinetic damping,
-        as in dynamic relaxation (Cundall). A static equilibrium stays one; a snap-through's
-        motion is stopped at its energy's peaks instead of ringing down through mass damping."""
-        ke = self.kinetic_energy()
-        if ke < self._kinetic_before and self._kinetic_before > self.kinetic_reset:
-            self.v.x.array[:] = 0.0
-            self.a.x.array[:] = 0.0
-            self.kinetic_resets += 1
-            log.debug("    kinetic energy %.3g N mm after its peak %.3g N mm: the motion restarts from rest",
-                      ke, self._kinetic_before)
-            ke = 0.0
-        self._kinetic_before = ke
 
 
 # ============================================================================ explicit dynamics

@@ -217,9 +217,6 @@ class TwistedPlateForming:
               kind="int", min=1),
         Param("hold_time", 0.1, "s", "dynamic driver: the forming pressure held after the ramp before the static "
               "equilibrium is sought", min=0.0),
-        Param("kinetic_reset", 0.0, "mJ", "dynamic driver: kinetic damping: after a step past a peak of the "
-              "kinetic energy above this, the stack restarts from rest (a fold snapping through is stopped "
-              "at its peaks; 0: off)", min=0.0),
         Param("mass_damping", 300.0, "1/s", "dynamic driver: mass-proportional (Rayleigh) damping a_M", min=0.0),
         Param("diaphragm_density", 1.15e-9, "t/mm^3", "diaphragm density (dynamic driver)", min=0.0,
               min_inclusive=False),
@@ -493,7 +490,6 @@ class TwistedPlateForming:
                                   # 15th (h = 4 mm: ~17 % of all iterations were spent after that point in
                                   # failed attempts, measured)
                                   stagnation=v["newton_stagnation"] or None,
-                                  kinetic_reset=v["kinetic_reset"] or None,
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
                                   options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9, "snes_max_it": 15})
@@ -579,7 +575,6 @@ class TwistedPlateForming:
             out.summary["contact_limited_node_steps"] = comm.allreduce(limiter.limited, op=MPI.SUM)
         if v["driver"] == "dynamic":  # Newton solves stopped by the stagnation test (then cut back)
             out.summary["newton_stagnated"] = dynamic.problem.stagnated
-            out.summary["kinetic_resets"] = dynamic.kinetic_resets  # restarts from rest (kinetic_reset)
         out.summary["linear_iterations"] = sum(pr.linear_iterations for pr in problems)
 
         with out.stage("evaluate"):
