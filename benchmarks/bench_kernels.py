@@ -5,8 +5,9 @@ dofs), stretched and bent so that no term vanishes, the tangent matrix and the r
 diaphragms' two-term Ogden membrane and of the preform's fibre membrane are assembled with the
 kernels compiled with ``-O2`` (dolfinx's default) and with ``compat.JIT_COMPILE_ARGS``: the
 median of REPEATS assemblies each (``A.zeroEntries`` + ``assemble_matrix`` + ``A.assemble``),
-and the largest difference of the two matrices relative to the largest entry (the same
-arithmetic, reordered: round-off). Writes
+the two builds in turn so that the machine's drift falls on both alike, and the largest
+difference of the two matrices relative to the largest entry (the same arithmetic, reordered:
+round-off). Writes
 
     results/bench/kernels.csv
 
@@ -68,7 +69,7 @@ def main():
     for name, W in (("Ogden membrane", diaphragms.energy(sheet)), ("fibre membrane", preform.energy(sheet))):
         R = ufl.derivative(W * sheet.dx, sheet.u, v)
         J = ufl.derivative(R, sheet.u, du)
-        matrices = {}
+        cases = []
         for label, flags in FLAGS.items():
             opts = {"cffi_extra_compile_args": flags}
             t0 = time.perf_counter()
@@ -78,29 +79,34 @@ def main():
             A.assemble()
             b = dolfinx.fem.petsc.assemble_vector(Rf)
 
-            def tangent():
+            def tangent(A=A, Jf=Jf):
                 A.zeroEntries()
                 dolfinx.fem.petsc.assemble_matrix(A, Jf)
                 A.assemble()
 
-            def residual():
+            def residual(b=b, Rf=Rf):
                 with b.localForm() as loc:
                     loc.set(0.0)
                 dolfinx.fem.petsc.assemble_vector(b, Rf)
 
-            t_J, t_R = _timed(tangent, args.repeats), _timed(residual, args.repeats)
-            matrices[label] = A
-            rows.append({"form": name, "flags": " ".join(flags), "cells": cells, "ranks": comm.size,
-                         "compile_or_cache_s": compile_s, "tangent_s": comm.allreduce(t_J, op=MPI.MAX),
-                         "residual_s": comm.allreduce(t_R, op=MPI.MAX)})
-        A0, A1 = matrices.values()
-        scale = A0.norm(3)  # PETSc NORM_INFINITY: the largest row sum; the entries' scale
+            cases.append((flags, compile_s, A, tangent, residual, [], []))
+        # the flags alternate, one assembly each in turn: the machine's drift falls on both alike
+        for _ in range(args.repeats):
+            for _, _, _, tangent, residual, t_J, t_R in cases:
+                t_J.append(_timed(tangent, 1))
+                t_R.append(_timed(residual, 1))
+        (_, _, A0, *_), (_, _, A1, *_) = cases
         D = A1.copy()
         D.axpy(-1.0, A0)
-        for r in rows[-2:]:
-            r["tangent_difference_rel"] = D.norm(3) / scale
-        for A in (D, *matrices.values()):
+        difference = D.norm(3) / A0.norm(3)  # PETSc NORM_INFINITY: the largest row sum
+        for flags, compile_s, A, _, _, t_J, t_R in cases:
+            rows.append({"form": name, "flags": " ".join(flags), "cells": cells, "ranks": comm.size,
+                         "compile_or_cache_s": compile_s,
+                         "tangent_s": comm.allreduce(statistics.median(t_J), op=MPI.MAX),
+                         "residual_s": comm.allreduce(statistics.median(t_R), op=MPI.MAX),
+                         "tangent_difference_rel": difference})
             A.destroy()
+        D.destroy()
     if comm.rank == 0:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)

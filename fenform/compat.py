@@ -127,9 +127,10 @@ def cells_containing(mesh, points: np.ndarray) -> np.ndarray:
 
 
 #: the C compiler's flags for every form's kernels (FFCx JIT; dolfinx's default is -O2): -O3 with
-#: the machine's own vector instructions makes the forming scene's Ogden tangent about 2x faster
-#: (18.8 k cells: 0.033 s against 0.048-0.085 s a matrix, measured; -O3 or -march=native alone
-#: gain little). The flags enter the JIT cache's key; the cache (~/.cache/fenics) is the machine's.
+#: the machine's own vector instructions assembles the forming scene's Ogden tangent in 0.7 of the
+#: time (18.8 k cells: 0.073 against 0.103 s, ``benchmarks/bench_kernels.py``; -O3 or -march=native
+#: alone gained less). The flags enter the JIT cache's key; the cache (~/.cache/fenics) is the
+#: machine's own, so -march=native is this machine's instruction set.
 JIT_COMPILE_ARGS = ["-O3", "-march=native"]
 
 
