@@ -41,6 +41,7 @@ bench: setup
 	$(PY) benchmarks/bench_dynamics.py
 	$(PY) benchmarks/bench_dynamic_cases.py
 	$(PY) benchmarks/bench_quasistatic.py
+	$(PY) benchmarks/bench_kernels.py
 
 # the forming scene at h = 16, 12, 8 mm serially and 8 mm on 2 ranks (about 40 minutes)
 bench-forming: setup
