@@ -7,6 +7,8 @@ instead of testing versions itself.
 
 from __future__ import annotations
 
+import os
+
 import dolfinx
 import dolfinx.fem
 import dolfinx.fem.petsc
@@ -126,12 +128,36 @@ def cells_containing(mesh, points: np.ndarray) -> np.ndarray:
     return cells
 
 
-#: the C compiler's flags for every form's kernels (FFCx JIT; dolfinx's default is -O2): -O3 with
-#: the machine's own vector instructions assembles the forming scene's Ogden tangent in 0.7 of the
-#: time (18.8 k cells: 0.073 against 0.103 s, ``benchmarks/bench_kernels.py``; -O3 or -march=native
-#: alone gained less). The flags enter the JIT cache's key; the cache (~/.cache/fenics) is the
-#: machine's own, so -march=native is this machine's instruction set.
-JIT_COMPILE_ARGS = ["-O3", "-march=native"]
+def _host_isa() -> str:
+    """A short hash of this CPU's instruction-set flags (Linux /proc/cpuinfo; else the platform)."""
+    import hashlib
+    import platform
+
+    flags = platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            flags = next((line for line in f if line.startswith(("flags", "Features"))), flags)
+    except OSError:
+        pass
+    return hashlib.sha1(flags.encode()).hexdigest()[:12]
+
+
+def _jit_compile_args() -> list[str]:
+    """``FENFORM_JIT_CFLAGS`` (space-separated) if set, else -O3 for this CPU (see JIT_COMPILE_ARGS)."""
+    env = os.environ.get("FENFORM_JIT_CFLAGS")
+    if env is not None:
+        return env.split()
+    # FFCx keys its cache on the flags' text, not the CPU they resolve to: the define makes a
+    # cache shared between machines (a network home, a copied cache) hold one build per CPU
+    return ["-O3", "-march=native", "-g0", f"-DFENFORM_HOST_ISA={_host_isa()}"]
+
+
+#: the C compiler's flags for every form's kernels (FFCx JIT; dolfinx's default is -O2 -g0):
+#: -O3 with this CPU's own vector instructions assembles the forming scene's Ogden tangent in 0.7
+#: of the time (18.8 k cells: 0.073 against 0.103 s, ``benchmarks/bench_kernels.py``); the
+#: matrices agree to 1e-15. Set ``FENFORM_JIT_CFLAGS`` (e.g. "-O2 -g0") to choose others. The
+#: expressions (``dolfinx.fem.Expression``: interpolation) keep dolfinx's defaults.
+JIT_COMPILE_ARGS = _jit_compile_args()
 
 
 def form(expr, jit_options: dict | None = None):

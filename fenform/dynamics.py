@@ -328,7 +328,7 @@ class Dynamic:
         """1/2 int rho_A v . v dA (the mass form of the velocity, consistent: not lumped)."""
         return 0.5 * mass_form(self.sheet, self.rho, self.v, self.v)
 
-    def kinetic_energy(self) -> float:
+    def current_kinetic_energy(self) -> float:
         """The kinetic energy of the current velocity (N mm = mJ), summed over the ranks (collective)."""
         if self._kinetic_form is None:
             self._kinetic_form = compat.form(self.kinetic_energy_form())

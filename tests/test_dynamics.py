@@ -81,14 +81,19 @@ def test_energy_conserved_over_100_periods():
     sheet, dyn, energy, e_flat = _setup(8, 1.0, T / steps_per_period, 1, 0.5)
     e0 = _total(energy)
     e_vib = e0 - e_flat
-    drift = 0.0
+    drift, ke_max = 0.0, 0.0
+    assert dyn.current_kinetic_energy() == 0.0  # released from rest
     for n in range(100 * steps_per_period):
         dyn.step()
+        if n < steps_per_period:  # the first period: all of the vibration energy is kinetic at its peaks
+            ke_max = max(ke_max, dyn.current_kinetic_energy())
         if n % steps_per_period == steps_per_period - 1:
             drift = max(drift, abs(_total(energy) - e0) / e_vib)
-    print(f"period {T:.4g} s, vibration energy {e_vib:.4g}, max drift {drift:.2e}")
+    print(f"period {T:.4g} s, vibration energy {e_vib:.4g}, max drift {drift:.2e}, kinetic peak {ke_max:.4g}")
     assert e_vib > 0
     assert drift < 1e-3
+    # the peaks sampled within half a step (omega dt / 2 = pi / 20): at least cos^2(pi / 20) = 0.976
+    assert 0.97 * e_vib < ke_max <= e_vib * (1 + 1e-3)
 
 
 def test_period_matches_linear_membrane():
@@ -154,4 +159,3 @@ def test_predictors_change_the_start_not_the_step():
     assert 3 * first["acceleration"] < first["velocity"] < first["displacement"] / 3
     with pytest.raises(ValueError, match="predictor"):
         Dynamic(sheet, dyn._residual, dyn._v_test, [], RHO * H, 1e-3, predictor="zero")
-

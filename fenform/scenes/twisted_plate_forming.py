@@ -493,6 +493,7 @@ class TwistedPlateForming:
                                   # N: the differenced contact direction leaves a noise of ~1e-9
                                   # a step not converged in 15 iterations is better halved
                                   options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9, "snes_max_it": 15})
+                dynamic.current_kinetic_energy()  # its form compiled here, in the compile stage
 
         # output: fields on P1, the diaphragm history in one binary file
         u_out = post.nodal(sheet.u, mesh, (3,), name="displacement")
@@ -675,7 +676,7 @@ def _dynamic_forming(v, dynamic, driver, contacts, set_load, record):
     def recorder(stage):
         def on_step(t, its, cut, wall):
             record(stage, pmax * min(t / T, 1.0), its, cut, wall, time_s=t,
-                   kinetic_energy_mJ=dynamic.kinetic_energy(), contact_smoothing_mm=contacts[0].smoothing)
+                   kinetic_energy_mJ=dynamic.current_kinetic_energy(), contact_smoothing_mm=contacts[0].smoothing)
         return on_step
 
     # dt_min: a fold of the diaphragms toppling at h = 4 mm needed steps below dt_max/64 (measured)
