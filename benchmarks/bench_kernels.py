@@ -37,8 +37,10 @@ import ufl  # noqa: E402
 
 from common import write_csv  # noqa: E402
 from fenform import compat  # noqa: E402
+from fenform.config import resolve  # noqa: E402
 from fenform.kinematics import Sheet  # noqa: E402
 from fenform.materials import FibreMembrane, Ogden  # noqa: E402
+from fenform.scenes.twisted_plate_forming import TwistedPlateForming  # noqa: E402
 
 #: dolfinx's default flags, and fenform's
 FLAGS = (["-O2", "-g0"], list(compat.JIT_COMPILE_ARGS))
@@ -63,9 +65,11 @@ def main():
     cells = mesh.topology.index_map(2).size_global
     sheet = Sheet(mesh, degree=1, fibre=math.pi / 2)
     sheet.u.interpolate(lambda x: np.vstack([0.05 * x[0] + 0.01 * x[1], 0.03 * x[1], 2e-4 * x[0] * x[1]]))
-    # the scene's defaults (twisted_plate_forming): both diaphragms tied, 1 mm each; the UD preform
-    diaphragms = Ogden(mu=(0.150904, 0.000813392), alpha=(3.0918, 0.81451), thickness=2.0)
-    preform = FibreMembrane(E1=149.0, E2=10.0, G12=5.0, nu12=0.0, thickness=0.25, compression_factor=1.0)
+    # the scene's defaults: both diaphragms tied (twice one's thickness), the UD preform
+    d = resolve(TwistedPlateForming.params)
+    diaphragms = Ogden(mu=d["mu"], alpha=d["alpha"], thickness=2 * d["diaphragm_thickness"])
+    preform = FibreMembrane(E1=d["E1"], E2=d["E2"], G12=d["G12"], nu12=d["nu12"], thickness=d["preform_thickness"],
+                            compression_factor=d["compression_factor"])
     v, du = ufl.TestFunction(sheet.V), ufl.TrialFunction(sheet.V)
     rows = []
     for name, W in (("Ogden membrane", diaphragms.energy(sheet)), ("fibre membrane", preform.energy(sheet))):

@@ -150,8 +150,7 @@ class CaseA:
         res = {**self.results(), "steps": n_steps, "newton": newton, "cutbacks": cutbacks, "wall": wall,
                "last_resorts": dyn.last_resorts, "stagnation": dyn.problem.stagnation, "solves_seen": seen,
                "time": dyn.time, "contact_updates": self.contact.updates - updates0,
-               "kinetic_energy": self.mesh.comm.allreduce(
-                   dolfinx.fem.assemble_scalar(compat.form(dyn.kinetic_energy_form())), op=MPI.SUM)}
+               "kinetic_energy": dyn.current_kinetic_energy()}
         dyn.problem.destroy()
         return res
 
