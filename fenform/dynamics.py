@@ -263,7 +263,8 @@ class Dynamic:
 
     def run(self, t_end: float, dt_max: float, set_load: Callable[[float], None] | None = None,
             on_step: Callable[[float, int, int, float], None] | None = None, dt_min: float | None = None,
-            growth: float = 1.5, easy_iterations: int = 8, last_resort: bool = True) -> list[tuple]:
+            growth: float = 1.5, easy_iterations: int = 8, last_resort: bool = True,
+            cooldown: int = 0) -> list[tuple]:
         """Step from ``self.time`` to ``t_end`` with an adaptive step: a step whose Newton fails is
         retried from the last state with half the step (down to ``dt_min``, default dt_max/64);
         after a step of at most ``easy_iterations`` Newton iterations the step grows by ``growth``
@@ -275,13 +276,18 @@ class Dynamic:
         (and no ``stagnation`` test) before the run gives up (counted in ``last_resorts``; the
         forming scene at h = 4 mm failed with |R| = 1.9e-4 N at the 15th and last iteration,
         quadratic, against atol 1e-6).
+        ``cooldown``: the step grows only after this many steps in a row without a cut-back (0:
+        whenever Newton was easy; a step that had to be cut back was near the largest that
+        converges, and grown again it failed again).
         Returns the steps as (t, dt, Newton iterations, cut-backs, wall time); raises
         SolverError naming the time."""
+        if not (isinstance(cooldown, (int, np.integer)) and cooldown >= 0):
+            raise ValueError(f"cooldown must be an integer >= 0 (steps), got {cooldown!r}")
         if not (dt_max > 0 and t_end > self.time):
             raise ValueError(f"run needs dt_max > 0 and t_end > the current time {self.time}, got "
                              f"dt_max = {dt_max!r}, t_end = {t_end!r}")
         dt_min = dt_max / 64 if dt_min is None else dt_min
-        dt, steps = dt_max, []
+        dt, steps, calm = dt_max, [], cooldown
         snes = self.problem.snes
         max_it, stagnation = snes.getTolerances()[3], self.problem.stagnation
         while self.time < t_end * (1 - 1e-12):
@@ -320,7 +326,11 @@ class Dynamic:
             steps.append((self.time, h, its, cutbacks, wall))
             if on_step is not None:
                 on_step(self.time, its, cutbacks, wall)
-            if its <= easy_iterations:
+            if cutbacks:
+                calm = 0
+            else:
+                calm += 1
+            if its <= easy_iterations and calm >= cooldown:
                 dt = min(dt * growth, dt_max)
         return steps
 

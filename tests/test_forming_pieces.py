@@ -408,6 +408,7 @@ def _values(**kw):
     ({"newton_stagnation": 2}, "newton_stagnation"),
     ({"newton_stagnation": -1}, "newton_stagnation"),
     ({"contact_step_limit": -0.1}, "contact_step_limit"),
+    ({"step_cooldown": -1}, "step_cooldown"),
     ({"ramp_smoothing": 0.1, "contact_smoothing": 0.0}, "ramp_smoothing"),
 ])
 def test_forming_scene_refuses_bad_input(kw, match):

@@ -257,6 +257,8 @@ class TwistedPlateForming:
               min_inclusive=False, max=1.0),
         Param("history_every", 1, "", "store the diaphragm displacement every this many load steps", kind="int",
               min=1),
+        Param("step_cooldown", 1, "", "dynamic driver: steps in a row without a cut-back before the step grows "
+              "again (Dynamic.run(cooldown); 0: after every easy step)", kind="int", min=0),
         Param("reuse_lu", 3, "", "linear solver: old LU factors precondition GMRES while it converges in this "
               "many iterations (0: a fresh LU at every Newton iterate; NonlinearProblem(reuse_lu))", kind="int",
               min=0),
@@ -681,9 +683,12 @@ def _dynamic_forming(v, dynamic, driver, contacts, set_load, record):
 
     # dt_min: a fold of the diaphragms toppling at h = 4 mm needed steps below dt_max/64 (measured)
     dt_min = T / n / 256
-    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"), dt_min=dt_min)
+    # a step that had to be cut back was near the largest that converges: grown at once, it failed
+    # again (h = 8 mm: 644 Newton iterations with a cooldown of 1 step against 713, measured)
+    kw = dict(cooldown=v["step_cooldown"])
+    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"), dt_min=dt_min, **kw)
     if v["hold_time"] > 0:  # the forming pressure held: the motion the ramp left dies out
-        dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"), dt_min=dt_min)
+        dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"), dt_min=dt_min, **kw)
     # the smoothing lengths of the final equilibria: eps narrowed geometrically to eps_end
     stages = [eps_end]
     if eps > eps_end:
