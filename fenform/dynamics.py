@@ -268,7 +268,7 @@ class Dynamic:
         """Step from ``self.time`` to ``t_end`` with an adaptive step: a step whose Newton fails is
         retried from the last state with half the step (down to ``dt_min``, default dt_max/64);
         after a step of at most ``easy_iterations`` Newton iterations the step grows by ``growth``
-        (up to ``dt_max``). A failed step is not retried at the size that failed: with the
+        (up to ``dt_max``; and see ``cooldown``). A failed step is not retried at the size that failed: with the
         fixed-step ``advance`` the forming scene spent half its Newton iterations on failures,
         each followed by another full step. ``set_load(t)`` as for ``advance``;
         ``on_step(t, newton_iterations, cutbacks, wall_time)`` after every step. ``last_resort``: a
@@ -276,18 +276,19 @@ class Dynamic:
         (and no ``stagnation`` test) before the run gives up (counted in ``last_resorts``; the
         forming scene at h = 4 mm failed with |R| = 1.9e-4 N at the 15th and last iteration,
         quadratic, against atol 1e-6).
-        ``cooldown``: the step grows only after this many steps in a row without a cut-back (0:
-        whenever Newton was easy; a step that had to be cut back was near the largest that
-        converges, and grown again it failed again).
+        ``cooldown``: besides the ``easy_iterations`` condition, the step grows only once the last
+        ``cooldown`` steps (this one included) needed no cut-back (0: after every easy step; a
+        step that had to be cut back was near the largest that converges, and grown at once it
+        failed again). The step size and this count start afresh at every call.
         Returns the steps as (t, dt, Newton iterations, cut-backs, wall time); raises
         SolverError naming the time."""
-        if not (isinstance(cooldown, (int, np.integer)) and cooldown >= 0):
+        if isinstance(cooldown, bool) or not (isinstance(cooldown, (int, np.integer)) and cooldown >= 0):
             raise ValueError(f"cooldown must be an integer >= 0 (steps), got {cooldown!r}")
         if not (dt_max > 0 and t_end > self.time):
             raise ValueError(f"run needs dt_max > 0 and t_end > the current time {self.time}, got "
                              f"dt_max = {dt_max!r}, t_end = {t_end!r}")
         dt_min = dt_max / 64 if dt_min is None else dt_min
-        dt, steps, calm = dt_max, [], cooldown
+        dt, steps, clean = dt_max, [], cooldown
         snes = self.problem.snes
         max_it, stagnation = snes.getTolerances()[3], self.problem.stagnation
         while self.time < t_end * (1 - 1e-12):
@@ -327,10 +328,10 @@ class Dynamic:
             if on_step is not None:
                 on_step(self.time, its, cutbacks, wall)
             if cutbacks:
-                calm = 0
+                clean = 0
             else:
-                calm += 1
-            if its <= easy_iterations and calm >= cooldown:
+                clean += 1
+            if its <= easy_iterations and clean >= cooldown:
                 dt = min(dt * growth, dt_max)
         return steps
 

@@ -161,14 +161,16 @@ def test_predictors_change_the_start_not_the_step():
         Dynamic(sheet, dyn._residual, dyn._v_test, [], RHO * H, 1e-3, predictor="zero")
 
 
-@pytest.mark.parametrize("cooldown, sizes", [
+@pytest.mark.parametrize("cooldown, sizes, cuts", [
     # a step converges only up to 0.3: tried at 1, 0.5 and 0.25 (two cut-backs), grown by 1.5 to
     # 0.375 at once (a cut-back to 0.1875), grown to 0.28125, the rest (0.28125) to t_end = 1
-    (0, [0.25, 0.1875, 0.28125, 0.28125]),
+    (0, [0.25, 0.1875, 0.28125, 0.28125], [2, 1, 0, 0]),
     # with cooldown 1, a step after a cut-back keeps its size; the next one grows
-    (1, [0.25, 0.25, 0.1875, 0.1875, 0.125]),
+    (1, [0.25, 0.25, 0.1875, 0.1875, 0.125], [2, 0, 1, 0, 0]),
+    # with cooldown 2, two clean steps before it grows (to 0.375, clipped to the rest, 0.25)
+    (2, [0.25, 0.25, 0.25, 0.25], [2, 0, 0, 0]),
 ])
-def test_the_step_grows_only_after_a_cooldown(cooldown, sizes):
+def test_the_step_grows_only_after_a_cooldown(cooldown, sizes, cuts):
     """``Dynamic.run(cooldown=n)``: after a step that needed a cut-back, n steps in a row without
     one before the step grows again. Newton is replaced by a stand-in that converges (in 3
     iterations) for steps up to 0.3 and fails above: the step sizes are a closed sequence."""
@@ -185,6 +187,8 @@ def test_the_step_grows_only_after_a_cooldown(cooldown, sizes):
     dyn.step = step
     steps = dyn.run(1.0, 1.0, dt_min=1e-3, cooldown=cooldown)
     assert [s[1] for s in steps] == pytest.approx(sizes, rel=1e-12)
-    assert [s[3] for s in steps] == ([2, 1, 0, 0] if cooldown == 0 else [2, 0, 1, 0, 0])
+    assert [s[3] for s in steps] == cuts
     with pytest.raises(ValueError, match="cooldown"):
         dyn.run(2.0, 1.0, cooldown=-1)
+    with pytest.raises(ValueError, match="cooldown"):
+        dyn.run(2.0, 1.0, cooldown=True)

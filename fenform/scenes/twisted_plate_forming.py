@@ -685,10 +685,11 @@ def _dynamic_forming(v, dynamic, driver, contacts, set_load, record):
     dt_min = T / n / 256
     # a step that had to be cut back was near the largest that converges: grown at once, it failed
     # again (h = 8 mm: 644 Newton iterations with a cooldown of 1 step against 713, measured)
-    kw = dict(cooldown=v["step_cooldown"])
-    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"), dt_min=dt_min, **kw)
+    dynamic.run(T, T / n, lambda t: set_load(min(t / T, 1.0)), recorder("dynamic"), dt_min=dt_min,
+                cooldown=v["step_cooldown"])
     if v["hold_time"] > 0:  # the forming pressure held: the motion the ramp left dies out
-        dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"), dt_min=dt_min, **kw)
+        dynamic.run(T + v["hold_time"], T / n, lambda t: set_load(1.0), recorder("hold"), dt_min=dt_min,
+                    cooldown=v["step_cooldown"])
     # the smoothing lengths of the final equilibria: eps narrowed geometrically to eps_end
     stages = [eps_end]
     if eps > eps_end:
