@@ -1057,10 +1057,11 @@ class HermiteTable:
     3.3e-3 mm and 3e-2 in the gradient next to the platform, skirt and floor edges
     (``tests/test_tools.py`` checks the bounds).
 
-    Cost: one vectorised gather of 16 numbers per point, 2.3 ms for 10 000 points against
-    29 ms for the twisted plate's own evaluation; building it evaluates f once at every
-    node (0.7 M nodes for the 420 mm square the forming scene tabulates at 0.5 mm: 1.3 s,
-    split over the ranks of ``comm`` if given). The grid covers ``bounds`` rounded up to
+    Cost: one gather of the 16 numbers of a cell per point and three or four small contractions:
+    6.8 ms for 20 000 points (8.6 ms with the Hessian; 11 and 16 ms summing the 16 products term by
+    term, session 14's code) against 100 ms for the twisted plate's own evaluation (session 15's
+    machine). Building it evaluates f once at every node (0.7 M nodes for the 420 mm square the
+    forming scene tabulates at 0.5 mm: 1.3 s, split over the ranks of ``comm`` if given). The grid covers ``bounds`` rounded up to
     whole cells: ``self.bounds``; points outside it are passed to ``evaluate``.
     """
 
@@ -1108,8 +1109,10 @@ class HermiteTable:
         fxy = np.empty((nx, ny))
         fxy[:, 1:-1] = (v[:, 2:, 1] - v[:, :-2, 1]) / (2 * s)
         fxy[:, 0], fxy[:, -1] = (v[:, 1, 1] - v[:, 0, 1]) / s, (v[:, -1, 1] - v[:, -2, 1]) / s
-        # per node: f, s f_x, s f_y, s^2 f_xy (the Hermite coefficients in cell coordinates)
-        self._nodes = np.stack([v[..., 0], s * v[..., 1], s * v[..., 2], s * s * fxy], axis=-1)
+        # per node the Hermite coefficients in cell coordinates, indexed (p, q) = (0, 0), (0, 1), (1, 0),
+        # (1, 1) (p = 1 the x-slope, q = 1 the y-slope): f, s f_y, s f_x, s^2 f_xy; node (i, j) is row i ny + j
+        self._nodes = np.stack([v[..., 0], s * v[..., 2], s * v[..., 1], s * s * fxy], axis=-1).reshape(nx * ny, 4)
+        self._corners = np.array([0, 1, ny, ny + 1])  # rows of the corners (a, b) = (0, 0), (0, 1), (1, 0), (1, 1)
 
     @staticmethod
     def _basis(t, second: bool = False):
@@ -1148,29 +1151,22 @@ class HermiteTable:
             u, w = (x[idx] - xmin) / s, (y[idx] - ymin) / s
             i = np.minimum(u.astype(np.int64), nx - 2)
             j = np.minimum(w.astype(np.int64), ny - 2)
-            hu, du, ddu = self._basis(u - i, hessian)
-            hw, dw, ddw = self._basis(w - j, hessian)
-            N = self._nodes
-            m = len(idx)
-            val, gx, gy = np.zeros(m), np.zeros(m), np.zeros(m)
-            hxx, hxy, hyy = (np.zeros(m), np.zeros(m), np.zeros(m)) if hessian else (None, None, None)
-            for a in (0, 1):
-                for b in (0, 1):
-                    c = N[i + a, j + b]  # (m, 4): f, s f_x, s f_y, s^2 f_xy at the corner
-                    # the corner's value and x-slope basis in u, value and y-slope basis in w
-                    pu, su, dpu, dsu = hu[2 * a], hu[2 * a + 1], du[2 * a], du[2 * a + 1]
-                    pw, sw, dpw, dsw = hw[2 * b], hw[2 * b + 1], dw[2 * b], dw[2 * b + 1]
-                    val += c[:, 0] * pu * pw + c[:, 1] * su * pw + c[:, 2] * pu * sw + c[:, 3] * su * sw
-                    gx += c[:, 0] * dpu * pw + c[:, 1] * dsu * pw + c[:, 2] * dpu * sw + c[:, 3] * dsu * sw
-                    gy += c[:, 0] * pu * dpw + c[:, 1] * su * dpw + c[:, 2] * pu * dsw + c[:, 3] * su * dsw
-                    if hessian:
-                        qu, tu, qw, tw = ddu[2 * a], ddu[2 * a + 1], ddw[2 * b], ddw[2 * b + 1]
-                        hxx += c[:, 0] * qu * pw + c[:, 1] * tu * pw + c[:, 2] * qu * sw + c[:, 3] * tu * sw
-                        hxy += c[:, 0] * dpu * dpw + c[:, 1] * dsu * dpw + c[:, 2] * dpu * dsw + c[:, 3] * dsu * dsw
-                        hyy += c[:, 0] * pu * qw + c[:, 1] * su * qw + c[:, 2] * pu * tw + c[:, 3] * su * tw
-            f[idx], grad[idx, 0], grad[idx, 1] = val, gx / s, gy / s
+            # the interpolant in the cell is h(u)^T C h(w): C[(a, p), (b, q)] the coefficient of the
+            # corner (i + a, j + b), p = 1 its x-slope, q = 1 its y-slope; the basis rows
+            # h = (value at 0, slope at 0, value at 1, slope at 1) are indexed 2 a + p (and 2 b + q)
+            hu, du, ddu = (None if B is None else B.T for B in self._basis(u - i, hessian))
+            hw, dw, ddw = (None if B is None else B.T for B in self._basis(w - j, hessian))
+            # the four corners' rows of the flat table (one ``take``: 3x faster than fancy indexing)
+            C = np.take(self._nodes, (i * ny + j)[:, None] + self._corners, axis=0)  # (m, (a, b), (p, q))
+            C = C.reshape(-1, 2, 2, 2, 2).transpose(0, 1, 3, 2, 4).reshape(-1, 4, 4)
+            Cw, Cdw = np.einsum("mij,mj->mi", C, hw), np.einsum("mij,mj->mi", C, dw)
+            f[idx] = np.einsum("mi,mi->m", hu, Cw)
+            grad[idx, 0] = np.einsum("mi,mi->m", du, Cw) / s
+            grad[idx, 1] = np.einsum("mi,mi->m", hu, Cdw) / s
             if hessian:
-                hess[0, idx], hess[1, idx], hess[2, idx] = hxx / (s * s), hxy / (s * s), hyy / (s * s)
+                hess[0, idx] = np.einsum("mi,mi->m", ddu, Cw) / (s * s)
+                hess[1, idx] = np.einsum("mi,mi->m", du, Cdw) / (s * s)
+                hess[2, idx] = np.einsum("mi,mi->m", hu, np.einsum("mij,mj->mi", C, ddw)) / (s * s)
         if not hessian:
             return f.reshape(shape), grad.reshape(shape + (2,))
         return f.reshape(shape), grad.reshape(shape + (2,)), tuple(hk.reshape(shape) for hk in hess)
