@@ -7,7 +7,10 @@ instead of testing versions itself.
 
 from __future__ import annotations
 
+import logging
 import os
+import time
+from pathlib import Path
 
 import dolfinx
 import dolfinx.fem
@@ -158,6 +161,50 @@ def _jit_compile_args() -> list[str]:
 #: matrices agree to 1e-15. Set ``FENFORM_JIT_CFLAGS`` (e.g. "-O2 -g0") to choose others. The
 #: expressions (``dolfinx.fem.Expression``: interpolation) keep dolfinx's defaults.
 JIT_COMPILE_ARGS = _jit_compile_args()
+
+
+#: s: an FFCx compile lock older than this with no finished module beside it was left by a compile
+#: that died (the largest form here compiles in about a minute)
+STALE_JIT_LOCK_AGE = 900.0
+
+
+def jit_cache_dir() -> Path:
+    """dolfinx's JIT cache folder (``~/.cache/fenics`` unless configured otherwise)."""
+    import dolfinx.jit
+
+    get = getattr(dolfinx.jit, "get_options", None) or dolfinx.jit.get_parameters  # 0.9 / 0.5.2
+    return Path(get()["cache_dir"])
+
+
+def clear_stale_jit_locks(cache_dir=None, older_than: float = STALE_JIT_LOCK_AGE) -> list[Path]:
+    """Remove FFCx's compile locks left by compiles that died; returns the paths removed.
+
+    FFCx claims a form by creating ``libffcx_*.c`` in the cache and marks it done with
+    ``.c.cached``. A process killed while compiling leaves the claim without the mark, and every
+    later process that needs the same form waits 10 s for it and fails ("JIT compilation timed
+    out"). A claim without its mark older than ``older_than`` seconds is such a leftover. Run on
+    import of this module, on every rank (a claim another rank removed first is skipped)."""
+    folder = Path(cache_dir) if cache_dir is not None else jit_cache_dir()
+    removed, now = [], time.time()
+    try:
+        claims = list(folder.glob("libffcx_*.c"))
+    except OSError:
+        return removed
+    for claim in claims:
+        try:
+            if claim.with_suffix(".c.cached").exists() or now - claim.stat().st_mtime < older_than:
+                continue
+            claim.unlink()
+        except OSError:  # gone meanwhile (another rank), or not ours to remove
+            continue
+        removed.append(claim)
+    return removed
+
+
+_cleared = clear_stale_jit_locks()
+if _cleared:
+    logging.getLogger("fenform").warning("removed %d stale JIT compile lock(s) from %s (a compile that died): %s",
+                                         len(_cleared), _cleared[0].parent, ", ".join(p.name for p in _cleared))
 
 
 def form(expr, jit_options: dict | None = None):

@@ -1057,12 +1057,14 @@ class HermiteTable:
     3.3e-3 mm and 3e-2 in the gradient next to the platform, skirt and floor edges
     (``tests/test_tools.py`` checks the bounds).
 
-    Cost: one gather of the 16 numbers of a cell per point and three or four small contractions:
-    6.8 ms for 20 000 points (8.6 ms with the Hessian; 11 and 16 ms summing the 16 products term by
-    term, session 14's code) against 100 ms for the twisted plate's own evaluation (session 15's
-    machine). Building it evaluates f once at every node (0.7 M nodes for the 420 mm square the
-    forming scene tabulates at 0.5 mm: 1.3 s, split over the ranks of ``comm`` if given). The grid covers ``bounds`` rounded up to
-    whole cells: ``self.bounds``; points outside it are passed to ``evaluate``.
+    Cost per point: one gather of its cell's 16 numbers, two 4x4 matrix-vector products (three
+    with the Hessian) and a dot product per output. 20 000 points take 6.8 ms (8.6 ms with the
+    Hessian; 11 and 16 ms with session 14's code, which summed the 16 products term by term),
+    against 100 ms for the twisted plate's own evaluation (session 15's machine). Building the
+    table evaluates f once at every node: 0.7 M nodes for the 420 mm square the forming scene
+    tabulates at 0.5 mm, 1.3 s, split over the ranks of ``comm`` if given. The grid covers
+    ``bounds`` rounded up to whole cells: ``self.bounds``; points outside it are passed to
+    ``evaluate``.
     """
 
     #: grid nodes (whole rows) evaluated per call of ``evaluate`` while building (memory bound)
@@ -1112,7 +1114,8 @@ class HermiteTable:
         # per node the Hermite coefficients in cell coordinates, indexed (p, q) = (0, 0), (0, 1), (1, 0),
         # (1, 1) (p = 1 the x-slope, q = 1 the y-slope): f, s f_y, s f_x, s^2 f_xy; node (i, j) is row i ny + j
         self._nodes = np.stack([v[..., 0], s * v[..., 2], s * v[..., 1], s * s * fxy], axis=-1).reshape(nx * ny, 4)
-        self._corners = np.array([0, 1, ny, ny + 1])  # rows of the corners (a, b) = (0, 0), (0, 1), (1, 0), (1, 1)
+        # the corners (i + a, j + b) of cell (i, j), (a, b) = (0, 0), (0, 1), (1, 0), (1, 1): row offsets from i ny + j
+        self._corners = np.array([0, 1, ny, ny + 1])
 
     @staticmethod
     def _basis(t, second: bool = False):
@@ -1151,7 +1154,7 @@ class HermiteTable:
             u, w = (x[idx] - xmin) / s, (y[idx] - ymin) / s
             i = np.minimum(u.astype(np.int64), nx - 2)
             j = np.minimum(w.astype(np.int64), ny - 2)
-            # the interpolant in the cell is h(u)^T C h(w): C[(a, p), (b, q)] the coefficient of the
+            # the interpolant in the cell is h(u - i)^T C h(w - j): C[(a, p), (b, q)] the coefficient of the
             # corner (i + a, j + b), p = 1 its x-slope, q = 1 its y-slope; the basis rows
             # h = (value at 0, slope at 0, value at 1, slope at 1) are indexed 2 a + p (and 2 b + q)
             hu, du, ddu = (None if B is None else B.T for B in self._basis(u - i, hessian))

@@ -1,12 +1,12 @@
-"""The mesh partition is a function of the mesh alone, not of the machine's load.
+"""The mesh partition depends on the mesh and the number of ranks only, not on the machine's load.
 
 PT-SCOTCH, dolfinx's default partitioner on both Debians, partitions with threads unless
 SCOTCH_PTHREAD_NUMBER = 1, which ``import fenform`` sets (a value the user set wins). With
-threads the same disc (radius 60 mm, h = 4 mm) built on 2 ranks came out in 3 different
-partitions in the first 4 builds of one process, and in 2 different ones in 3 separate runs;
-with one thread it came out in the same partition every time, alone and beside busy processes
-(session 15). A different partition changes round-off, and with it the answer of a run
-whose path is sensitive. The race shows only now and then, so only the setting is tested.
+threads, a disc of radius 60 mm at h = 4 mm built 4 times in one process on 2 ranks came out
+in 3 different partitions, and hard case (a)'s disc in 3 different ones in 5 separate runs;
+with one thread every build gave the same partition, alone and beside busy processes (session
+15). A different partition changes round-off, and with it the answer of a run whose path is
+sensitive. The race shows only now and then, so only the setting is tested.
 """
 
 from __future__ import annotations
@@ -15,15 +15,18 @@ import os
 import subprocess
 import sys
 
+import pytest
 
-def test_importing_fenform_asks_scotch_for_one_thread():
-    import fenform  # noqa: F401
-
-    assert os.environ["SCOTCH_PTHREAD_NUMBER"] == "1"
+#: the environment of an MPI rank: a child Python that saw it could try to join the job
+_MPI_PREFIXES = ("OMPI_", "PMIX_", "PMI_", "HYDRA_", "MPI_")
 
 
-def test_a_users_setting_wins():
-    env = {**os.environ, "SCOTCH_PTHREAD_NUMBER": "2"}
-    out = subprocess.run([sys.executable, "-c", "import fenform, os; print(os.environ['SCOTCH_PTHREAD_NUMBER'])"],
-                         env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "2"
+@pytest.mark.parametrize("given, expected", [(None, "1"), ("2", "2")])
+def test_importing_fenform_asks_scotch_for_one_thread_unless_told_otherwise(given, expected):
+    env = {k: v for k, v in os.environ.items() if not k.startswith(_MPI_PREFIXES) and k != "SCOTCH_PTHREAD_NUMBER"}
+    if given is not None:
+        env["SCOTCH_PTHREAD_NUMBER"] = given
+    out = subprocess.run([sys.executable, "-c", "import os, fenform; print(os.environ['SCOTCH_PTHREAD_NUMBER'])"],
+                         env=env, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == expected

@@ -233,7 +233,7 @@ class TwistedPlateForming:
         Param("tool", "analytic", "", "tool surface: analytic height field or the gmsh mesh", kind="str",
               choices=("analytic", "mesh")),
         Param("tool_table", 0.5, "mm", "tool=analytic: spacing of the grid the mould's height is tabulated on "
-              "(tools.HermiteTable: 3e-9 mm on the part, 3.3e-3 mm at the region edges; 12x cheaper than the "
+              "(tools.HermiteTable: 3e-9 mm on the part, 3.3e-3 mm at the region edges; 15x cheaper than the "
               "mould's own evaluation); 0: evaluate the mould itself", min=0.0, max=20.0),
         Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
               min_inclusive=False),
