@@ -247,6 +247,9 @@ class TwistedPlateForming:
         Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on (>= 3), a step whose "
               "residual is above its smallest of three or more iterations back is cut back "
               "(NonlinearProblem(stagnation); 0: only at the 15th)", kind="int", min=0),
+        Param("dynamic_atol", 1e-2, "N", "dynamic driver: a time step's Newton solve has converged once the "
+              "residual's 2-norm is below this (the final equilibria keep their own 1e-6 N: the reported state is a "
+              "static equilibrium whatever it is)", min=0.0, min_inclusive=False, max=1.0),
         Param("contact_step_limit", 0.05, "mm", "a Newton step moves no node more than this deeper into the "
               "tool or a wall (contact.PenetrationLimit; 0: off)", min=0.0),
         Param("volume_control_from", 0.002, "MPa", "net pressure at which volume control takes over",
@@ -492,9 +495,12 @@ class TwistedPlateForming:
                                   # 15th (h = 4 mm: ~17 % of all iterations were spent after that point in
                                   # failed attempts, measured)
                                   stagnation=v["newton_stagnation"] or None,
-                                  # N: the differenced contact direction leaves a noise of ~1e-9
-                                  # a step not converged in 15 iterations is better halved
-                                  options={**options, "snes_atol": 1e-6, "snes_rtol": 1e-9, "snes_max_it": 15})
+                                  # a step not converged in 15 iterations is better halved. The
+                                  # tolerance: 1e-2 N against 1e-6 before (h = 4 mm: 1145 Newton iterations
+                                  # of all attempts against 1349, the same end state to 1e-13 deg); the
+                                  # residual of a time step is a transient imbalance the next step carries
+                                  options={**options, "snes_atol": v["dynamic_atol"], "snes_rtol": 1e-9,
+                                           "snes_max_it": 15})
                 dynamic.current_kinetic_energy()  # its form compiled here, in the compile stage
 
         # output: fields on P1, the diaphragm history in one binary file
