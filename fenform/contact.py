@@ -733,6 +733,7 @@ class SelfContact(_Penalty):
         self._r_max = float(self.radius_all[self._vertices_all].max()) if len(self._vertices_all) else 0.0
         self._x_search, self.searches = None, 0
         self._constrained = {}
+        self._in_pattern = {}  # per matrix handle: the pair keys i_global n + j with blocks in its pattern
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
         #: that of an unknown whose blocks start with the sheet's displacement (the forming scene's
         #: ``coulomb`` interface: 6, the stack's displacement and the preform's slip)
@@ -850,6 +851,7 @@ class SelfContact(_Penalty):
         B = scale * self._area[i][:, None, None] * K_pair
         idx = PETSc.IntType
         comp = np.arange(3, dtype=idx)
+        self._grow_pattern(A, i, j, free)
         for q in range(len(i)):
             keep = free[bs * i[q] + comp]
             if not keep.any():
@@ -858,6 +860,31 @@ class SelfContact(_Penalty):
             cols = np.concatenate([bs * self._global[i[q]] + comp, bs * j[q] + comp]).astype(idx)
             block = B[q][keep]
             A.setValues(rows, cols, np.hstack([block, block]), addv=PETSc.InsertMode.ADD_VALUES)
+
+    def _grow_pattern(self, A, i, j, free):
+        """Once a pair (i, j) falls outside ``A``'s sparsity, give every candidate pair of the Verlet
+        list a (zero) block there too: the pattern grows in one step, not pair by pair, and a
+        new pattern costs a fresh symbolic factorisation (h = 4 mm on 2 ranks: 221 of 610
+        factorisations before). Entries once added stay; tracked per matrix."""
+        n_global = len(self.radius_all)
+        known = self._in_pattern.setdefault(A.handle, np.zeros(0, np.int64))
+        keys = self._global[i] * n_global + j
+        if np.all(np.isin(keys, known, assume_unique=False)):
+            return
+        ci, cj, _ = self._cand
+        own = ci < self.num_owned
+        ci, cj = ci[own], cj[own]
+        ckeys = self._global[ci] * n_global + cj
+        fresh = np.flatnonzero(~np.isin(ckeys, known))
+        bs, idx = self.block_size, PETSc.IntType
+        comp = np.arange(3, dtype=idx)
+        for q in fresh:
+            keep = free[bs * ci[q] + comp]
+            if keep.any():
+                rows = (bs * self._global[ci[q]] + comp)[keep].astype(idx)
+                A.setValues(rows, (bs * cj[q] + comp).astype(idx), np.zeros((len(rows), 3)),
+                            addv=PETSc.InsertMode.ADD_VALUES)
+        self._in_pattern[A.handle] = np.union1d(known, np.concatenate([ckeys, keys]))
 
     def max_overlap(self) -> float:
         """The largest nodal self-contact pressure |f| (MPa) over all ranks, at the last update."""

@@ -378,3 +378,38 @@ def test_the_candidate_list_is_searched_again_in_time(patches):
     assert a.searches == 2
     assert a.nodes_in_contact() == 2 * (N + 1) ** 2
     np.testing.assert_array_equal(a.force.x.array, b.force.x.array)
+
+
+def test_the_tangents_pattern_grows_by_the_whole_candidate_list_at_once(patches, comm):
+    """The first pair outside the matrix's sparsity gives every candidate pair of the Verlet list
+    its (zero) block: the upper patch 0.8 mm above the lower (candidates: (1 + skin) r = 0.9 mm;
+    no pairs: r = 0.6 mm), then 0.5 mm above it over x < 1.5 (pairs). Its 2 (N + 1)^2 twin pairs, both
+    directions, add 9 entries each at once; when every twin then touches, the pattern (and so
+    the symbolic factorisation) stays."""
+    sheet = _fold(patches)
+    X = sheet.V.tabulate_dof_coordinates()
+    up = X[:, 0] > 0.5 * SHIFT
+    uz = sheet.u.x.array.reshape(-1, 3)
+    uz[up, 2] = 0.8
+    contact = SelfContact(sheet, 10.0, reach=0.1, thickness=0.6, smoothing=0.004)
+    v = ufl.TestFunction(sheet.V)
+    F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) + contact.residual(v)
+    problem = NonlinearProblem(F, sheet.u, [], prefix="self_contact_pattern_", update=contact.update,
+                               jacobian_terms=contact.add_jacobian)
+    x = compat.petsc_vec(sheet.u).copy()
+    problem._jacobian(problem.snes, x, problem.A, problem.A)  # the mesh's pattern only: no pairs yet
+    assert contact.nodes_in_contact() == 0
+    mesh_nz = problem.A.getInfo()["nz_used"]
+    uz[up, 2] = np.where(X[up, 0] - SHIFT < 1.5, 0.5, 0.8)
+    sheet.u.x.scatter_forward()
+    contact.update(sheet.u)
+    assert 0 < contact.nodes_in_contact() < 2 * (N + 1) ** 2
+    problem._jacobian(problem.snes, x, problem.A, problem.A)
+    assert problem.A.getInfo()["nz_used"] == mesh_nz + 9 * 2 * (N + 1) ** 2
+    uz[up, 2] = 0.5
+    sheet.u.x.scatter_forward()
+    contact.update(sheet.u)
+    assert contact.nodes_in_contact() == 2 * (N + 1) ** 2
+    problem._jacobian(problem.snes, x, problem.A, problem.A)
+    assert problem.A.getInfo()["nz_used"] == mesh_nz + 9 * 2 * (N + 1) ** 2
+    problem.destroy()
