@@ -101,8 +101,9 @@ class NonlinearProblem:
         linear solve, the next ``FRESH_STARTS`` (4) solves start with fresh ones (a time step
         that moves a soft sheet far), then old ones are tried again. A factorisation costs ~12
         triangular solves (28 k dofs, MUMPS with OpenBLAS: 0.12 s against 10 ms): the forming
-        scene factorised at every Newton iterate. Sets ``ksp_type`` gmres (the factorisation
-        is ``pc_type`` lu as before), and ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and
+        scene factorised at every Newton iterate. Sets ``ksp_type`` gmres for the solves with
+        old factors and preonly for those with fresh ones (one triangular solve instead of two;
+        the factorisation is ``pc_type`` lu as before), and ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and
         ``ksp_rtol`` 1e-10 unless given. ``factorisations`` counts them.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
@@ -180,6 +181,7 @@ class NonlinearProblem:
             for key, value in (("ksp_gmres_restart", 2 * self.reuse_lu), ("ksp_max_it", 2 * self.reuse_lu),
                                ("ksp_rtol", 1e-10)):
                 self.options.setdefault(key, value)
+            self._gmres_restart = int(self.options["ksp_gmres_restart"])
             self.P = self.A.duplicate()
             # the tangent may gain entries outside the mesh's sparsity (``jacobian_terms``)
             self.P.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
@@ -332,14 +334,22 @@ class NonlinearProblem:
             self._fresh_starts -= 1
             self._refactor = True
         self._first = first
-        self._stale = not self._refactor
-        if self._refactor:
+        fresh = self._refactor
+        self._stale = not fresh
+        if fresh:
             # A's pattern only grows (entries once added stay): P's is A's of an earlier copy
             same = A.getInfo()["nz_used"] == P.getInfo()["nz_used"]
             A.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN if same
                    else PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
             self._refactor = False
             self.factorisations += 1
+        # fresh factors of this tangent solve it in one triangular solve; GMRES would spend two
+        # (its first iteration, and the preconditioned start or the solution's update)
+        kind = PETSc.KSP.Type.PREONLY if fresh else PETSc.KSP.Type.GMRES
+        if ksp.getType() != kind:
+            ksp.setType(kind)
+            if not fresh:
+                ksp.setGMRESRestart(self._gmres_restart)
 
     # -- solve -------------------------------------------------------------------------
     def solve(self) -> int:

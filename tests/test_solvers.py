@@ -181,6 +181,25 @@ def test_reused_factors_give_the_fresh_solution(bar):
     fresh.destroy(), reused.destroy()
 
 
+def test_fresh_factors_solve_without_gmres(bar):
+    """``reuse_lu``: a tangent just factorised is solved by its factors alone (``preonly``, one
+    triangular solve); one left with old factors by GMRES, restarted as configured."""
+    mesh, u, F, f, bc = bar
+    prob = NonlinearProblem(F, u, [bc], prefix="kinds_", reuse_lu=4)
+    ksp = prob.snes.getKSP()
+    x = compat.petsc_vec(u).copy()
+    prob._jacobian(prob.snes, x, prob.A, prob.P)  # the first: factorised
+    assert prob.factorisations == 1 and ksp.getType() == "preonly"
+    prob._jacobian(prob.snes, x, prob.A, prob.P)  # no slow solve since: the old factors
+    assert prob.factorisations == 1 and ksp.getType() == "gmres"
+    assert prob._gmres_restart == 8
+    u.x.array[:] = 0.0
+    f.value = 20.0
+    its = prob.solve()
+    assert its > 0 and prob.residual_norm() < 1e-8
+    prob.destroy()
+
+
 def test_reused_factors_failing_are_replaced(bar):
     """GMRES allowed one iteration to reach 1e-12 fails with the factors of any other tangent:
     Newton goes on with GMRES's best direction, the next tangent is factorised, and it converges."""
