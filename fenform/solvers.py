@@ -101,9 +101,10 @@ class NonlinearProblem:
         linear solve, the next ``FRESH_STARTS`` (4) solves start with fresh ones (a time step
         that moves a soft sheet far), then old ones are tried again. A factorisation costs ~12
         triangular solves (28 k dofs, MUMPS with OpenBLAS: 0.12 s against 10 ms): the forming
-        scene factorised at every Newton iterate. Sets ``ksp_type`` gmres for the solves with
-        old factors and preonly for those with fresh ones (one triangular solve instead of two;
-        the factorisation is ``pc_type`` lu as before), and ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and
+        scene factorised at every Newton iterate. Sets ``ksp_type`` fgmres (flexible GMRES: k
+        iterations, k triangular solves) for the solves with old factors and preonly for those
+        with fresh ones (one triangular solve instead of two; the factorisation is ``pc_type``
+        lu as before); the test is on the true residual (right preconditioning), and ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and
         ``ksp_rtol`` 1e-10 unless given. ``factorisations`` counts them.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
@@ -177,7 +178,7 @@ class NonlinearProblem:
         if self.reuse_lu:
             if self.options.get("pc_type") != "lu":
                 raise ValueError("reuse_lu needs pc_type lu (the factors are what is reused)")
-            self.options["ksp_type"] = "gmres"
+            self.options["ksp_type"] = "fgmres"
             for key, value in (("ksp_gmres_restart", 2 * self.reuse_lu), ("ksp_max_it", 2 * self.reuse_lu),
                                ("ksp_rtol", 1e-10)):
                 self.options.setdefault(key, value)
@@ -344,8 +345,10 @@ class NonlinearProblem:
             self._refactor = False
             self.factorisations += 1
         # fresh factors of this tangent solve it in one triangular solve; GMRES would spend two
-        # (its first iteration, and the preconditioned start or the solution's update)
-        kind = PETSc.KSP.Type.PREONLY if fresh else PETSc.KSP.Type.GMRES
+        # (its first iteration, and the preconditioned start or the solution's update). With old
+        # factors, flexible GMRES (right-preconditioned, keeping M^-1 v): k iterations cost k
+        # triangular solves, left-preconditioned GMRES k + 1 (h = 4 mm: 1571 against 2135)
+        kind = PETSc.KSP.Type.PREONLY if fresh else PETSc.KSP.Type.FGMRES
         if ksp.getType() != kind:
             ksp.setType(kind)
             if not fresh:

@@ -159,7 +159,7 @@ def test_reused_factors_give_the_fresh_solution(bar):
     opts = {"snes_rtol": 1e-12, "snes_atol": 1e-13}
     fresh = NonlinearProblem(F, u, [bc], prefix="fresh_", options=opts)
     reused = NonlinearProblem(F, u, [bc], prefix="reused_", options=opts, reuse_lu=10)
-    assert reused.snes.getKSP().getType() == "gmres"
+    assert reused.snes.getKSP().getType() == "fgmres"
     results = []
     for prob in (fresh, reused):
         u.x.array[:] = 0.0
@@ -183,7 +183,7 @@ def test_reused_factors_give_the_fresh_solution(bar):
 
 def test_fresh_factors_solve_without_gmres(bar):
     """``reuse_lu``: a tangent just factorised is solved by its factors alone (``preonly``, one
-    triangular solve); one left with old factors by GMRES, restarted as configured."""
+    triangular solve); one left with old factors by flexible GMRES, restarted as configured."""
     mesh, u, F, f, bc = bar
     prob = NonlinearProblem(F, u, [bc], prefix="kinds_", reuse_lu=4)
     ksp = prob.snes.getKSP()
@@ -191,7 +191,7 @@ def test_fresh_factors_solve_without_gmres(bar):
     prob._jacobian(prob.snes, x, prob.A, prob.P)  # the first: factorised
     assert prob.factorisations == 1 and ksp.getType() == "preonly"
     prob._jacobian(prob.snes, x, prob.A, prob.P)  # no slow solve since: the old factors
-    assert prob.factorisations == 1 and ksp.getType() == "gmres"
+    assert prob.factorisations == 1 and ksp.getType() == "fgmres"
     assert prob._gmres_restart == 8
     u.x.array[:] = 0.0
     f.value = 20.0

@@ -247,7 +247,7 @@ class TwistedPlateForming:
         Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on (>= 3), a step whose "
               "residual is above its smallest of three or more iterations back is cut back "
               "(NonlinearProblem(stagnation); 0: only at the 15th)", kind="int", min=0),
-        Param("dynamic_atol", 1e-2, "N", "dynamic driver: a time step's Newton solve has converged once the "
+        Param("dynamic_atol", 5e-2, "N", "dynamic driver: a time step's Newton solve has converged once the "
               "residual's 2-norm is below this (the final equilibria keep their own 1e-6 N: the reported state is a "
               "static equilibrium whatever it is)", min=0.0, min_inclusive=False, max=1.0),
         Param("contact_step_limit", 0.05, "mm", "a Newton step moves no node more than this deeper into the "
@@ -262,7 +262,7 @@ class TwistedPlateForming:
               min=1),
         Param("step_cooldown", 1, "", "dynamic driver: steps in a row without a cut-back before the step grows "
               "again (Dynamic.run(cooldown); 0: after every easy step)", kind="int", min=0),
-        Param("reuse_lu", 3, "", "linear solver: old LU factors precondition GMRES while it converges in this "
+        Param("reuse_lu", 1, "", "linear solver: old LU factors precondition GMRES while it converges in this "
               "many iterations (0: a fresh LU at every Newton iterate; NonlinearProblem(reuse_lu))", kind="int",
               min=0),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
@@ -496,9 +496,10 @@ class TwistedPlateForming:
                                   # failed attempts, measured)
                                   stagnation=v["newton_stagnation"] or None,
                                   # a step not converged in 15 iterations is better halved. The
-                                  # tolerance: 1e-2 N against 1e-6 before (h = 4 mm: 1145 Newton iterations
-                                  # of all attempts against 1349, the same end state to 1e-13 deg); the
-                                  # residual of a time step is a transient imbalance the next step carries
+                                  # tolerance: 5e-2 N against 1e-6 before (h = 4 mm on 2 ranks, with
+                                  # reuse_lu 1: 1070 Newton iterations of all attempts against 1349, the
+                                  # same end state to 1e-13 deg; README, session 16); a time step's
+                                  # residual is a transient imbalance that the next steps carry
                                   options={**options, "snes_atol": v["dynamic_atol"], "snes_rtol": 1e-9,
                                            "snes_max_it": 15})
                 dynamic.current_kinetic_energy()  # its form compiled here, in the compile stage
