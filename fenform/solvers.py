@@ -104,8 +104,9 @@ class NonlinearProblem:
         scene factorised at every Newton iterate. Sets ``ksp_type`` fgmres (flexible GMRES: k
         iterations, k triangular solves) for the solves with old factors and preonly for those
         with fresh ones (one triangular solve instead of two; the factorisation is ``pc_type``
-        lu as before); the test is on the true residual (right preconditioning), and ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and
-        ``ksp_rtol`` 1e-10 unless given. ``factorisations`` counts them.
+        lu as before; GMRES's test is on the true residual, right-preconditioned), and
+        ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and ``ksp_rtol`` 1e-10 unless given.
+        ``factorisations`` counts them.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
         outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets

@@ -262,7 +262,7 @@ class TwistedPlateForming:
               min=1),
         Param("step_cooldown", 1, "", "dynamic driver: steps in a row without a cut-back before the step grows "
               "again (Dynamic.run(cooldown); 0: after every easy step)", kind="int", min=0),
-        Param("reuse_lu", 1, "", "linear solver: old LU factors precondition GMRES while it converges in this "
+        Param("reuse_lu", 1, "", "linear solver: old LU factors precondition flexible GMRES while it converges in this "
               "many iterations (0: a fresh LU at every Newton iterate; NonlinearProblem(reuse_lu))", kind="int",
               min=0),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
