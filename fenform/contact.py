@@ -733,7 +733,6 @@ class SelfContact(_Penalty):
         self._r_max = float(self.radius_all[self._vertices_all].max()) if len(self._vertices_all) else 0.0
         self._x_search, self.searches = None, 0
         self._constrained = {}
-        self._in_pattern = {}  # per matrix handle: the pair keys i_global n + j with blocks in its pattern
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
         #: that of an unknown whose blocks start with the sheet's displacement (the forming scene's
         #: ``coulomb`` interface: 6, the stack's displacement and the preform's slip)
@@ -865,9 +864,13 @@ class SelfContact(_Penalty):
         """Once a pair (i, j) falls outside ``A``'s sparsity, give every candidate pair of the Verlet
         list a (zero) block there too: the pattern grows in one step, not pair by pair, and a
         new pattern costs a fresh symbolic factorisation (h = 4 mm on 2 ranks: 221 of 610
-        factorisations before). Entries once added stay; tracked per matrix."""
+        factorisations before). Entries once added stay; the keys of the pairs with blocks are kept
+        on the matrix itself (a PETSc attribute: it lives and dies with the matrix)."""
         n_global = len(self.radius_all)
-        known = self._in_pattern.setdefault(A.handle, np.zeros(0, np.int64))
+        name = f"fenform_self_contact_pattern_{id(self)}"
+        known = A.getAttr(name)
+        if known is None:
+            known = np.zeros(0, np.int64)
         keys = self._global[i] * n_global + j
         if np.all(np.isin(keys, known, assume_unique=False)):
             return
@@ -884,7 +887,7 @@ class SelfContact(_Penalty):
                 rows = (bs * self._global[ci[q]] + comp)[keep].astype(idx)
                 A.setValues(rows, (bs * cj[q] + comp).astype(idx), np.zeros((len(rows), 3)),
                             addv=PETSc.InsertMode.ADD_VALUES)
-        self._in_pattern[A.handle] = np.union1d(known, np.concatenate([ckeys, keys]))
+        A.setAttr(name, np.union1d(known, np.concatenate([ckeys, keys])))
 
     def max_overlap(self) -> float:
         """The largest nodal self-contact pressure |f| (MPa) over all ranks, at the last update."""

@@ -104,7 +104,8 @@ class NonlinearProblem:
         scene factorised at every Newton iterate. Sets ``ksp_type`` fgmres (flexible GMRES: k
         iterations, k triangular solves) for the solves with old factors and preonly for those
         with fresh ones (one triangular solve instead of two; the factorisation is ``pc_type``
-        lu as before; GMRES's test is on the true residual, right-preconditioned), and
+        lu as before; right-preconditioned, FGMRES tests its estimate of the unpreconditioned
+        residual; a fresh factorisation's solve, as with reuse_lu = 0, is not checked), and
         ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and ``ksp_rtol`` 1e-10 unless given.
         ``factorisations`` counts them.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
@@ -348,7 +349,8 @@ class NonlinearProblem:
         # fresh factors of this tangent solve it in one triangular solve; GMRES would spend two
         # (its first iteration, and the preconditioned start or the solution's update). With old
         # factors, flexible GMRES (right-preconditioned, keeping M^-1 v): k iterations cost k
-        # triangular solves, left-preconditioned GMRES k + 1 (h = 4 mm: 1571 against 2135)
+        # triangular solves, left-preconditioned GMRES k + 1 (h = 4 mm on 2 ranks, reuse_lu 1:
+        # 1571 against 2135, in two runs whose paths differ slightly)
         kind = PETSc.KSP.Type.PREONLY if fresh else PETSc.KSP.Type.FGMRES
         if ksp.getType() != kind:
             ksp.setType(kind)

@@ -380,12 +380,14 @@ def test_the_candidate_list_is_searched_again_in_time(patches):
     np.testing.assert_array_equal(a.force.x.array, b.force.x.array)
 
 
-def test_the_tangents_pattern_grows_by_the_whole_candidate_list_at_once(patches, comm):
+@pytest.mark.parametrize("clamped", [False, True])
+def test_the_tangents_pattern_grows_by_the_whole_candidate_list_at_once(patches, comm, clamped):
     """The first pair outside the matrix's sparsity gives every candidate pair of the Verlet list
     its (zero) block: the upper patch 0.8 mm above the lower (candidates: (1 + skin) r = 0.9 mm;
     no pairs: r = 0.6 mm), then 0.5 mm above it over x < 1.5 (pairs). Its 2 (N + 1)^2 twin pairs, both
     directions, add 9 entries each at once; when every twin then touches, the pattern (and so
-    the symbolic factorisation) stays."""
+    the symbolic factorisation) stays. ``clamped`` (the lower patch clamped, the upper held in its
+    plane): the Dirichlet rows get no blocks, so only the upper nodes' z rows do, 3 entries a twin."""
     sheet = _fold(patches)
     X = sheet.V.tabulate_dof_coordinates()
     up = X[:, 0] > 0.5 * SHIFT
@@ -394,8 +396,9 @@ def test_the_tangents_pattern_grows_by_the_whole_candidate_list_at_once(patches,
     contact = SelfContact(sheet, 10.0, reach=0.1, thickness=0.6, smoothing=0.004)
     v = ufl.TestFunction(sheet.V)
     F = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v) + contact.residual(v)
-    problem = NonlinearProblem(F, sheet.u, [], prefix="self_contact_pattern_", update=contact.update,
-                               jacobian_terms=contact.add_jacobian)
+    problem = NonlinearProblem(F, sheet.u, _bcs(sheet) if clamped else [], prefix="self_contact_pattern_",
+                               update=contact.update, jacobian_terms=contact.add_jacobian)
+    grown = 3 * (N + 1) ** 2 if clamped else 9 * 2 * (N + 1) ** 2
     x = compat.petsc_vec(sheet.u).copy()
     problem._jacobian(problem.snes, x, problem.A, problem.A)  # the mesh's pattern only: no pairs yet
     assert contact.nodes_in_contact() == 0
@@ -405,11 +408,11 @@ def test_the_tangents_pattern_grows_by_the_whole_candidate_list_at_once(patches,
     contact.update(sheet.u)
     assert 0 < contact.nodes_in_contact() < 2 * (N + 1) ** 2
     problem._jacobian(problem.snes, x, problem.A, problem.A)
-    assert problem.A.getInfo()["nz_used"] == mesh_nz + 9 * 2 * (N + 1) ** 2
+    assert problem.A.getInfo()["nz_used"] == mesh_nz + grown
     uz[up, 2] = 0.5
     sheet.u.x.scatter_forward()
     contact.update(sheet.u)
     assert contact.nodes_in_contact() == 2 * (N + 1) ** 2
     problem._jacobian(problem.snes, x, problem.A, problem.A)
-    assert problem.A.getInfo()["nz_used"] == mesh_nz + 9 * 2 * (N + 1) ** 2
+    assert problem.A.getInfo()["nz_used"] == mesh_nz + grown
     problem.destroy()

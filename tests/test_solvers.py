@@ -183,7 +183,8 @@ def test_reused_factors_give_the_fresh_solution(bar):
 
 def test_fresh_factors_solve_without_gmres(bar):
     """``reuse_lu``: a tangent just factorised is solved by its factors alone (``preonly``, one
-    triangular solve); one left with old factors by flexible GMRES, restarted as configured."""
+    triangular solve); one left with old factors by flexible GMRES. (Its restart, set again after
+    the switch, has no getter in petsc4py 3.18: not checked here.)"""
     mesh, u, F, f, bc = bar
     prob = NonlinearProblem(F, u, [bc], prefix="kinds_", reuse_lu=4)
     ksp = prob.snes.getKSP()
@@ -192,7 +193,6 @@ def test_fresh_factors_solve_without_gmres(bar):
     assert prob.factorisations == 1 and ksp.getType() == "preonly"
     prob._jacobian(prob.snes, x, prob.A, prob.P)  # no slow solve since: the old factors
     assert prob.factorisations == 1 and ksp.getType() == "fgmres"
-    assert prob._gmres_restart == 8
     u.x.array[:] = 0.0
     f.value = 20.0
     its = prob.solve()

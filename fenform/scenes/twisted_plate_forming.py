@@ -249,7 +249,7 @@ class TwistedPlateForming:
               "(NonlinearProblem(stagnation); 0: only at the 15th)", kind="int", min=0),
         Param("dynamic_atol", 5e-2, "N", "dynamic driver: a time step's Newton solve has converged once the "
               "residual's 2-norm is below this (the final equilibria keep their own 1e-6 N: the reported state is a "
-              "static equilibrium whatever it is)", min=0.0, min_inclusive=False, max=1.0),
+              "static equilibrium whatever dynamic_atol is)", min=0.0, min_inclusive=False, max=1.0),
         Param("contact_step_limit", 0.05, "mm", "a Newton step moves no node more than this deeper into the "
               "tool or a wall (contact.PenetrationLimit; 0: off)", min=0.0),
         Param("volume_control_from", 0.002, "MPa", "net pressure at which volume control takes over",
@@ -263,7 +263,8 @@ class TwistedPlateForming:
         Param("step_cooldown", 1, "", "dynamic driver: steps in a row without a cut-back before the step grows "
               "again (Dynamic.run(cooldown); 0: after every easy step)", kind="int", min=0),
         Param("reuse_lu", 1, "", "linear solver: old LU factors precondition flexible GMRES while it converges in this "
-              "many iterations (0: a fresh LU at every Newton iterate; NonlinearProblem(reuse_lu))", kind="int",
+              "many iterations (0: a fresh LU at every Newton iterate; 1: in the forming runs a fresh LU and "
+              "one direction from old factors in turn; NonlinearProblem(reuse_lu))", kind="int",
               min=0),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
         Param("fields", True, "", "write XDMF fields at every stored step", kind="bool"),
@@ -497,8 +498,8 @@ class TwistedPlateForming:
                                   stagnation=v["newton_stagnation"] or None,
                                   # a step not converged in 15 iterations is better halved. The
                                   # tolerance: 5e-2 N against 1e-6 before (h = 4 mm on 2 ranks, with
-                                  # reuse_lu 1: 1070 Newton iterations of all attempts against 1349, the
-                                  # same end state to 1e-13 deg; README, session 16); a time step's
+                                  # reuse_lu 1: 1039-1070 Newton iterations of all attempts in four runs
+                                  # against 1349, the same end state to 1e-13 deg; README, session 16); a time step's
                                   # residual is a transient imbalance that the next steps carry
                                   options={**options, "snes_atol": v["dynamic_atol"], "snes_rtol": 1e-9,
                                            "snes_max_it": 15})
