@@ -872,7 +872,7 @@ class SelfContact(_Penalty):
         if known is None:
             known = np.zeros(0, np.int64)
         keys = self._global[i] * n_global + j
-        if np.all(np.isin(keys, known, assume_unique=False)):
+        if np.all(np.isin(keys, known)):
             return
         ci, cj, _ = self._cand
         own = ci < self.num_owned
