@@ -479,6 +479,37 @@ class PenaltyContact(_Penalty):
             raise ValueError("PenaltyContact.energy: no closed-form energy with smoothing > 0; use residual()")
         return 0.5 * self._k * ufl.max_value(-self.gap_ufl(at_points=True), 0.0) ** 2 * self.dx
 
+    def nodal_terms(self):
+        """(f, K): the nodal force per reference area f = p n (MPa, (n, 3)) and its node-wise tangent
+        K = df/du = -k H(-g) n (x) d + p N ((n, 3, 3); H the logistic function when smoothed) at the
+        last ``update``, all local nodes (ghosts too). The residual -int (f + K (u - u_k)) . v dA
+        with the vertex rule is then this contact's (P1 triangles only: there the forms are node-wise
+        already; ``NodalContacts`` sums several contacts into one such term)."""
+        if not self.lumped:
+            raise ValueError("PenaltyContact.nodal_terms: P1 triangle sheets only (the vertex rule's nodes "
+                             "are the contact points); P2 sheets and quadrilaterals use residual()")
+        g = self.gap.x.array
+        n = self.normal.x.array.reshape(-1, 3)
+        p = self.pressure.x.array
+        with np.errstate(over="ignore", invalid="ignore"):
+            if self._smoothed:  # d p / d(-g): the logistic function of -g/eps, overflow-free
+                e = np.exp(-np.abs(g) / self.smoothing)
+                act = np.where(g < 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
+            else:
+                act = (g < 0.0).astype(float)
+        act = self.stiffness * np.where(np.isfinite(g), act, 0.0)
+        f = np.zeros((len(g), 3))
+        K = np.zeros((len(g), 3, 3))
+        on = np.flatnonzero((p > 0.0) | (act > 0.0))
+        if len(on):
+            n_on = n[on]
+            d_on = n_on if self.closed_form else self.direction.x.array.reshape(-1, 3)[on]
+            f[on] = p[on, None] * n_on
+            K[on] = -act[on, None, None] * n_on[:, :, None] * d_on[:, None, :]
+            if not self.closed_form:  # (a closed form's normal is constant: N = 0)
+                K[on] += p[on, None, None] * self.normal_gradient.x.array.reshape(-1, 3, 3)[on]
+        return f, K
+
     # -- results -----------------------------------------------------------------------------
     def _owned_gaps(self):
         """(gaps, current positions) of the owned contact points at the last update: the nodes and,
@@ -925,6 +956,98 @@ class SelfContact(_Penalty):
         out, expr = self._out
         out.interpolate(expr)
         return out
+
+
+class NodalContacts:
+    """Tool, wall and self-contact of a P1 triangle sheet as one node-wise term of the residual,
+
+        - int (f + K (u - u_k)) . v dA   (vertex rule),
+
+    f = sum of the contacts' nodal forces per area and K their node-wise tangents
+    (``PenaltyContact.nodal_terms``; a ``SelfContact``'s ``force`` and ``stiffness_matrix``), u_k the
+    displacement at the last ``update``. With the vertex rule each contact's own form is node-wise
+    already, so the sum is the same residual and tangent (to round-off), but one term packs 15
+    numbers per node instead of each contact its own, and the penalty ramp (a softplus: an
+    exponential and a logarithm at every vertex of every cell, for every contact) is evaluated
+    once per node in NumPy, not in the kernels (the forming scene at h = 4 mm, serially: the
+    tangent of the tool and the four walls took 21 ms of 75, their residual 20 of 27, measured).
+    A ``SelfContact``'s pair coupling still goes in through its ``add_jacobian``.
+
+    ``update(u)`` refreshes every contact at u and then the sums (call it where each contact's
+    ``update`` would be called: before every assembly).
+    """
+
+    def __init__(self, contacts, self_contact=None):
+        self.contacts = list(contacts)
+        if not all(isinstance(c, PenaltyContact) for c in self.contacts):
+            raise ValueError(f"NodalContacts: contacts must be PenaltyContact, got {self.contacts!r}")
+        if self_contact is not None and not isinstance(self_contact, SelfContact):
+            raise ValueError(f"NodalContacts: self_contact must be a SelfContact or None, got {self_contact!r}")
+        self.self_contact = self_contact
+        bodies = self.contacts + ([self_contact] if self_contact is not None else [])
+        if not bodies:
+            raise ValueError("NodalContacts needs at least one contact")
+        sheet = bodies[0].sheet
+        if any(b.sheet is not sheet for b in bodies):
+            raise ValueError("NodalContacts: all contacts must be on one sheet")
+        if sheet.degree != 1 or compat.cell_type_name(sheet.mesh) != "triangle":
+            raise ValueError("NodalContacts: P1 triangle sheets only (node-wise contact forms)")
+        self.sheet, self.u = sheet, sheet.u
+        V = sheet.V
+        self.dx = ufl.dx(domain=sheet.mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+        self.force = dolfinx.fem.Function(V, name="contact_force")
+        self.stiffness_matrix = dolfinx.fem.Function(compat.function_space(sheet.mesh, "Lagrange", 1, (9,)),
+                                                     name="contact_stiffness")
+        self.u_k = dolfinx.fem.Function(V, name="u_at_nodal_contact_update")
+        # node i of V is node m[i] of a contact's spaces
+        self._to_q9 = _node_map(V, self.stiffness_matrix.function_space)
+        # (a PenaltyContact numbers the nodes of its gap, normal and normal-gradient spaces alike)
+        self._maps = [_node_map(V, c.gap.function_space) for c in self.contacts]
+        if self_contact is not None:
+            self._self_q9 = _node_map(V, self_contact.stiffness_matrix.function_space)
+        self.update(self.u)
+
+    def update(self, u=None):
+        """Refresh every contact at u (the sheet's displacement), then the summed f and K; u_k = u."""
+        u = self.u if u is None else u
+        for c in self.contacts:
+            c.update(u)
+        if self.self_contact is not None:
+            self.self_contact.update(u)
+        self.refresh()
+
+    def refresh(self):
+        """The summed f and K from the contacts' last updates (u_k = the sheet's displacement now)."""
+        self.u_k.x.array[:] = self.u.x.array
+        nloc = len(self.u.x.array) // 3
+        f = np.zeros((nloc, 3))
+        K = np.zeros((nloc, 9))
+        for c, to_q in zip(self.contacts, self._maps):
+            fc, Kc = c.nodal_terms()  # by the contact's own node numbering
+            f += fc[to_q]
+            K += Kc.reshape(-1, 9)[to_q]
+        if self.self_contact is not None:
+            sc = self.self_contact
+            f += sc.force.x.array.reshape(-1, 3)
+            K += sc.stiffness_matrix.x.array.reshape(-1, 9)[self._self_q9]
+        self.force.x.array[:] = f.reshape(-1)
+        self.stiffness_matrix.x.array.reshape(-1, 9)[self._to_q9] = K
+
+    def residual(self, v):
+        """The term to add to R(u; v): - int (f + K (u - u_k)) . v dA (exact at u = u_k)."""
+        Km = ufl.as_matrix([[self.stiffness_matrix[3 * a + b] for b in range(3)] for a in range(3)])
+        return -ufl.dot(self.force + ufl.dot(Km, self.u - self.u_k), v) * self.dx
+
+
+def _node_map(V, W):
+    """Index array m with node i of V (a block of its dofs, ghosts included) node m[i] of W (the same
+    mesh and degree, another block size)."""
+    vd, wd = compat.dofmap_array(V), compat.dofmap_array(W)
+    m = np.full(V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts, -1, dtype=np.int64)
+    m[vd.ravel()] = wd.ravel()
+    if np.any(m < 0):
+        raise ValueError("_node_map: a node of V is in no cell")
+    return m
 
 
 def _check_nonnegative(name, value, unit) -> float:

@@ -416,3 +416,58 @@ def test_the_tangents_pattern_grows_by_the_whole_candidate_list_at_once(patches,
     problem._jacobian(problem.snes, x, problem.A, problem.A)
     assert problem.A.getInfo()["nz_used"] == mesh_nz + grown
     problem.destroy()
+
+
+def test_nodal_contacts_give_the_residual_and_tangent_of_the_separate_forms(patches):
+    """``NodalContacts``: the fold's self-contact, a curved tool (its normal turning, smoothed ramp) and
+    a plane (closed form, plain ramp) as one node-wise term assemble the residual and tangent of
+    the three forms side by side, to round-off; every contact carries force at some nodes."""
+    from fenform.contact import NodalContacts, PenaltyContact
+    from fenform.tools import GraphTool, Offset, Plane
+
+    sheet = _fold(patches)
+    rng = np.random.default_rng(3)
+    sheet.u.x.array[:] += 5e-4 * rng.standard_normal(sheet.u.x.array.shape)  # no symmetry to hide a slip
+    sheet.u.x.scatter_forward()
+    fold = SelfContact(sheet, 10.0, reach=0.1, thickness=0.6, smoothing=0.02)
+    # a bowl under the lower wall (it dips 0.03 mm into its offset surface at the patch's centre)
+    # and a tilted plane cutting the upper wall's corner
+    bowl = Offset(GraphTool(lambda x, y: (0.01 * ((x - 2) ** 2 + (y - 2) ** 2) - 0.53,
+                                          np.stack([0.02 * (x - 2), 0.02 * (y - 2)], -1)), name="bowl"), 0.5)
+    tools = [PenaltyContact(sheet, bowl, 5.0, smoothing=0.01, curvature=True),
+             PenaltyContact(sheet, Plane(point=(3.5, 0.0, 0.0), normal=(-1.0, 0.0, 0.2)), 5.0)]
+    nodal = NodalContacts(tools, fold)
+    assert fold.nodes_in_contact() > 0 and all(c.max_penetration() > 0 for c in tools)
+    v = ufl.TestFunction(sheet.V)
+    rest = ufl.derivative(Ogden().energy(sheet) * sheet.dx, sheet.u, v)
+    separate = rest + sum((c.residual(v) for c in tools), fold.residual(v))
+    results = []
+    for F in (separate, rest + nodal.residual(v)):
+        b = dolfinx.fem.petsc.assemble_vector(compat.form(F))
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        A = dolfinx.fem.petsc.assemble_matrix(compat.form(ufl.derivative(F, sheet.u, ufl.TrialFunction(sheet.V))))
+        A.assemble()
+        results.append((b, A))
+    (b1, A1), (b2, A2) = results
+    # the contacts' share, against which the round-off is measured
+    b0 = dolfinx.fem.petsc.assemble_vector(compat.form(nodal.residual(v)))
+    b0.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    assert b0.norm() > 1e-3 * b2.norm()
+    b1.axpy(-1.0, b2)
+    A1.axpy(-1.0, A2)
+    assert b1.norm() <= 1e-12 * b0.norm() and A1.norm() <= 1e-12 * A2.norm(), (b1.norm(), A1.norm())
+    for o in (b0, b1, b2, A1, A2):
+        o.destroy()
+
+
+def test_nodal_contacts_refuse_p2_sheets_and_other_contacts(patches):
+    from fenform.contact import NodalContacts, PenaltyContact
+    from fenform.tools import Plane
+
+    p2 = Sheet(patches, degree=2)
+    with pytest.raises(ValueError, match="P1 triangle"):
+        NodalContacts([PenaltyContact(p2, Plane(), 1.0)])
+    with pytest.raises(ValueError, match="PenaltyContact"):
+        NodalContacts([object()])
+    with pytest.raises(ValueError, match="at least one"):
+        NodalContacts([])

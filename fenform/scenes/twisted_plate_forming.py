@@ -109,7 +109,7 @@ from petsc4py import PETSc
 from .. import compat, meshing, plot, post
 from ..bending import OrthotropicBending
 from ..config import ConfigError, Param
-from ..contact import CoulombFriction, PenaltyContact, PenetrationLimit, SelfContact, all_checks
+from ..contact import CoulombFriction, NodalContacts, PenaltyContact, PenetrationLimit, SelfContact, all_checks
 from ..io import BinaryHistory
 from ..kinematics import LayeredSheet, Sheet
 from ..materials import FibreMembrane, Ogden
@@ -389,19 +389,29 @@ class TwistedPlateForming:
         wall_contacts = [PenaltyContact(sheet, w, v["contact_stiffness"], smoothing=v["contact_smoothing"])
                          for w in walls]
         contacts = [contact, *wall_contacts]
-        contact_terms = sum((c.residual(vt) for c in contacts[1:]), contacts[0].residual(vt))
         self_contact = None
         if v["self_contact"]:
             # a diaphragm fold's walls must not pass through each other: without this the net
             # pressure inflated the inverted pocket and the fold toppled over the part (measured)
             self_contact = SelfContact(sheet, v["contact_stiffness"], reach=v["self_contact_reach"],
                                        thickness=2 * t_d + t_p, smoothing=v["self_contact_smoothing"] * h)
-            contact_terms += self_contact.residual(vt)
+        # P1: all contacts as one node-wise term (the same residual and tangent; the penalty ramps
+        # evaluated once per node, not in the kernels: ``NodalContacts``); P2: each its own form
+        nodal = NodalContacts(contacts, self_contact) if sheet.degree == 1 else None
+        if nodal is not None:
+            contact_terms = nodal.residual(vt)
+        else:
+            contact_terms = sum((c.residual(vt) for c in contacts[1:]), contacts[0].residual(vt))
+            if self_contact is not None:
+                contact_terms += self_contact.residual(vt)
 
         def update_contacts(u):
             if coulomb:  # u is U: the contacts read the stack's part
                 layered.sync()
                 u = sheet.u
+            if nodal is not None:
+                nodal.update(u)
+                return
             for c in contacts:
                 c.update(u)
             if self_contact is not None:
