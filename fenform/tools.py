@@ -326,17 +326,20 @@ class HeightField(RigidTool):
     of the last query.
 
     ``f(x, y)`` and ``grad_f(x, y) -> (f_x, f_y)`` must accept numpy arrays of
-    equal shape; ``hess_f(x, y) -> (f_xx, f_xy, f_yy)`` likewise.
+    equal shape; ``hess_f(x, y) -> (f_xx, f_xy, f_yy)`` likewise. ``values(x, y) -> (f, f_x, f_y,
+    (f_xx, f_xy, f_yy))``, optional: all of them in one call where that costs little more than f
+    (a ``HermiteTable``); Newton then takes the Hessian at every point it evaluates.
     """
 
     gap_gradient_is_normal = True  # a true signed distance
 
     def __init__(self, f: Callable, grad_f: Callable | None = None, hess_f: Callable | None = None,
                  tol: float = 1e-10, max_iter: int = 50, samples: int = 16, reach: float | None = None,
-                 fd_step: float = 1e-5, name: str = "height-field"):
+                 fd_step: float = 1e-5, name: str = "height-field", values: Callable | None = None):
         if not callable(f):
             raise ValueError("f must be callable f(x, y) -> z")
         self.f = f
+        self.values = values
         self.grad_f = grad_f
         self.hess_f = hess_f
         self.tol = float(tol)
@@ -373,20 +376,36 @@ class HeightField(RigidTool):
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
         return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
+    def _values(self, u, v, hessian: bool):
+        """f, f_x, f_y and (``hessian``, or when they come at no extra cost) (f_xx, f_xy, f_yy), else None,
+        at (u, v)."""
+        if self.values is not None:
+            return self.values(u, v)
+        f = self._f(u, v)
+        gx, gy = self._grad(u, v)
+        return f, gx, gy, (self._hess(u, v, gx, gy) if hessian else None)
+
     def _newton(self, x, u, v):
-        """Safeguarded Newton for the foot points of x (m, 3) from (u, v). Returns u, v, converged."""
+        """Safeguarded Newton for the foot points of x (m, 3) from (u, v). Returns u, v, converged and
+        (f, f_x, f_y, (f_xx, f_xy, f_yy) as a (3, m) array, or None without ``values``) at the returned (u, v).
+
+        The height and its derivatives at an accepted line-search point are those of the next
+        iterate: each point's iterate is evaluated once (with ``values``, the Hessian with it)."""
         px, py, pz = x[:, 0], x[:, 1], x[:, 2]
         u = u.copy()
         v = v.copy()
         conv = np.zeros(len(x), bool)
         act = np.arange(len(x))
         scale = 1.0 + np.abs(x).max(axis=1)
+        carry = self.values is not None  # the Hessian comes with every evaluation
+        f, gx_all, gy_all, H = self._values(u, v, hessian=carry)
+        f, gx_all, gy_all = np.array(f, dtype=float), np.array(gx_all, dtype=float), np.array(gy_all, dtype=float)
+        H_all = np.array(H, dtype=float) if carry else None  # (3, m)
         for _ in range(self.max_iter):
             if len(act) == 0:
                 break
             ua, va, xa, ya, za = u[act], v[act], px[act], py[act], pz[act]
-            fa = self._f(ua, va)
-            gx, gy = self._grad(ua, va)
+            fa, gx, gy = f[act], gx_all[act], gy_all[act]
             r0, r1, r2 = ua - xa, va - ya, fa - za
             g0, g1 = r0 + r2 * gx, r1 + r2 * gy
             gn = np.hypot(g0, g1)
@@ -400,7 +419,7 @@ class HeightField(RigidTool):
             gx, gy, r2, g0, g1 = gx[keep], gy[keep], r2[keep], g0[keep], g1[keep]
             # Gauss-Newton matrix J^T J (SPD) and the full Hessian
             a, b, c = 1 + gx * gx, gx * gy, 1 + gy * gy
-            hxx, hxy, hyy = self._hess(ua, va, gx, gy)
+            hxx, hxy, hyy = H_all[:, act] if carry else self._hess(ua, va, gx, gy)
             A, B, C = a + r2 * hxx, b + r2 * hxy, c + r2 * hyy
             spd = (A > 0) & (A * C - B * B > 1e-12 * (A * C))
             A, B, C = np.where(spd, A, a), np.where(spd, B, b), np.where(spd, C, c)
@@ -417,12 +436,17 @@ class HeightField(RigidTool):
                     break
                 un = ua[todo] + alpha[todo] * du[todo]
                 vn = va[todo] + alpha[todo] * dv[todo]
-                fn = self._f(un, vn)
+                fn, gxn, gyn, Hn = self._values(un, vn, hessian=carry)
                 phi = 0.5 * ((un - xa[todo]) ** 2 + (vn - ya[todo]) ** 2 + (fn - za[todo]) ** 2)
                 acc = phi <= phi0[todo] + 1e-4 * alpha[todo] * slope[todo] + 1e-15 * scale[act][todo] ** 2
                 idx = np.flatnonzero(todo)
                 ok[idx[acc]] = True
                 alpha[idx[~acc]] *= 0.5
+                # the accepted points' values: those of their next iterate
+                moved = act[idx[acc]]
+                f[moved], gx_all[moved], gy_all[moved] = fn[acc], gxn[acc], gyn[acc]
+                if carry:
+                    H_all[:, moved] = np.asarray(Hn, dtype=float)[:, acc]
             step = np.where(ok, alpha, 0.0)
             u[act] = ua + step * du
             v[act] = va + step * dv
@@ -432,7 +456,7 @@ class HeightField(RigidTool):
             # distance is stationary, its error is quadratic in that of the foot point); else stuck
             conv[act[tiny & (ok | (gn[keep] <= np.sqrt(self.tol) * scale[act]))]] = True
             act = act[~tiny]
-        return u, v, conv
+        return u, v, conv, (f, gx_all, gy_all, H_all)
 
     def _sunflower(self, x, radius, ns):
         """ns trial foot points (m, ns) spread evenly over the discs |(u, v) - (x, y)| <= radius (Vogel spiral)."""
@@ -448,8 +472,8 @@ class HeightField(RigidTool):
         fx = self._f(x[:, 0], x[:, 1])
         vgap = x[:, 2] - fx
         u0, v0 = (x[:, 0].copy(), x[:, 1].copy()) if start is None else (np.array(start[0]), np.array(start[1]))
-        u, v, conv = self._newton(x, u0, v0)
-        d2 = self._dist2(x, u, v)
+        u, v, conv, (fu, gxu, gyu, Hu) = self._newton(x, u0, v0)
+        d2 = (u - x[:, 0]) ** 2 + (v - x[:, 1]) ** 2 + (fu - x[:, 2]) ** 2
         stats = {"unconverged_first_pass": int(np.count_nonzero(~conv))}
         redo = ~conv
         if self.reach is not None:
@@ -484,16 +508,23 @@ class HeightField(RigidTool):
                 r0, r1 = tu[np.arange(len(redo)), b], tv[np.arange(len(redo)), b]
             else:
                 r0, r1 = su[redo], sv[redo]
-            u2, v2, c2 = self._newton(xr, r0, r1)
-            better = (self._dist2(xr, u2, v2) < d2[redo]) | (c2 & ~conv[redo])
-            u[redo[better]], v[redo[better]] = u2[better], v2[better]
-            conv[redo[better]] = c2[better]
+            u2, v2, c2, (f2, gx2, gy2, H2) = self._newton(xr, r0, r1)
+            better = (((u2 - xr[:, 0]) ** 2 + (v2 - xr[:, 1]) ** 2 + (f2 - xr[:, 2]) ** 2) < d2[redo]) | \
+                (c2 & ~conv[redo])
+            b = redo[better]
+            u[b], v[b], fu[b], gxu[b], gyu[b] = u2[better], v2[better], f2[better], gx2[better], gy2[better]
+            if Hu is not None:
+                Hu[:, b] = H2[:, better]
+            conv[b] = c2[better]
         stats["unconverged"] = int(np.count_nonzero(~conv))
         self.stats = stats
-        c = np.stack([u, v, self._f(u, v)], axis=1)
+        c = np.stack([u, v, fu], axis=1)
+        #: the last query's foot points and the derivatives there (``GraphTool``'s grad n reads them)
+        self.foot = (u, v, gxu, gyu, Hu)
         dist = np.linalg.norm(x - c, axis=1)
         side = np.where(vgap >= 0, 1.0, -1.0)
-        return side * dist, self.normal_at(u, v), c
+        n = np.stack([-gxu, -gyu, np.ones_like(gxu)], axis=-1)
+        return side * dist, n / np.linalg.norm(n, axis=-1, keepdims=True), c
 
 
 # ------------------------------------------------------------------------- point-triangle projection
@@ -1236,7 +1267,12 @@ class GraphTool(RigidTool):
                 lambda u, v: self._evaluate_once(u, v)[0],
                 lambda u, v: tuple(np.moveaxis(self._evaluate_once(u, v)[1], -1, 0)),
                 hess_f=(lambda u, v: self._evaluate_once(u, v)[2]) if self._with_hessian else None,
-                samples=0, name=f"{name} (distance)")
+                values=self._values if self._with_hessian else None, samples=0, name=f"{name} (distance)")
+
+    def _values(self, u, v):
+        """(f, f_x, f_y, (f_xx, f_xy, f_yy)) from one evaluation of the table (``HeightField(values)``)."""
+        f, g, H = self._evaluate_once(u, v)
+        return f, g[..., 0], g[..., 1], H
 
     def _evaluate_once(self, u, v):
         """``evaluate`` with a one-entry cache: the closest-point Newton asks for f and grad f
@@ -1303,8 +1339,15 @@ class GraphTool(RigidTool):
         """grad n (m, 3, 3) at distance ``gap`` along the normal from the foot points ``closest``."""
         u, v = closest[:, 0].copy(), closest[:, 1].copy()
         hf = self._distance
-        gx, gy = hf._grad(u, v)
-        hxx, hxy, hyy = hf._hess(u, v, gx, gy)
+        foot = getattr(hf, "foot", None)
+        # the last query's foot points (to round-off: an ``Offset`` passes them back shifted out and in
+        # along the normal): their derivatives are known
+        if foot is not None and foot[4] is not None and foot[0].shape == u.shape and \
+                np.allclose(foot[0], u, rtol=0.0, atol=1e-9) and np.allclose(foot[1], v, rtol=0.0, atol=1e-9):
+            gx, gy, (hxx, hxy, hyy) = foot[2], foot[3], foot[4]
+        else:
+            gx, gy = hf._grad(u, v)
+            hxx, hxy, hyy = hf._hess(u, v, gx, gy)
         m = len(u)
         w = np.sqrt(1.0 + gx * gx + gy * gy)
         n = np.column_stack([-gx, -gy, np.ones(m)]) / w[:, None]
