@@ -480,35 +480,34 @@ class PenaltyContact(_Penalty):
         return 0.5 * self._k * ufl.max_value(-self.gap_ufl(at_points=True), 0.0) ** 2 * self.dx
 
     def nodal_terms(self):
-        """(f, K): the nodal force per reference area f = p n (MPa, (n, 3)) and its node-wise tangent
-        K = df/du = -k H(-g) n (x) d + p N ((n, 3, 3); H the logistic function when smoothed) at the
-        last ``update``, all local nodes (ghosts too). The residual -int (f + K (u - u_k)) . v dA
-        with the vertex rule is then this contact's (P1 triangles only: there the forms are node-wise
-        already; ``NodalContacts`` sums several contacts into one such term)."""
+        """(nodes, f, K) at the last ``update``: the local nodes (ghosts too) where the contact acts, the
+        force per reference area there f = p n (MPa, (m, 3)) and its node-wise tangent
+        K = df/du = -k H(-g) n (x) d + p N ((m, 3, 3); H the logistic function when smoothed); zero at
+        every other node. The residual -int (f + K (u - u_k)) . v dA with the vertex rule is then this
+        contact's (P1 triangles only: there the forms are node-wise already; ``NodalContacts`` sums
+        several contacts into one such term)."""
         if not self.lumped:
             raise ValueError("PenaltyContact.nodal_terms: P1 triangle sheets only (the vertex rule's nodes "
                              "are the contact points); P2 sheets and quadrilaterals use residual()")
         g = self.gap.x.array
-        n = self.normal.x.array.reshape(-1, 3)
         p = self.pressure.x.array
-        with np.errstate(over="ignore", invalid="ignore"):
-            if self._smoothed:  # d p / d(-g): the logistic function of -g/eps, overflow-free
-                e = np.exp(-np.abs(g) / self.smoothing)
-                act = np.where(g < 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
-            else:
-                act = (g < 0.0).astype(float)
-        act = self.stiffness * np.where(np.isfinite(g), act, 0.0)
-        f = np.zeros((len(g), 3))
-        K = np.zeros((len(g), 3, 3))
-        on = np.flatnonzero((p > 0.0) | (act > 0.0))
-        if len(on):
-            n_on = n[on]
-            d_on = n_on if self.closed_form else self.direction.x.array.reshape(-1, 3)[on]
-            f[on] = p[on, None] * n_on
-            K[on] = -act[on, None, None] * n_on[:, :, None] * d_on[:, None, :]
-            if not self.closed_form:  # (a closed form's normal is constant: N = 0)
-                K[on] += p[on, None, None] * self.normal_gradient.x.array.reshape(-1, 3, 3)[on]
-        return f, K
+        eps = self.smoothing
+        # where the force or its derivative is above round-off (the softplus and the logistic function
+        # fall as exp(-g/eps): e^-40 = 4e-18)
+        on = np.flatnonzero((p > 0.0) if eps == 0 else (g < 40.0 * eps))
+        g_on, n_on = g[on], self.normal.x.array.reshape(-1, 3)[on]
+        if eps > 0:  # d p / d(-g): the logistic function of -g/eps, overflow-free
+            e = np.exp(-np.abs(g_on) / eps)
+            act = np.where(g_on < 0.0, 1.0 / (1.0 + e), e / (1.0 + e))
+        else:
+            act = (g_on < 0.0).astype(float)
+        act *= self.stiffness
+        d_on = n_on if self.closed_form else self.direction.x.array.reshape(-1, 3)[on]
+        f = p[on, None] * n_on
+        K = -act[:, None, None] * n_on[:, :, None] * d_on[:, None, :]
+        if not self.closed_form:  # (a closed form's normal is constant: N = 0)
+            K += p[on, None, None] * self.normal_gradient.x.array.reshape(-1, 3, 3)[on]
+        return on, f, K
 
     # -- results -----------------------------------------------------------------------------
     def _owned_gaps(self):
@@ -999,10 +998,10 @@ class NodalContacts:
         self.stiffness_matrix = dolfinx.fem.Function(compat.function_space(sheet.mesh, "Lagrange", 1, (9,)),
                                                      name="contact_stiffness")
         self.u_k = dolfinx.fem.Function(V, name="u_at_nodal_contact_update")
-        # node i of V is node m[i] of a contact's spaces
         self._to_q9 = _node_map(V, self.stiffness_matrix.function_space)
-        # (a PenaltyContact numbers the nodes of its gap, normal and normal-gradient spaces alike)
-        self._maps = [_node_map(V, c.gap.function_space) for c in self.contacts]
+        # node i of a contact's spaces is node m[i] of V (a PenaltyContact numbers the nodes of its
+        # gap, normal and normal-gradient spaces alike)
+        self._maps = [_node_map(c.gap.function_space, V) for c in self.contacts]
         if self_contact is not None:
             self._self_q9 = _node_map(V, self_contact.stiffness_matrix.function_space)
         self.update(self.u)
@@ -1022,10 +1021,11 @@ class NodalContacts:
         nloc = len(self.u.x.array) // 3
         f = np.zeros((nloc, 3))
         K = np.zeros((nloc, 9))
-        for c, to_q in zip(self.contacts, self._maps):
-            fc, Kc = c.nodal_terms()  # by the contact's own node numbering
-            f += fc[to_q]
-            K += Kc.reshape(-1, 9)[to_q]
+        for c, to_v in zip(self.contacts, self._maps):
+            on, fc, Kc = c.nodal_terms()  # by the contact's own node numbering
+            idx = to_v[on]
+            f[idx] += fc
+            K[idx] += Kc.reshape(-1, 9)
         if self.self_contact is not None:
             sc = self.self_contact
             f += sc.force.x.array.reshape(-1, 3)
