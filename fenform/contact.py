@@ -761,6 +761,11 @@ class SelfContact(_Penalty):
         # the candidate pairs of the last k-d tree search (a Verlet list): searched again once a
         # vertex i has moved skin x r_i / 2 (the search was 40 % of the forming scene's self-contact time)
         self._r_max = float(self.radius_all[self._vertices_all].max()) if len(self._vertices_all) else 0.0
+        # the search's classes of r: class c holds r_min 1.5^c <= r < r_min 1.5^(c + 1); its largest r
+        r_min = float(self.radius_all[self._vertices_all].min()) if len(self._vertices_all) else 1.0
+        self._radius_class = np.maximum(np.floor(np.log(self.radius_all / r_min) / np.log(1.5)), 0).astype(np.int64)
+        self._class_radius = {int(c): float(self.radius_all[self._vertices_all][self._radius_class[self._vertices_all] == c].max())
+                              for c in np.unique(self._radius_class[self._vertices_all])}
         self._x_search, self.searches = None, 0
         self._constrained = {}
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
@@ -803,8 +808,27 @@ class SelfContact(_Penalty):
 
         vl, va = self._vertices, self._vertices_all
         grow = 1.0 + self.skin
-        near = cKDTree(x[vl]).sparse_distance_matrix(cKDTree(x_all[va]), grow * self._r_max, output_type="ndarray")
-        i, j, d = vl[near["i"]], va[near["j"]], near["v"]
+        # by classes of r (factors of 1.5): two classes are searched within grow x the mean of their
+        # largest r, not every pair within grow x the largest r of all (the forming scene's spacing
+        # grows to 2.5 h at the rim: one search found 5x as many pairs, its own mesh's neighbours)
+        cls_l, cls_a = self._radius_class[self._global[vl]], self._radius_class[va]
+        classes = np.unique(self._radius_class[va])
+        members_a = {b: va[cls_a == b] for b in classes}
+        trees_a = {b: cKDTree(x_all[members_a[b]]) for b in classes}
+        found = []
+        for a in classes:
+            ia = vl[cls_l == a]
+            if not len(ia):
+                continue
+            tree = cKDTree(x[ia])
+            for b in classes:
+                r = grow * 0.5 * (self._class_radius[a] + self._class_radius[b])
+                near = tree.sparse_distance_matrix(trees_a[b], r, output_type="ndarray")
+                found.append((ia[near["i"]], members_a[b][near["j"]], near["v"]))
+        if found:
+            i, j, d = (np.concatenate(c) for c in zip(*found))
+        else:
+            i, j, d = np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
         gi = self._global[i]
         r_ij = 0.5 * (self.radius_all[gi] + self.radius_all[j])
         keep = (gi != j) & (d < grow * r_ij) & \
