@@ -760,12 +760,15 @@ class SelfContact(_Penalty):
         self._pairs = (np.zeros(0, int), np.zeros(0, int), np.zeros((0, 3, 3)))
         # the candidate pairs of the last k-d tree search (a Verlet list): searched again once a
         # vertex i has moved skin x r_i / 2 (the search was 40 % of the forming scene's self-contact time)
-        self._r_max = float(self.radius_all[self._vertices_all].max()) if len(self._vertices_all) else 0.0
-        # the search's classes of r: class c holds r_min 1.5^c <= r < r_min 1.5^(c + 1); its largest r
-        r_min = float(self.radius_all[self._vertices_all].min()) if len(self._vertices_all) else 1.0
-        self._radius_class = np.maximum(np.floor(np.log(self.radius_all / r_min) / np.log(1.5)), 0).astype(np.int64)
-        self._class_radius = {int(c): float(self.radius_all[self._vertices_all][self._radius_class[self._vertices_all] == c].max())
-                              for c in np.unique(self._radius_class[self._vertices_all])}
+        # the search's classes of the vertices' r (by global index; other nodes: class 0, unused): class c
+        # holds r_min 1.5^c <= r < r_min 1.5^(c + 1); its largest r
+        self._radius_class = np.zeros(len(self.radius_all), dtype=np.int64)
+        self._class_radius = {}
+        r_v = self.radius_all[self._vertices_all]
+        if len(r_v):
+            c_v = np.maximum(np.floor(np.log(r_v / r_v.min()) / np.log(1.5)), 0).astype(np.int64)
+            self._radius_class[self._vertices_all] = c_v
+            self._class_radius = {int(c): float(r_v[c_v == c].max()) for c in np.unique(c_v)}
         self._x_search, self.searches = None, 0
         self._constrained = {}
         #: the block size of the matrix ``add_jacobian`` adds to: 3 (the sheet's own space), or
@@ -997,7 +1000,9 @@ class NodalContacts:
     A ``SelfContact``'s pair coupling still goes in through its ``add_jacobian``.
 
     ``update(u)`` refreshes every contact at u and then the sums (call it where each contact's
-    ``update`` would be called: before every assembly).
+    ``update`` would be called: before every assembly). The term is exact at u = u_k only (a plane's
+    closed-form gap, exact at any u in ``PenaltyContact.residual``, is linearised here too), and a
+    contact's ``stiffness`` or ``smoothing`` changed acts from the next ``update``.
     """
 
     def __init__(self, contacts, self_contact=None):

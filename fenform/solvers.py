@@ -341,8 +341,7 @@ class NonlinearProblem:
         self._stale = not fresh
         if fresh:
             # A's pattern only grows (entries once added stay): P's is A's of an earlier copy
-            # (decided on every rank alike: MatCopy is collective, and the ranks' parts grow apart)
-            same = A.getComm().tompi4py().allreduce(A.getInfo()["nz_used"] == P.getInfo()["nz_used"], op=MPI.LAND)
+            same = A.getInfo()["nz_used"] == P.getInfo()["nz_used"]  # (getInfo: summed over the ranks)
             A.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN if same
                    else PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
             self._refactor = False

@@ -471,3 +471,38 @@ def test_nodal_contacts_refuse_p2_sheets_and_other_contacts(patches):
         NodalContacts([object()])
     with pytest.raises(ValueError, match="at least one"):
         NodalContacts([])
+
+
+def test_the_search_by_classes_of_the_contact_distance_finds_every_candidate(comm):
+    """On the forming scene's graded chamber sheet (h = 16 mm over the preform, 2.5 h at the rim: r in
+    three classes) folded over onto itself, the candidate pairs of a k-d search by classes are those
+    of a brute-force search over all vertex pairs (d < (1 + skin) r_ij, reference distance at least
+    exclude r_ij)."""
+    from fenform import meshing
+    from fenform.mould import TwistedPlate
+    from fenform.scenes.twisted_plate_forming import preform_outline
+
+    plate = TwistedPlate()
+    md = meshing.chamber_sheet(plate.chamber_bounds, preform_outline(plate, 10.0), 16.0, comm)
+    sheet = Sheet(md.mesh)
+    x_mid = 0.5 * (plate.chamber_bounds[0] + plate.chamber_bounds[1])
+    # the half beyond x_mid laid back over the other, 3 mm above it (a fold along x = x_mid)
+    sheet.u.interpolate(lambda x: np.vstack([np.where(x[0] > x_mid, 2 * (x_mid - x[0]), 0.0), 0 * x[0],
+                                             np.where(x[0] > x_mid, 3.0, 0.0)]))
+    sc = SelfContact(sheet, 1.0, reach=1.0, thickness=0.5)
+    assert len(sc._class_radius) >= 3, sc._class_radius
+    x = sc.points.x.array.reshape(-1, 3)
+    x_all = sc._gather_owned(x)
+    sc._candidates(x, x_all)
+    i, j, _ = sc._cand
+    found = set(zip(sc._global[i].tolist(), j.tolist()))
+    # brute force: every local vertex against every vertex
+    vl, va = sc._vertices, sc._vertices_all
+    gi = sc._global[vl]
+    d = np.linalg.norm(x[vl][:, None, :] - x_all[va][None, :, :], axis=2)
+    r_ij = 0.5 * (sc.radius_all[gi][:, None] + sc.radius_all[va][None, :])
+    D = np.linalg.norm(sc.X_all[gi][:, None, :] - sc.X_all[va][None, :, :], axis=2)
+    a, b = np.nonzero((d < (1 + sc.skin) * r_ij) & (D >= sc.exclude * r_ij) & (gi[:, None] != va[None, :]))
+    expected = set(zip(gi[a].tolist(), va[b].tolist()))
+    assert comm.allreduce(len(expected), op=MPI.SUM) > 100  # the fold's pairs
+    assert found == expected, (len(found - expected), len(expected - found))
