@@ -720,12 +720,11 @@ class SelfContact(_Penalty):
         self.u_k = dolfinx.fem.Function(V, name="u_at_self_contact_update")
         self._position = compat.expression(sheet.position(), V)
         # nodes are V's blocks; the 9-component field has its own numbering
-        vdofs, qdofs = compat.dofmap_array(V), compat.dofmap_array(Q9)
+        vdofs = compat.dofmap_array(V)
         imap = V.dofmap.index_map
         self.num_owned = imap.size_local
         nloc = imap.size_local + imap.num_ghosts
-        self._to_q9 = np.empty(nloc, dtype=np.int64)
-        self._to_q9[vdofs.ravel()] = qdofs.ravel()
+        self._to_q9 = _node_map(V, Q9)
         self._global = np.asarray(imap.local_to_global(np.arange(nloc, dtype=np.int32)), dtype=np.int64)
         # the global indices of every rank's owned nodes, in the order ``_gather_owned`` receives them
         self._gathered_ids = np.concatenate(comm.allgather(self._global[:self.num_owned]))
@@ -1031,8 +1030,6 @@ class NodalContacts:
         # node i of a contact's spaces is node m[i] of V (a PenaltyContact numbers the nodes of its
         # gap, normal and normal-gradient spaces alike)
         self._maps = [_node_map(c.gap.function_space, V) for c in self.contacts]
-        if self_contact is not None:
-            self._self_q9 = _node_map(V, self_contact.stiffness_matrix.function_space)
         self.update(self.u)
 
     def update(self, u=None):
@@ -1058,7 +1055,7 @@ class NodalContacts:
         if self.self_contact is not None:
             sc = self.self_contact
             f += sc.force.x.array.reshape(-1, 3)
-            K += sc.stiffness_matrix.x.array.reshape(-1, 9)[self._self_q9]
+            K += sc.stiffness_matrix.x.array.reshape(-1, 9)[sc._to_q9]
         self.force.x.array[:] = f.reshape(-1)
         self.stiffness_matrix.x.array.reshape(-1, 9)[self._to_q9] = K
 

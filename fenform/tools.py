@@ -376,15 +376,6 @@ class HeightField(RigidTool):
         n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
         return n / np.linalg.norm(n, axis=-1, keepdims=True)
 
-    def _values(self, u, v, hessian: bool):
-        """f, f_x, f_y and (``hessian``, or when they come at no extra cost) (f_xx, f_xy, f_yy), else None,
-        at (u, v)."""
-        if self.values is not None:
-            return self.values(u, v)
-        f = self._f(u, v)
-        gx, gy = self._grad(u, v)
-        return f, gx, gy, (self._hess(u, v, gx, gy) if hessian else None)
-
     def _newton(self, x, u, v):
         """Safeguarded Newton for the foot points of x (m, 3) from (u, v). Returns u, v, converged and
         (f, f_x, f_y, (f_xx, f_xy, f_yy) as a (3, m) array, or None without ``values``) at the returned (u, v).
@@ -398,7 +389,10 @@ class HeightField(RigidTool):
         act = np.arange(len(x))
         scale = 1.0 + np.abs(x).max(axis=1)
         carry = self.values is not None  # the Hessian comes with every evaluation
-        f, gx_all, gy_all, H = self._values(u, v, hessian=carry)
+        if carry:
+            f, gx_all, gy_all, H = self.values(u, v)
+        else:
+            f, (gx_all, gy_all), H = self._f(u, v), self._grad(u, v), None
         f, gx_all, gy_all = np.array(f, dtype=float), np.array(gx_all, dtype=float), np.array(gy_all, dtype=float)
         H_all = np.array(H, dtype=float) if carry else None  # (3, m)
         for _ in range(self.max_iter):
@@ -436,17 +430,24 @@ class HeightField(RigidTool):
                     break
                 un = ua[todo] + alpha[todo] * du[todo]
                 vn = va[todo] + alpha[todo] * dv[todo]
-                fn, gxn, gyn, Hn = self._values(un, vn, hessian=carry)
+                if carry:
+                    fn, gxn, gyn, Hn = self.values(un, vn)
+                else:
+                    fn = self._f(un, vn)
                 phi = 0.5 * ((un - xa[todo]) ** 2 + (vn - ya[todo]) ** 2 + (fn - za[todo]) ** 2)
                 acc = phi <= phi0[todo] + 1e-4 * alpha[todo] * slope[todo] + 1e-15 * scale[act][todo] ** 2
                 idx = np.flatnonzero(todo)
                 ok[idx[acc]] = True
                 alpha[idx[~acc]] *= 0.5
-                # the accepted points' values: those of their next iterate
+                # the accepted points' values: those of their next iterate (without ``values`` the
+                # gradient of the accepted points only, as the next iteration would take it)
                 moved = act[idx[acc]]
-                f[moved], gx_all[moved], gy_all[moved] = fn[acc], gxn[acc], gyn[acc]
+                f[moved] = fn[acc]
                 if carry:
+                    gx_all[moved], gy_all[moved] = gxn[acc], gyn[acc]
                     H_all[:, moved] = np.asarray(Hn, dtype=float)[:, acc]
+                elif len(moved):
+                    gx_all[moved], gy_all[moved] = self._grad(un[acc], vn[acc])
             step = np.where(ok, alpha, 0.0)
             u[act] = ua + step * du
             v[act] = va + step * dv
