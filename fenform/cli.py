@@ -54,7 +54,12 @@ def cmd_run(args) -> int:
         if comm.rank == 0:
             print(f"fenform: {err}", file=sys.stderr)
         return 2
-    out = RunOutput(args.out or f"results/{cls.name}", comm)
+    try:
+        out = RunOutput(args.out or f"results/{cls.name}", comm)
+    except ConfigError as err:
+        if comm.rank == 0:
+            print(f"fenform: {err}", file=sys.stderr)
+        return 2
     log.info("fenform: scene %s on %d rank(s), output in %s", cls.name, comm.size, out.folder)
     previous = signal.signal(signal.SIGTERM, _interrupt)  # a kill is recorded like Ctrl-C
     try:
@@ -62,6 +67,11 @@ def cmd_run(args) -> int:
     except SolverError as err:
         if comm.rank == 0:
             print(f"fenform: the solve failed: {err}\n  every converged step is in {out.folder}", file=sys.stderr)
+        return 1
+    except Exception as err:  # not a solver's failure: a PETSc error outside a solve, or a bug
+        if comm.rank == 0:
+            print(f"fenform: the run failed: {type(err).__name__}: {err}\n  every converged step is in "
+                  f"{out.folder}; the traceback is in {out.path('error.log')}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         if comm.rank == 0:

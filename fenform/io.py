@@ -40,6 +40,9 @@ def _jsonable(x):
 class RunOutput:
     """One run's output folder and its ``summary.json``.
 
+    The folder is created (with its parents) on rank 0; one that cannot be created or written
+    raises ``ConfigError`` naming it, on every rank, before any work.
+
     >>> out = RunOutput("results/inflation")
     >>> with out.stage("mesh"): ...
     >>> out.summary["h"] = 2.0; out.write_summary()
@@ -48,9 +51,20 @@ class RunOutput:
     def __init__(self, folder, comm=MPI.COMM_WORLD):
         self.folder = Path(folder)
         self.comm = comm
-        if comm.rank == 0:
-            self.folder.mkdir(parents=True, exist_ok=True)
-        comm.Barrier()
+        problem = None
+        if comm.rank == 0:  # created and shown writable before any work, or refused
+            try:
+                self.folder.mkdir(parents=True, exist_ok=True)
+                probe = self.folder / ".fenform-write-test"
+                probe.write_text("")
+                probe.unlink()
+            except OSError as err:
+                problem = err.strerror or str(err)
+        problem = comm.bcast(problem, root=0)
+        if problem is not None:
+            from .config import ConfigError
+
+            raise ConfigError(f"output folder '{self.folder}' cannot be created or written: {problem}")
         self.summary: dict = {
             "fenform_version": __version__,
             "dolfinx_version": dolfinx.__version__,

@@ -65,6 +65,17 @@ _REASONS = {
 }
 
 
+def petsc_error_text(err) -> str:
+    """One line for a ``petsc4py.PETSc.Error``: its code and the innermost message of PETSc's
+    error stack (e.g. "PETSc error 76: MUMPS error in solve: INFOG(1)=-3 ...")."""
+    lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
+    # the stack's lines are "[rank] Function() at file:line"; the messages are the other lines
+    messages = [ln.split("] ", 1)[-1] for ln in lines[1:] if not ln.rstrip().endswith(")") and " at " not in ln]
+    code = getattr(err, "ierr", None)
+    head = f"PETSc error {code}" if code is not None else "a PETSc error"
+    return f"{head}: {'; '.join(messages)}" if messages else head
+
+
 def reason_text(reason: int) -> str:
     return _REASONS.get(int(reason), f"SNES reason {int(reason)}")
 
@@ -318,6 +329,12 @@ class NonlinearProblem:
         if self.jacobian_terms is not None:
             self.jacobian_terms(A, self.jacobian_scale, self.bcs)
         A.assemble()
+        pc = snes.getKSP().getPC()
+        if snes.getKSP().getConvergedReason() == _KSP_PC_FAILED:
+            # MUMPS keeps a failed factorisation's INFOG(1) < 0, and PETSc then skips every later
+            # numeric factorisation of the same pattern ("called after analysis phase fails"): the
+            # next solve met factors MUMPS does not hold (INFOG(1) = -3). A reset analyses anew.
+            pc.reset()
         if self.reuse_lu:
             self._choose_factors(snes, A, P)
         else:
@@ -344,6 +361,12 @@ class NonlinearProblem:
             same = A.getInfo()["nz_used"] == P.getInfo()["nz_used"]  # (getInfo: summed over the ranks)
             A.copy(P, structure=PETSc.Mat.Structure.SAME_NONZERO_PATTERN if same
                    else PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+            if not same:
+                # PETSc 3.22 copies a grown pattern into P without raising P's nonzero state, so
+                # the PC would factorise P numerically on the old pattern's analysis (MUMPS:
+                # INFOG(1) = -10 on a regular matrix, then -3 in the solve). PETSc 3.18 raised it.
+                # A reset makes the next set-up analyse P's pattern anew, on every version.
+                ksp.getPC().reset()
             self._refactor = False
             self.factorisations += 1
         # fresh factors of this tangent solve it in one triangular solve; GMRES would spend two
@@ -361,8 +384,20 @@ class NonlinearProblem:
     def solve(self) -> int:
         """Solve from the current u; returns Newton iterations. Raises SolverError."""
         compat.petsc_vec(self.u).copy(self.x)
-        with self._options_pushed():
-            self.snes.solve(None, self.x)
+        start = self.u.x.array.copy()
+        try:
+            with self._options_pushed():
+                self.snes.solve(None, self.x)
+        except PETSc.Error as err:
+            # a PETSc error inside the solve (a factorisation or a solve of the linear solver that
+            # raised instead of reporting): the iterate is unknown, so u is the start again, and
+            # the next tangent is analysed and factorised afresh
+            self.u.x.array[:] = start
+            self.newton_iterations += self.snes.getIterationNumber()
+            self.snes.getKSP().getPC().reset()
+            self._refactor = True
+            raise SolverError(f"the linear solver raised {petsc_error_text(err)} during Newton iteration "
+                              f"{self.snes.getIterationNumber()}") from err
         reason = self.snes.getConvergedReason()
         its = self.snes.getIterationNumber()
         self.newton_iterations += its
@@ -548,6 +583,7 @@ _CONVERGED_SNORM = int(PETSc.SNES.ConvergedReason.CONVERGED_SNORM_RELATIVE)
 _DIVERGED_DTOL = int(PETSc.SNES.ConvergedReason.DIVERGED_DTOL)
 #: ``NonlinearProblem(stagnation=)``: PETSc has no reason of its own for it (-snes_converged_reason
 #: prints DIVERGED_INNER; ``solve`` names it)
+_KSP_PC_FAILED = int(PETSc.KSP.ConvergedReason.DIVERGED_PCSETUP_FAILED)  # (KSP_DIVERGED_PC_FAILED)
 _DIVERGED_STAGNATED = int(PETSc.SNES.ConvergedReason.DIVERGED_INNER)
 
 

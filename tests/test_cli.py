@@ -151,3 +151,46 @@ def test_interrupted_run_is_recorded(tmp_path):
 def test_sigterm_handler_raises_an_interrupt():
     with pytest.raises(KeyboardInterrupt):
         cli._interrupt(15, None)
+
+
+def test_output_folder_that_cannot_be_written_is_refused(capsys):
+    """An output folder that cannot be created is refused before any work (exit status 2), the
+    message naming it."""
+    assert cli.main(["-q", "run", "inflation", "--out", "/proc/fenform-cannot-write"]) == 2
+    if MPI.COMM_WORLD.rank == 0:
+        assert "output folder '/proc/fenform-cannot-write' cannot be created or written" in capsys.readouterr().err
+
+
+class _Broken:
+    """A scene whose run raises an error that is not a solver's (a bug, say) after one step."""
+    name = "broken-test"
+    params = []
+    description = "raises after one step"
+
+    @staticmethod
+    def check(values):
+        pass
+
+    @staticmethod
+    def run(values, out):
+        out.summary["steps"] = [{"converged": 1}]
+        out.write_summary()
+        raise ValueError("an error that is not a solver's")
+
+
+def test_any_error_of_a_run_is_a_failure(tmp_path, monkeypatch, capsys):
+    """An exception of any kind ends the run as a failure: exit status 1, a short message naming
+    the error and the folder (no traceback on the screen), summary.json status "failed" with the
+    error and the converged steps, the traceback in error.log."""
+    from fenform import scenes
+
+    monkeypatch.setitem(scenes.SCENES, _Broken.name, _Broken)
+    out = _shared_tmp(tmp_path) / "broken"
+    assert cli.main(["-q", "run", _Broken.name, "--out", str(out)]) == 1
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "failed" and s["error"] == "ValueError: an error that is not a solver's"
+    assert s["steps"] == [{"converged": 1}]
+    assert "Traceback" in (out / "error.log").read_text()
+    if MPI.COMM_WORLD.rank == 0:
+        err = capsys.readouterr().err
+        assert "fenform: the run failed: ValueError" in err and "Traceback" not in err and str(out) in err

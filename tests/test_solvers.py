@@ -294,3 +294,66 @@ def test_stagnation_window_is_three_iterations_back(cycle):
     reasons = [prob._converged(prob.snes, i, (1.0, 1.0, f)) for i, f in enumerate(norms)]
     assert reasons[:4] == [0, 0, 0, 0] and reasons[4] < 0 and prob.stagnated == 1
     prob.destroy()
+
+
+def test_grown_pattern_is_factorised_on_its_own_analysis(bar):
+    """``reuse_lu`` with a tangent whose sparsity grows between factorisations (``jacobian_terms``
+    adding entries outside the forms' pattern, as self-contact pairs do): every factorisation is
+    of the current pattern, and Newton converges to the solution without the extra entries (they
+    only perturb the tangent). PETSc 3.22 copies a grown pattern into the preconditioner's matrix
+    without marking the pattern as changed; factorised on the old analysis, MUMPS reported the
+    regular matrix singular (INFOG(1) = -10) and the next solve raised (INFOG(1) = -3)."""
+    mesh, u, F, f, bc = bar
+    opts = {"snes_rtol": 1e-12, "snes_atol": 1e-12, "snes_max_it": 60}
+    ref = NonlinearProblem(F, u, [bc], prefix="grown_ref_", options=opts)
+    u.x.array[:] = 0.0
+    f.value = 20.0
+    ref.solve()
+    u_ref = u.x.array.copy()
+    ref.destroy()
+
+    V = u.function_space
+    start, end = V.dofmap.index_map.local_range
+    n = V.dofmap.index_map.size_global
+    fixed = set(int(d) for d in compat.bc_dofs(bc))
+    free = [d for d in range(end - start) if d not in fixed]
+    calls = []
+
+    def grow(A, scale, bcs):
+        """One new coupling per tangent: a small spring between a free owned dof and a far dof."""
+        calls.append(A.getInfo()["nz_used"])
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        A.assemblyBegin(PETSc.Mat.AssemblyType.FLUSH)  # (the Dirichlet diagonal was inserted)
+        A.assemblyEnd(PETSc.Mat.AssemblyType.FLUSH)
+        k = len(calls)
+        row = start + free[(7 * k) % len(free)]
+        col = (row + n // 2 + k) % n
+        A.setValues([row], [col], [[1e-3]], addv=PETSc.InsertMode.ADD_VALUES)
+
+    # GMRES allowed one iteration with old factors: every other tangent is factorised afresh
+    prob = NonlinearProblem(F, u, [bc], prefix="grown_", jacobian_terms=grow, reuse_lu=1,
+                            options={**opts, "ksp_rtol": 1e-12, "ksp_max_it": 1})
+    u.x.array[:] = 0.0
+    prob.solve()
+    assert prob.factorisations >= 3 and calls[-1] > calls[0]  # factorised patterns that grew
+    peak = mesh.comm.allreduce(float(np.abs(u_ref).max()), op=MPI.MAX)
+    assert mesh.comm.allreduce(float(np.abs(u.x.array - u_ref).max()), op=MPI.MAX) < 1e-8 * peak
+    prob.destroy()
+
+
+def test_petsc_error_in_a_solve_is_a_solver_error(bar):
+    """A PETSc error raised inside the Newton solve (here: a factorisation package that does not
+    exist) is a ``SolverError`` naming PETSc's message, with u back at the solve's start; the
+    preconditioner is set up afresh at the next solve, which converges with a valid package."""
+    mesh, u, F, f, bc = bar
+    prob = NonlinearProblem(F, u, [bc], prefix="broken_", options={"pc_factor_mat_solver_type": "no-such-package"})
+    u.x.array[:] = 0.0
+    u.x.array[: len(u.x.array) // 2] = 0.25  # a start that is not the solution
+    start = u.x.array.copy()
+    f.value = 20.0
+    with pytest.raises(SolverError, match="the linear solver raised PETSc error .*no-such-package"):
+        prob.solve()
+    assert np.array_equal(u.x.array, start)
+    prob.snes.getKSP().getPC().setFactorSolverType("mumps")
+    assert prob.solve() > 0 and prob.residual_norm() < 1e-8
+    prob.destroy()

@@ -45,18 +45,25 @@ def run(name: str, out_dir, comm=None, **values) -> dict:
 def execute(cls, values: dict, out) -> dict:
     """Run a scene class with checked values into ``out``; the summary's status says how it ended.
 
-    A ``SolverError`` is recorded (status "failed", the message) and raised again; so is an
-    interrupt (``KeyboardInterrupt``: Ctrl-C, or SIGTERM under the ``fenform`` command), as status
-    "interrupted", written by rank 0 alone.
+    Any exception of the run (a ``SolverError``, a PETSc error, anything else) is recorded as
+    status "failed" with its message in ``summary["error"]`` (prefixed with the exception's type
+    unless it is a ``SolverError``) and its traceback in ``error.log`` in the output folder, and
+    raised again; an interrupt (``KeyboardInterrupt``: Ctrl-C, or SIGTERM under the ``fenform``
+    command) as status "interrupted", written by rank 0 alone.
     """
+    import traceback
+
     from ..solvers import SolverError
 
     try:
         with out.stage("total"):
             cls.run(values, out)
-    except SolverError as err:
+    except Exception as err:
         out.summary["status"] = "failed"
-        out.summary["error"] = str(err)
+        out.summary["error"] = str(err) if isinstance(err, SolverError) else f"{type(err).__name__}: {err}"
+        out.summary["error_log"] = "error.log"
+        if out.comm.rank == 0:
+            out.path("error.log").write_text("".join(traceback.format_exception(err)))
         out.write_summary()
         raise
     except KeyboardInterrupt:

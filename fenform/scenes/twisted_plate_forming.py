@@ -527,7 +527,12 @@ class TwistedPlateForming:
 
         slip_out = post.nodal(layered.slip, mesh, (3,), name="preform_slip") if coulomb else None
 
+        # the last converged state (the start until a step converges): what a failed run reports
+        converged = {"u": unknown.x.array.copy(), "stage": "start", "step": 0, "pressure": 0.0}
+
         def record(stage, pressure, its, cutbacks, wall, **extra):
+            converged.update(u=unknown.x.array.copy(), stage=stage, step=len(out.summary["steps"]) + 1,
+                             pressure=pressure)
             if coulomb:  # the converged U: the stack and the slip, and the friction's history
                 layered.sync()
                 friction.commit()
@@ -571,10 +576,19 @@ class TwistedPlateForming:
                     _dynamic_forming(v, dynamic, driver, contacts, set_load, record)
                 else:
                     _quasi_static_forming(v, driver, volume, contact, set_load, record, on_pressure_step, p_switch)
-            except SolverError as err:
-                # every driver leaves the last converged state in sheet.u: its figures and pictures
-                # are written below (marked), then the failure is raised (status "failed")
+            except Exception as err:  # a solve that failed, or anything else (a PETSc error, a bug)
+                # the last converged state's figures and pictures are written below (marked), then
+                # the failure is raised (status "failed"); a SolverError gains where it happened
+                where = (f"forming failed after step {converged['step']} ({converged['stage']}, net pressure "
+                         f"{converged['pressure']:.5g} MPa)")
                 failure = err
+                if isinstance(err, SolverError):
+                    failure = SolverError(f"{where}: {err}")
+                    failure.__cause__ = err
+                out.summary["failed_after"] = {"step": converged["step"], "stage": converged["stage"],
+                                               "net_pressure_MPa": converged["pressure"]}
+                unknown.x.array[:] = converged["u"]
+                unknown.x.scatter_forward()
                 update_contacts(unknown)
             solve_time = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
         steps = out.summary["steps"]
