@@ -152,14 +152,17 @@ def _jit_compile_args() -> list[str]:
         return env.split()
     # FFCx keys its cache on the flags' text, not the CPU they resolve to: the define makes a
     # cache shared between machines (a network home, a copied cache) hold one build per CPU
-    return ["-O3", "-march=native", "-g0", f"-DFENFORM_HOST_ISA={_host_isa()}"]
+    return ["-O3", "-march=native", "-ffp-contract=fast", "-g0", f"-DFENFORM_HOST_ISA={_host_isa()}"]
 
 
 #: the C compiler's flags for every form's kernels (FFCx JIT; dolfinx's default is -O2 -g0):
-#: -O3 with this CPU's own vector instructions assembles the forming scene's Ogden tangent in 0.7
-#: of the time (18.8 k cells: 0.073 against 0.103 s, ``benchmarks/bench_kernels.py``); the
-#: matrices agree to 1e-15. Set ``FENFORM_JIT_CFLAGS`` (e.g. "-O2 -g0") to choose others. The
-#: expressions (``dolfinx.fem.Expression``: interpolation) keep dolfinx's defaults.
+#: -O3 with this CPU's own vector instructions (``benchmarks/bench_kernels.py``: the forming
+#: scene's Ogden tangent in 0.7 of dolfinx's time, the matrices equal to 1e-15).
+#: ``-ffp-contract=fast`` (fused multiply-adds) is GCC's default in its GNU C modes, the kernels'
+#: arithmetic on Debian 12; FFCx 0.9 (Debian 13) compiles with ``-std=c17``, which turns it off,
+#: and GCC 14 then takes ten times as long on the large tangents (docs/performance.md, "Form
+#: compilation"). Set ``FENFORM_JIT_CFLAGS`` (e.g. "-O2 -g0") to choose others. The expressions
+#: (``dolfinx.fem.Expression``: interpolation) keep dolfinx's defaults.
 JIT_COMPILE_ARGS = _jit_compile_args()
 
 
