@@ -2,7 +2,7 @@
 displacement alone (P2 Lagrange, no rotation unknowns), with a C0
 interior-penalty (C0-IP) treatment of the slope jumps across facets.
 
-Kinematics (DESIGN.md section 3.2). x = X + u is the deformed mid-surface,
+Kinematics (docs/design.md section 3.2). x = X + u is the deformed mid-surface,
 f_a = F e_a its tangents along the reference tangent frame (``sheet.F``) and
 n = f1 x f2 / |f1 x f2| the deformed unit normal. In every cell the
 (covariant, reference-frame) curvature tensor is

@@ -87,6 +87,38 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
 
 
+class _StderrHandler(logging.StreamHandler):
+    """A handler on whatever ``sys.stderr`` is when a record is emitted (not when it was made)."""
+
+    def __init__(self):
+        super().__init__(sys.stderr)
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+def _configure_logging(quiet: bool, verbose: bool):
+    """fenform's progress on stderr (INFO: stages and steps; ``verbose``: every Newton iteration;
+    ``quiet``: warnings only); other libraries' warnings and errors only. The form compiler's
+    build lines (setuptools logs them at INFO on the root logger, raising its level while it
+    builds) are not shown."""
+    fenform_log = logging.getLogger("fenform")
+    if not any(isinstance(h, _StderrHandler) for h in fenform_log.handlers):
+        handler = _StderrHandler()
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        fenform_log.addHandler(handler)
+    fenform_log.propagate = False
+    fenform_log.setLevel(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    logging.basicConfig(format="%(message)s")
+    for handler in logging.getLogger().handlers:
+        handler.setLevel(logging.WARNING)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="fenform", description="Forming and un-forming of composite preforms.")
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
@@ -98,9 +130,7 @@ def main(argv=None) -> int:
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a parameter")
     run.add_argument("--out", default=None, help="output folder (default results/SCENE)")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    quiet = args.quiet or MPI.COMM_WORLD.rank != 0
-    logging.getLogger("fenform").setLevel(logging.WARNING if quiet else logging.DEBUG if args.verbose else logging.INFO)
+    _configure_logging(quiet=args.quiet or MPI.COMM_WORLD.rank != 0, verbose=args.verbose)
     return {"list": cmd_list, "run": cmd_run}[args.command](args)
 
 

@@ -1,4 +1,4 @@
-"""As-designed fibre paths on a curved part (DESIGN section 5).
+"""As-designed fibre paths on a curved part (docs/design.md section 5).
 
 Fibres run spanwise in strips of constant true 3D width w. With d the signed
 geodesic distance on the part surface to a source curve (the mid-chord
@@ -147,7 +147,7 @@ def part_mesh(plate, h: float, extend: float = 0.0, comm=MPI.COMM_WORLD):
 
 def design_preform(plate, h: float = 4.0, width: float = 4.0, extend: float = 25.0,
                    comm=MPI.COMM_WORLD) -> DesignedPreform:
-    """Spanwise fibres in strips of constant 3D width on the part of a twisted plate (DESIGN 5).
+    """Spanwise fibres in strips of constant 3D width on the part of a twisted plate (docs/design.md section 5).
 
     The signed geodesic distance d to the mid-chord curve (heat method, P2) is
     computed on the part continued by ``extend`` mm (the platform's surface),

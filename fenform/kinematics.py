@@ -11,7 +11,7 @@ so every energy written as a function of C (and of the reference fibre
 direction a0 expressed in the same frame) is objective by construction and
 independent of which orthonormal frame is chosen in each cell.
 
-Notation follows the fenform design notes (DESIGN.md section 3).
+Notation follows the fenform design notes (docs/design.md section 3).
 """
 
 from __future__ import annotations

@@ -203,7 +203,7 @@ class FibreMembrane:
     thickness: float = 0.25
     #: stiffness ratio r in compression along and across the fibres: Q11 E11^2 -> r Q11 E11^2 for
     #: E11 < 0 (likewise E22). 1: the symmetric SVK law; r << 1: fibres and matrix that buckle
-    #: (micro-wrinkle) instead of carrying compression (DESIGN 3.1, "options a scene may need").
+    #: (micro-wrinkle) instead of carrying compression (docs/design.md, section 3.4).
     compression_factor: float = 1.0
 
     def __post_init__(self):

@@ -1,10 +1,10 @@
-"""Moulds (rigid tools) to form onto: the twisted plate of DESIGN section 4, and a user's STEP.
+"""Moulds (rigid tools) to form onto: the twisted plate of docs/design.md section 4, and a user's STEP.
 
 The twisted plate
 -----------------
 A swept, twisted, arched and cambered plate on a platform, a skirt down to the
 floor, and the floor out to the forming chamber. Units mm, angles in degrees.
-The *part* is the analytic surface of DESIGN section 4 over
+The *part* is the analytic surface of docs/design.md section 4 over
 (eta, s) in [0, 1] x [-c(eta)/2, c(eta)/2]:
 
     x = x_m(eta) + s cos(theta) - z_c sin(theta),    y = S eta,
@@ -44,7 +44,7 @@ Regions (a point's label, see :meth:`TwistedPlate.region`):
   whole tool is C1. L = W wherever the edge rises or falls gently (84 % of
   the outline within 10 %); it shortens only where the platform edge is low
   and falls steeply, which keeps the profile monotone and above the floor
-  (-g L / z_e < 2 <= 3, the Fritsch-Carlson bound). With the DESIGN
+  (-g L / z_e < 2 <= 3, the Fritsch-Carlson bound). With the docs/design.md
   defaults that happens at the tip corner on the s < 0 side, where the
   continued platform is only ~2 mm above the floor and falls at 65 degrees:
   there L ~ 1.8 mm, a near-crease, and the rest of the band is flat floor
@@ -101,7 +101,7 @@ def _hermite(r):
 
 @dataclass(frozen=True)
 class TwistedPlate:
-    """The twisted-plate mould of DESIGN section 4 (mm, degrees); all parameters with their defaults.
+    """The twisted-plate mould of docs/design.md section 4 (mm, degrees); all parameters with their defaults.
 
     Construction validates the parameters (ValueError naming the parameter) and
     builds the platform outline; it is cheap (~0.1 s) and runs on every rank.

@@ -1090,9 +1090,7 @@ class HermiteTable:
     (``tests/test_tools.py`` checks the bounds).
 
     Cost per point: one gather of its cell's 16 numbers, two 4x4 matrix-vector products (three
-    with the Hessian) and a dot product per output. 20 000 points take 6.8 ms (8.6 ms with the
-    Hessian; 11 and 16 ms with session 14's code, which summed the 16 products term by term),
-    against 100 ms for the twisted plate's own evaluation (session 15's machine). Building the
+    with the Hessian) and a dot product per output (docs/performance.md, section 5). Building the
     table evaluates f once at every node: 0.7 M nodes for the 420 mm square the forming scene
     tabulates at 0.5 mm, 1.3 s, split over the ranks of ``comm`` if given. The grid covers
     ``bounds`` rounded up to whole cells: ``self.bounds``; points outside it are passed to

@@ -4,7 +4,7 @@
     .venv/bin/python meshes/generate.py 2          # any other size(s)
 
 Writes twisted_plate_<h>mm.msh (gmsh MSH 4.1, ASCII) from
-``fenform.mould.TwistedPlate()`` with its default parameters (DESIGN.md
+``fenform.mould.TwistedPlate()`` with its default parameters (docs/design.md
 section 4), and records in twisted_plate.json, per file, the node and
 triangle counts and the gmsh version that meshed it (another gmsh version
 meshes the same geometry slightly differently). ``fenform.mould.read_msh(path)``

@@ -194,3 +194,31 @@ def test_any_error_of_a_run_is_a_failure(tmp_path, monkeypatch, capsys):
     if MPI.COMM_WORLD.rank == 0:
         err = capsys.readouterr().err
         assert "fenform: the run failed: ValueError" in err and "Traceback" not in err and str(out) in err
+
+
+def test_progress_shown_and_compiler_lines_not(capsys):
+    """The command's logging: fenform's progress at INFO (``-v``: DEBUG, Newton iterations; ``-q``:
+    warnings only); the form compiler's build lines, which setuptools logs at INFO on the root
+    logger after raising its level, are not shown: the root logger's handlers pass warnings only."""
+    import logging
+
+    root, log = logging.getLogger(), logging.getLogger("fenform")
+    level = root.level
+    try:
+        cli._configure_logging(quiet=False, verbose=False)
+        root.setLevel(logging.INFO)  # what setuptools does while it builds
+        logging.info("x86_64-linux-gnu-gcc -c libffcx_forms.c")
+        log.info("forming step 1")
+        log.debug("Newton 1")
+        err = capsys.readouterr().err
+        assert "gcc" not in err and "forming step 1" in err and "Newton 1" not in err
+        assert root.handlers and all(h.level == logging.WARNING for h in root.handlers)
+        cli._configure_logging(quiet=False, verbose=True)
+        log.debug("Newton 2")
+        cli._configure_logging(quiet=True, verbose=False)
+        log.info("forming step 2")
+        err = capsys.readouterr().err
+        assert "Newton 2" in err and "forming step 2" not in err
+        assert sum(isinstance(h, cli._StderrHandler) for h in log.handlers) == 1
+    finally:
+        root.setLevel(level)

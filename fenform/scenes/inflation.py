@@ -1,7 +1,7 @@
 """Scene ``inflation``: a clamped circular Ogden diaphragm inflated by pressure.
 
 A flat disc of reference radius R and thickness H, incompressible two-term
-Ogden (DESIGN 3.3, Sun et al. 2021 Table 2), clamped at its rim, loaded by a
+Ogden (docs/design.md section 3.3, Sun et al. 2021 Table 2), clamped at its rim, loaded by a
 follower pressure ramped to ``pressure``. The apex height is compared in the
 tests with the axisymmetric membrane equations solved by shooting
 (``fenform.reference``).

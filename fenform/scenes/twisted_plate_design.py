@@ -1,7 +1,7 @@
 """Scene ``twisted-plate-design``: the mould, the as-designed fibre paths and the kinematic flat preform.
 
-Builds the twisted-plate mould (DESIGN 4) with gmsh, lays spanwise fibres in
-strips of constant 3D width on its part (DESIGN 5: geodesic parallels of the
+Builds the twisted-plate mould (docs/design.md section 4) with gmsh, lays spanwise fibres in
+strips of constant 3D width on its part (docs/design.md section 5: geodesic parallels of the
 mid-chord curve, heat method), and un-drapes the strip net to the plane with
 the pin-jointed-net rules (inextensible fibres, free shear): the first,
 kinematic flat preform, in seconds. Writes the mould coloured by Gaussian

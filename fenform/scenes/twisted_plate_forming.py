@@ -1,8 +1,8 @@
 """Scene ``twisted-plate-forming``: double-diaphragm forming of a UD preform onto the twisted plate.
 
-Two Ogden diaphragms (DESIGN 3.3) clamped at the rim of the forming chamber,
+Two Ogden diaphragms (docs/design.md section 3.3) clamped at the rim of the forming chamber,
 the surrogate preform between them (UD fibres along the span, fibre-frame
-orthotropic membrane, DESIGN 3.1), the twisted-plate tool below (part,
+orthotropic membrane, docs/design.md section 3.1), the twisted-plate tool below (part,
 platform, skirt, floor; ``fenform.mould``). Sun et al. (2021): compaction
 pressure on both diaphragms, then the lower one reduced, leaving the net
 forming pressure (0.02 MPa) that pushes the stack onto the tool.
@@ -181,8 +181,8 @@ class TwistedPlateForming:
         Param("preform_thickness", 0.25, "mm", "preform thickness", min=0.0, min_inclusive=False),
         Param("degree", 1, "", "Lagrange degree of the stack's displacement (2: 4x the dofs, needed by bending; "
               "self-contact acts at the vertices; the coulomb interface is P1 only)", kind="int", choices=(1, 2)),
-        Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; DESIGN 3.2): needs "
-              "degree = 2 and interface = tied", kind="bool"),
+        Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; docs/design.md 3.2): "
+              "needs degree = 2 and interface = tied", kind="bool"),
         Param("bending_E1", 33.0, "MPa", "preform bending modulus along the fibres (Sun et al., the shell row): "
               "D11 = E1 t^3/12", min=0.0, min_inclusive=False),
         Param("bending_E2", 5.0, "MPa", "preform bending modulus across the fibres: D22 = E2 t^3/12 (D12 = 0, "
@@ -211,7 +211,7 @@ class TwistedPlateForming:
         # 50, not 100: at h = 8 and 4 mm the end state is one of two nearby static equilibria
         # (0.02 and 0.06 deg apart in the mean angle) whichever the step (8 mm: 25, 35, 50 one,
         # 100, 200 the other; 4 mm: 50, 200 one, 100 the other), and 50 takes 7-13 % fewer
-        # Newton iterations at 16, 8 and 4 mm (measured, session 11)
+        # Newton iterations at 16, 8 and 4 mm (docs/performance.md)
         Param("time_steps", 50, "", "dynamic driver: time steps over the ramp: the largest step is "
               "ramp_time / time_steps, in the hold too (a failing step is halved, down to 1/256 of it)",
               kind="int", min=1),
@@ -507,10 +507,9 @@ class TwistedPlateForming:
                                   # failed attempts, measured)
                                   stagnation=v["newton_stagnation"] or None,
                                   # a step not converged in 15 iterations is better halved. The
-                                  # tolerance: 5e-2 N against 1e-6 before (h = 4 mm on 2 ranks, with
-                                  # reuse_lu 1: 1039-1070 Newton iterations of all attempts in four runs
-                                  # against 1349, the same end state to 1e-13 deg; README, session 16); a time step's
-                                  # residual is a transient imbalance that the next steps carry
+                                  # tolerance (``dynamic_atol``) is loose: a time step's residual is a
+                                  # transient imbalance that the next steps carry, and the final
+                                  # equilibria are held to 1e-6 N (docs/performance.md, section 2.4)
                                   options={**options, "snes_atol": v["dynamic_atol"], "snes_rtol": 1e-9,
                                            "snes_max_it": 15})
                 dynamic.current_kinetic_energy()  # its form compiled here, in the compile stage
