@@ -1,4 +1,4 @@
-"""Speed against error for the capstan (issue 4, case 4e): regularised Coulomb friction.
+"""Speed against error for the capstan: regularised Coulomb friction.
 
 A UD strip (FibreMembrane, no bending) over a rigid cylinder (R = 20 mm) by theta = pi/2,
 mu = 0.3, held at one end by a dead load T1 and pulled 2 mm at the other into gross sliding

@@ -1,11 +1,11 @@
-"""Quasi-static against dynamic solves of hard cases (c) and (e): `python benchmarks/bench_dynamic_cases.py`.
+"""Quasi-static against dynamic solves of the balloon and the capstan: `python benchmarks/bench_dynamic_cases.py`.
 
-Issue 4, item 6: speed against error of the balloon through its pressure maximum (c) and of
-the capstan (e) under the quasi-static, generalized-alpha and explicit drivers. Each run is
-REPEATS times in a fresh process (after one warm-up run per method that fills the JIT cache);
-wall times are medians. Writes results/bench/dynamic_cases.csv and dynamic_cases.md.
+Speed against error of the balloon through its pressure maximum and of the capstan under the
+quasi-static, generalized-alpha and explicit drivers. Each run is REPEATS times in a fresh
+process (after one warm-up run per method that fills the JIT cache); wall times are medians.
+Writes results/bench/dynamic_cases.csv and dynamic_cases.md.
 
-(c) Balloon: the neo-Hookean sphere of tests/test_balloon.py (R = 10 mm, H = 0.1 mm,
+Balloon: the neo-Hookean sphere of tests/test_balloon.py (R = 10 mm, H = 0.1 mm,
 mu = 0.5 MPa; rho = 1.2e-9 t/mm^3). Under pressure control it snaps at the maximum, so the
 dynamic runs fill it with a prescribed volume of a compressible fluid: the follower pressure is
 p = kappa (V_target(t) - V(u)), kappa = 1e-3 MPa/mm^3 (a penalty: |V - V_target| / V < 8e-4 on
@@ -38,7 +38,7 @@ it is the faceting factor c = R A0 / (3 V0) of the inscribed mesh (c - 1 = 6.2e-
 3.3e-3 at h = 1.5, tests/test_balloon.py). The dynamic error proper is the difference to the
 quasi-static p at the same lam (``err_vs_qs`` in the csv, in the note).
 
-(e) Capstan: the strip of tests/test_friction.py (run_capstan: UD FibreMembrane, here with
+Capstan: the strip of tests/test_friction.py (run_capstan: UD FibreMembrane, here with
 rho = 1.5e-9 t/mm^3, over a rigid cylinder R = 20 mm by theta = pi/2, mu = 0.3, slip length
 0.05 mm, penalty 10 N/mm^3, dead load T1 at end 1), pretensioned without friction by the
 static solve of run_capstan (every method), then end 2 pulled 2 mm along its leg:
@@ -74,7 +74,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import ROOT, write_csv, write_markdown
 
-# -------------------------------------------------------------------------------- balloon (c)
+# ------------------------------------------------------------------------------------ balloon
 R_B, H_B, MU_B, RHO_B = 10.0, 0.1, 0.5, 1.2e-9
 KAPPA = 1e-3  # MPa/mm^3
 LAM_END, T_FILL, DAMPING_B = 2.01, 0.2, 0.0
@@ -84,7 +84,7 @@ LAM_RANGE = (1.1, 2.0)
 GRID = __import__("numpy").round(__import__("numpy").arange(1.10, 2.0 + 1e-9, 0.05), 10)  # as tests/test_balloon.py
 BALLOON_H = (2.0, 1.5)
 BALLOON_METHODS = ("quasi-static", "gen-alpha staggered", "gen-alpha rank-one", "explicit")
-#: Newton of the dynamic steps (as tests/test_case_g.py): basic line search, absolute floor
+#: Newton of the dynamic steps (as tests/test_slow_dynamic_loading.py): basic line search, absolute floor
 DYN_OPTIONS = {"snes_rtol": 1e-9, "snes_atol": 1e-10, "snes_max_it": 30, "snes_linesearch_type": "basic"}
 
 
@@ -476,7 +476,7 @@ def worker(case: str, method: str, h: float):
     print("RESULT " + json.dumps(out), flush=True)
 
 
-# -------------------------------------------------------------------------------- capstan (e)
+# ------------------------------------------------------------------------------------ capstan
 RHO_C = 1.5e-9  # t/mm^3, a prepreg strip
 T_PULL, T_HOLD, DAMPING_C = 0.01, 0.005, 3e4
 SAFETY_C = 0.9
@@ -711,8 +711,8 @@ def main():
         return
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    plan = {"balloon": (BALLOON_METHODS, [float(x) for x in args.h_balloon.split(",")], "(c) balloon"),
-            "capstan": (CAPSTAN_METHODS, [float(x) for x in args.h_capstan.split(",")], "(e) capstan")}
+    plan = {"balloon": (BALLOON_METHODS, [float(x) for x in args.h_balloon.split(",")], "balloon"),
+            "capstan": (CAPSTAN_METHODS, [float(x) for x in args.h_capstan.split(",")], "capstan")}
     rows = []
     for case in args.cases.split(","):
         methods, hs, label = plan[case]
@@ -755,8 +755,8 @@ def main():
         "Newton its": ("newton_its", "{}"), "cut-backs": ("cutbacks", "{}"),
         "reference error": ("ref_err_str", "{}"), "note": ("note", "{}")})
     with open(out / "dynamic_cases.md", "a") as f:
-        f.write(f"\nReference errors: (c) max |p/p_exact - 1| at lam = 1.10, 1.15, ..., 2.00, p_exact = 2 mu H/R "
-                f"(1/lam - 1/lam^7) (pressure maximum at lam = 7^(1/6) = 1.383); (e) T2/T1 at the end against "
+        f.write(f"\nReference errors: balloon, max |p/p_exact - 1| at lam = 1.10, 1.15, ..., 2.00, p_exact = 2 mu H/R "
+                f"(1/lam - 1/lam^7) (pressure maximum at lam = 7^(1/6) = 1.383); capstan, T2/T1 at the end against "
                 f"exp(mu theta) = {math.exp(0.3 * math.pi / 2):.6f}. Medians of {args.repeats} runs in fresh processes, "
                 f"JIT cache warm, 1 rank.\n")
     print(f"wrote {out / 'dynamic_cases.csv'}, {out / 'dynamic_cases.md'}")

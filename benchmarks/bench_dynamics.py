@@ -1,7 +1,7 @@
-"""Quasi-static against dynamic solves of hard case (a): `python benchmarks/bench_dynamics.py`.
+"""Quasi-static against dynamic solves of the membrane pressed onto a sphere: `python benchmarks/bench_dynamics.py`.
 
-Case (a) of tests/test_contact.py (flat Ogden membrane pushed onto a rigid sphere by
-pressure, penalty k = 10 N/mm^3) solved three ways, each REPEATS times in a fresh
+The membrane pressed onto a sphere of tests/test_contact.py (flat Ogden membrane pushed onto a
+rigid sphere by pressure, penalty k = 10 N/mm^3) solved three ways, each REPEATS times in a fresh
 process (after a warm-up run that fills the form-compilation cache):
 
 * ``quasi-static``: the LoadStepper (p = P t^3, Hencky cap start);
@@ -10,9 +10,9 @@ process (after a warm-up run that fills the form-compilation cache):
 * ``explicit``: central differences, dt = 0.3 x the estimated stable step (set by the
   penalty), mass scaled by 100, ramp 0.4 s, hold 0.6 s, damping 80 1/s.
 
-The set-ups are those of tests/test_case_g.py (class CaseA). Errors of the apex (centre)
-deflection and the contact radius are against the quasi-static answer on the finest
-mesh (``--h-ref``, default 2 mm). Writes results/bench/dynamics.csv and dynamics.md.
+The set-ups are those of tests/test_slow_dynamic_loading.py (class SpherePress). Errors of the
+apex (centre) deflection and the contact radius are against the quasi-static answer on the
+finest mesh (``--h-ref``, default 2 mm). Writes results/bench/dynamics.csv and dynamics.md.
 Usage: python benchmarks/bench_dynamics.py [--repeats N] [--h 8,4] [--h-ref 2]
 """
 
@@ -40,10 +40,10 @@ def worker(method: str, h: float):
     import logging
 
     logging.disable(logging.INFO)
-    from test_case_g import CaseA
+    from test_slow_dynamic_loading import SpherePress
 
     t0 = time.perf_counter()
-    case = CaseA(h)
+    case = SpherePress(h)
     setup = time.perf_counter() - t0
     if method == "quasi-static":
         r = case.quasi_static()

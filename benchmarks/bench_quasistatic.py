@@ -1,8 +1,8 @@
-"""Plain load stepping against the quasi-static driver on hard case (a), for stiff penalties.
+"""Plain load stepping against the quasi-static driver on the membrane pressed onto a sphere, stiff penalties.
 
-Hard case (a) of issue 4 (tests/test_quasistatic.py, `case_a`): a flat Ogden membrane clamped 1 mm
-above a rigid sphere, pushed onto it by a pressure ramped to 4 kPa, penalty contact with stiffness
-k = 10, 100, 1000, 10000 N/mm^3 from the start, at h = 8 and 4 mm. Drivers:
+The membrane pressed onto a sphere (tests/test_quasistatic.py, `sphere_press`): a flat Ogden
+membrane clamped 1 mm above a rigid sphere, pushed onto it by a pressure ramped to 4 kPa, penalty
+contact with stiffness k = 10, 100, 1000, 10000 N/mm^3 from the start, at h = 8 and 4 mm. Drivers:
 
     plain        LoadStepper (secant predictor, adaptive steps, cut-back), Newton + bt line search
     quasistatic  QuasiStatic (the same stepping + fading pseudo-transient regularisation)
@@ -39,7 +39,7 @@ def one(h: float, k: float, driver: str) -> dict:
     sys.path.insert(0, str(ROOT))
     import time
 
-    from test_quasistatic import K_DEFAULT, case_a
+    from test_quasistatic import K_DEFAULT, sphere_press
 
     from fenform.solvers import SolverError
 
@@ -50,9 +50,9 @@ def one(h: float, k: float, driver: str) -> dict:
             while kk < k:
                 kk *= 10.0
                 ks.append(kk)
-            r = case_a(h, k=K_DEFAULT, driver="loadstepper", raise_k=ks, dt_min=DT_MIN)
+            r = sphere_press(h, k=K_DEFAULT, driver="loadstepper", raise_k=ks, dt_min=DT_MIN)
         else:
-            r = case_a(h, k=k, driver="loadstepper" if driver == "plain" else "quasistatic", dt_min=DT_MIN)
+            r = sphere_press(h, k=k, driver="loadstepper" if driver == "plain" else "quasistatic", dt_min=DT_MIN)
     except SolverError as err:
         return {"ok": False, "wall_s": time.perf_counter() - t0, "error": str(err)}
     return {"ok": True, "wall_s": r["wall_time"], "solve_s": r["solve_time"], "dofs": r["dofs"], "steps": r["steps"],

@@ -5,7 +5,7 @@
   collected after every test on all ranks together (then a barrier): PETSc/dolfinx
   objects have collective destructors, and a collection that a rank's own
   allocations triggered mid-test hung the other rank (Debian 13, dolfinx 0.9:
-  ``test_contact.py`` on 2 ranks, seen in session 7 on the session-6 code too);
+  ``test_contact.py`` on 2 ranks);
 * a few session-scoped fixtures (communicator, a small flat mesh).
 """
 

@@ -1,7 +1,7 @@
-"""Issue 4c: a neo-Hookean spherical balloon taken through its pressure maximum by volume control.
+"""A neo-Hookean spherical balloon taken through its pressure maximum by volume control.
 
 R = 10 mm, H = 0.1 mm, mu = 0.5 MPa, P1 displacement on a sphere mesh h = 1.5 mm
-(1528 triangles). Reference (DESIGN.md section 9): p = 2 mu H / R (1/lam - 1/lam^7),
+(1528 triangles). Reference (docs/verification.md): p = 2 mu H / R (1/lam - 1/lam^7),
 lam = (V/V0)^(1/3), with a maximum at lam = 7^(1/6) ~ 1.383.
 
 Tolerance. The faceted (inscribed) sphere has less area A0 and volume V0 than the

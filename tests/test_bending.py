@@ -387,7 +387,7 @@ def test_cylinder_unrolled_by_end_moment(order):
 
 def test_from_plies_defaults():
     b = bending.OrthotropicBending.from_plies()
-    assert b.D11 == pytest.approx(0.0430, abs=5e-5)  # DESIGN 3.2: E1 t^3/12
+    assert b.D11 == pytest.approx(0.0430, abs=5e-5)  # docs/design.md section 3.2: E1 t^3/12
     assert b.D22 == pytest.approx(0.0065, abs=5e-5)
     assert b.D12 == 0.0 and b.D66 == pytest.approx(1e-3 * b.D22)
     assert bending.OrthotropicBending().stiffness() == pytest.approx(b.stiffness(), rel=1e-15)

@@ -1,4 +1,4 @@
-"""Hard case (b) of the solver issue: a UD strip compressed across its fibres, with bending.
+"""Buckling: a UD strip compressed across its fibres, with bending.
 
 A strip of length L (along x) with its fibres along y is shortened by an end
 displacement Delta with both ends clamped (u = 0, slope clamped; the far end

@@ -2,8 +2,8 @@
 
 FFCx claims a form by creating ``libffcx_*.c`` in the JIT cache and marks it done with
 ``.c.cached``; a run killed while compiling leaves the claim, and every later process that
-needs that form waited for it and failed ("JIT compilation timed out": session 15's Debian 12
-run failed so, on a claim left by a run killed hours before).
+needs that form waited for it and failed ("JIT compilation timed out": a run on Debian 12
+failed so, on a claim left by a run killed hours before).
 """
 
 from __future__ import annotations

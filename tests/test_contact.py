@@ -1,9 +1,9 @@
-"""Penalty contact (fenform.contact): patch tests, Taylor test, and the hard cases of issue 4.
+"""Penalty contact (fenform.contact): patch tests, Taylor test, and the membrane pressed onto a sphere.
 
-(a) a flat, unstressed Ogden membrane (no bending) clamped 1 mm above the apex of
-    a rigid sphere, pushed onto it by pressure, to the final pressure without a
-    failed step; contact radius and penetration converge in h.
-(d) the same with the penalty raised 10x, 100x, 1000x: penetration ~ 1/k.
+The membrane pressed onto a sphere: a flat, unstressed Ogden membrane (no bending) clamped
+1 mm above the apex of a rigid sphere, pushed onto it by pressure, to the final pressure
+without a failed step; contact radius and penetration converge in h. Penalty continuation:
+the same with the penalty raised 10x, 100x, 1000x: penetration ~ 1/k.
 Failure: a penetration beyond a bound raises SolverError naming it.
 """
 
@@ -65,9 +65,9 @@ def _contact_results(contact):
     }
 
 
-def run_case_a(h, k=10.0, p_final=P_FINAL, first_step=0.5, degree=1, max_penetration=None, comm=MPI.COMM_WORLD,
-               dt_min=1e-4, options=None, raise_k=()):
-    """Hard case (a): returns a dict of the results (and the stepper history)."""
+def run_sphere_press(h, k=10.0, p_final=P_FINAL, first_step=0.5, degree=1, max_penetration=None,
+                     comm=MPI.COMM_WORLD, dt_min=1e-4, options=None, raise_k=()):
+    """The membrane pressed onto a sphere: returns a dict of the results (and the stepper history)."""
     t_start = time.perf_counter()
     md = meshing.disk(R_DISC, h, comm)
     mesh = md.mesh
@@ -87,7 +87,7 @@ def run_case_a(h, k=10.0, p_final=P_FINAL, first_step=0.5, degree=1, max_penetra
     check = all_checks(sheet.degeneracy_check(),
                        contact.penetration_check(max_penetration) if max_penetration else None)
     opts = {"snes_rtol": 1e-9, "snes_atol": 1e-11, "snes_max_it": 50, **(options or {})}
-    problem = NonlinearProblem(F, sheet.u, [bc], J=J, prefix="contact_a_", options=opts, check=check,
+    problem = NonlinearProblem(F, sheet.u, [bc], J=J, prefix="contact_sphere_press_", options=opts, check=check,
                                update=contact.update)
 
     def load(t):
@@ -474,15 +474,15 @@ def test_taylor_partial_contact_graph_tool(comm, degree):
     assert np.all(_rates(rem_rough) > 1.8), _rates(rem_rough)
 
 
-# ------------------------------------------------------------------------------ hard case (a)
+# ------------------------------------------------------------- the membrane pressed onto a sphere
 
 @pytest.fixture(scope="module")
-def case_a():
-    return {h: run_case_a(h) for h in (8.0, 4.0)}
+def sphere_press():
+    return {h: run_sphere_press(h) for h in (8.0, 4.0)}
 
 
-def test_case_a_reaches_final_pressure_without_cutbacks(case_a):
-    for h, r in case_a.items():
+def test_sphere_press_reaches_final_pressure_without_cutbacks(sphere_press):
+    for h, r in sphere_press.items():
         assert r["history"][-1].t == pytest.approx(1.0)
         assert r["cutbacks"] == 0, (h, [(s.t, s.cutbacks) for s in r["history"]])
         assert all(s.cutbacks == 0 for s in r["history"])
@@ -493,18 +493,18 @@ def test_case_a_reaches_final_pressure_without_cutbacks(case_a):
         assert abs(r["contact_radius"] - r["footprint_radius"]) < 1.5 * h
 
 
-def test_case_a_converges_in_h(case_a):
-    r8, r4 = case_a[8.0], case_a[4.0]
+def test_sphere_press_converges_in_h(sphere_press):
+    r8, r4 = sphere_press[8.0], sphere_press[4.0]
     assert r4["footprint_radius"] == pytest.approx(r8["footprint_radius"], rel=0.1)
     assert r4["max_penetration"] == pytest.approx(r8["max_penetration"], rel=0.1)
 
 
-# ------------------------------------------------------------------------------ hard case (d)
+# ------------------------------------------------------------------------------ penalty continuation
 
-def test_case_d_penetration_falls_as_one_over_k():
+def test_sphere_press_penetration_falls_as_one_over_k():
     """k raised 10x, 100x, 1000x at the final pressure (penalty continuation from the k = 10 state)."""
     ks = [100.0, 1000.0, 10000.0]
-    r = run_case_a(8.0, k=10.0, raise_k=ks)
+    r = run_sphere_press(8.0, k=10.0, raise_k=ks)
     assert r["cutbacks"] == 0
     pen = np.array([r["max_penetration"]] + [q["max_penetration"] for q in r["raised"]])
     slope = np.polyfit(np.log([10.0] + ks), np.log(pen), 1)[0]
@@ -522,7 +522,7 @@ def test_penetration_beyond_bound_raises(comm):
     check, cut back, and the run ends in a SolverError naming the load level and the penetration."""
     with pytest.raises(SolverError, match=r"load stepping failed at p = 0.004 MPa.*penetration into "
                                           r"<Sphere 'sphere'> beyond the bound: .* mm > 0.0005 mm") as err:
-        run_case_a(8.0, k=10.0, max_penetration=5e-4, dt_min=0.2)
+        run_sphere_press(8.0, k=10.0, max_penetration=5e-4, dt_min=0.2)
     assert "raise the penalty" in str(err.value)
 
 

@@ -321,7 +321,7 @@ def test_bad_input(sphere):
 # ------------------------------------------------------------------------------- the real mould
 
 def test_twisted_plate_part():
-    """The twisted-plate part (DESIGN section 4; a HeightField of the mould), seed at mid-span
+    """The twisted-plate part (docs/design.md section 4; a HeightField of the mould), seed at mid-span
     mid-chord, fibre spanwise: the net stays on the part and follows Hazzidakis with the mould's own
     Gaussian curvature (K = det Hess T / (1 + |grad T|^2)^2, Hessian by central differences of grad T),
     the error falling as h^2 (measured 0.042, 0.011, 0.0027 deg at h = 8, 4, 2 for |shear| up to 4.8)."""

@@ -1,5 +1,5 @@
 """Regularised Coulomb friction (fenform.contact.CoulombFriction): exact patch references,
-Taylor tests of the return-mapping tangent, and the capstan (hard case 4e of issue 4).
+Taylor tests of the return-mapping tangent, and the capstan.
 
 Patch: a flat sheet pressed on a Plane by a known pressure p and pulled tangentially: the
 friction traction is k_t d (k_t = mu p / l) while it sticks and mu p once it slides; unloading

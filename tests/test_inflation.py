@@ -73,7 +73,7 @@ def test_apex_converges_at_second_order(coarse_runs):
 
 @pytest.mark.slow
 def test_apex_target_at_1mm(tmp_root):
-    """The issue's target: at h = 1 mm the apex error is below 0.05 % (measured 0.017 %)."""
+    """The accuracy target: at h = 1 mm the apex error is below 0.05 % (measured 0.017 %)."""
     s = _run(tmp_root, 1.0)
     p, err = _apex_errors(s)
     assert abs(err[-1]) < 5e-4, err

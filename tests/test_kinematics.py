@@ -1,4 +1,5 @@
-"""Kinematics of ``fenform.kinematics.Sheet`` and homogeneous patch tests (DESIGN.md §3, §9).
+"""Kinematics of ``fenform.kinematics.Sheet`` and homogeneous patch tests (docs/design.md section 3,
+docs/verification.md).
 
 Meshes are small and shared through module-scoped fixtures; every reduction
 is summed over the ranks, so the file runs serially and under ``mpirun -n 2``.

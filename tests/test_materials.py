@@ -1,4 +1,4 @@
-"""Constitutive tests of ``fenform.materials`` on homogeneous states (DESIGN.md §3, §9).
+"""Constitutive tests of ``fenform.materials`` on homogeneous states (docs/design.md section 3, docs/verification.md).
 
 Every quantity is an assembled scalar form on a small flat mesh, summed over
 the ranks, so the file passes serially and under ``mpirun -n 2``. The
@@ -53,7 +53,7 @@ def unit(i, j):
 #: infinitesimal in-plane rotation, two out-of-plane gradients.
 DIRECTIONS = [unit(0, 0), unit(1, 1), unit(0, 1) + unit(1, 0), unit(0, 1) - unit(1, 0), unit(2, 0), unit(2, 1)]
 
-#: Ogden-type materials under test (the default is the one of DESIGN §3.3; "treloar" is
+#: Ogden-type materials under test (the default is the one of docs/design.md section 3.3; "treloar" is
 #: Ogden's 1972 three-term fit of Treloar's data, with a negative exponent; "neg8" a
 #: two-term fit with a strongly negative one).
 OGDEN_MATERIALS = {
@@ -148,7 +148,7 @@ def _rel(a, b):
 
 
 # -------------------------------------------------------------------------------------
-# 1. homogeneous states against the closed forms of DESIGN §3.3
+# 1. homogeneous states against the closed forms of docs/design.md section 3.3
 # -------------------------------------------------------------------------------------
 
 #: 0.7 ... 3, avoiding 1 (zero stress) but coming close to it on both sides
@@ -194,7 +194,7 @@ def test_ogden_homogeneous_nominal_stress(hom, name, case):
 
 
 def test_ogden_default_values_at_1p5(hom):
-    """The numbers quoted in DESIGN §3.3 (193.9, 223.8, 210.3 kPa at lambda = 1.5)."""
+    """The numbers quoted in docs/design.md section 3.3 (193.9, 223.8, 210.3 kPa at lambda = 1.5)."""
     got = []
     for case in ("uniaxial", "equibiaxial", "pure_shear"):
         set_linear(hom.u, np.diag([0.5, LOAD_CASES[case][0](1.5) - 1.0, 0.0]))

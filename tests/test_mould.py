@@ -1,4 +1,4 @@
-"""The twisted-plate mould (DESIGN section 4) and STEP moulds: geometry, mesh, validation.
+"""The twisted-plate mould (docs/design.md section 4) and STEP moulds: geometry, mesh, validation.
 
 Runs serially and under ``mpirun -n 2`` (gmsh on rank 0, sums by allreduce).
 The 8 mm mesh is built once per module; the 4 mm one once for the convergence
@@ -72,7 +72,7 @@ def test_defaults_are_design_section_4(plate):
 
 
 def test_point_formula(plate):
-    """point() is the DESIGN formula, written out independently here."""
+    """point() is the formula of docs/design.md section 4, written out independently here."""
     rng = np.random.default_rng(0)
     eta, s = rng.uniform(0, 1, 50), rng.uniform(-0.5, 0.5, 50)
     s = s * (140 - 30 * eta)
@@ -296,7 +296,7 @@ def test_msh_files_load_and_match_build(h, md8, md4):
     To 0.1 % in the node and triangle counts, not exactly: the mesher is not bit-reproducible
     across machines. Another gmsh version (4.8 against 4.13) gave 3 nodes more in 23126 at
     4 mm, and so did the same Debian gmsh 4.8.4 / OpenCASCADE 7.6.3 on another machine
-    (23129 nodes and 45856 triangles against 23126 and 45850; session 8), while the 8 mm mesh
+    (23129 nodes and 45856 triangles against 23126 and 45850), while the 8 mm mesh
     came out the same. A changed geometry or mesh size moves the counts by far more.
     """
     import gmsh

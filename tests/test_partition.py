@@ -3,10 +3,10 @@
 PT-SCOTCH, dolfinx's default partitioner on both Debians, partitions with threads unless
 SCOTCH_PTHREAD_NUMBER = 1, which ``import fenform`` sets (a value the user set wins). With
 threads, a disc of radius 60 mm at h = 4 mm built 4 times in one process on 2 ranks came out
-in 3 different partitions, and hard case (a)'s disc in 3 different ones in 5 separate runs;
-with one thread every build gave the same partition, alone and beside busy processes (session
-15). A different partition changes round-off, and with it the answer of a run whose path is
-sensitive. The race shows only now and then, so only the setting is tested.
+in 3 different partitions, and the disc of the membrane pressed onto a sphere in 3 different
+ones in 5 separate runs; with one thread every build gave the same partition, alone and beside
+busy processes. A different partition changes round-off, and with it the answer of a run
+whose path is sensitive. The race shows only now and then, so only the setting is tested.
 """
 
 from __future__ import annotations

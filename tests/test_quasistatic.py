@@ -1,7 +1,7 @@
 """The quasi-static driver (fenform.solvers.QuasiStatic): fading pseudo-transient regularisation.
 
-Hard case (a) of issue 4 (a flat Ogden membrane clamped 1 mm above a rigid sphere, pushed
-onto it by pressure) with a stiff contact penalty from the start, where plain load stepping
+The membrane pressed onto a sphere (a flat Ogden membrane clamped 1 mm above a rigid sphere,
+pushed onto it by pressure) with a stiff contact penalty from the start, where plain load stepping
 fails: the driver reaches the final pressure and its state is a static equilibrium (the residual
 *without* the regularisation within tolerance) that agrees with the plain LoadStepper answer.
 The regularisation fades to exactly zero; a state that is only a regularised equilibrium is
@@ -29,7 +29,7 @@ from fenform.materials import Ogden
 from fenform.solvers import LoadStepper, NonlinearProblem, QuasiStatic, SolverError
 from fenform.tools import Sphere
 
-# hard case (a), as in tests/test_contact.py
+# the membrane pressed onto a sphere, as in tests/test_contact.py
 R_DISC, R_SPHERE, APEX_GAP, P_FINAL, K_DEFAULT = 50.0, 60.0, 1.0, 0.004, 10.0
 OPTIONS = {"snes_rtol": 1e-9, "snes_atol": 1e-11, "snes_max_it": 50}
 
@@ -47,12 +47,14 @@ def _global_field(sheet):
     return u[order]
 
 
-def case_a(h, k=K_DEFAULT, driver="quasistatic", p_final=P_FINAL, first_step=0.5, max_penetration=None,
-           raise_k=(), comm=MPI.COMM_WORLD, options=None, **driver_args):
-    """Hard case (a) solved by ``driver`` ("quasistatic" or "loadstepper"); a dict of results.
+def sphere_press(h, k=K_DEFAULT, driver="quasistatic", p_final=P_FINAL, first_step=0.5, max_penetration=None,
+                 raise_k=(), comm=MPI.COMM_WORLD, options=None, **driver_args):
+    """The membrane pressed onto a sphere, solved by ``driver`` ("quasistatic" or "loadstepper");
+    a dict of results.
 
     With ``raise_k`` (LoadStepper only) the penalty is raised in steps at the final pressure
-    (penalty continuation, the route of test_contact's case (d))."""
+    (penalty continuation, the route of test_contact's
+    test_sphere_press_penetration_falls_as_one_over_k)."""
     t_start = time.perf_counter()
     mesh = meshing.disk(R_DISC, h, comm).mesh
     sheet = Sheet(mesh, degree=1)
@@ -91,13 +93,13 @@ def case_a(h, k=K_DEFAULT, driver="quasistatic", p_final=P_FINAL, first_step=0.5
     contact.update(sheet.u)
     steps = []
     if driver == "quasistatic":
-        solver = QuasiStatic(F, sheet.u, [bc], set_load, J=J, prefix="qs_a_", options={**OPTIONS, **(options or {})}, check=check,
-                             update=contact.update, dt0=first_step, describe=describe, load_level=load,
-                             **driver_args)
+        solver = QuasiStatic(F, sheet.u, [bc], set_load, J=J, prefix="qs_sphere_press_",
+                             options={**OPTIONS, **(options or {})}, check=check, update=contact.update,
+                             dt0=first_step, describe=describe, load_level=load, **driver_args)
         problem = solver.problem
     else:
-        problem = NonlinearProblem(F, sheet.u, [bc], J=J, prefix="qs_plain_a_", options=OPTIONS, check=check,
-                                   update=contact.update)
+        problem = NonlinearProblem(F, sheet.u, [bc], J=J, prefix="qs_plain_sphere_press_", options=OPTIONS,
+                                   check=check, update=contact.update)
         solver = LoadStepper(problem, set_load, dt0=first_step, describe=describe, **driver_args)
     t0 = time.perf_counter()
     try:
@@ -146,15 +148,15 @@ K_STIFF = 100.0 * K_DEFAULT  # 1000 N/mm^3
 
 @pytest.fixture(scope="module")
 def stiff():
-    """Case (a) at h = 8 mm: the driver with the stiff penalty from the start, and the plain
+    """The membrane pressed onto a sphere at h = 8 mm: the driver with the stiff penalty from the start, and the plain
     LoadStepper at the default penalty, then raised to the stiff one at the final pressure."""
-    return {"qs": case_a(8.0, k=K_STIFF),
-            "plain": case_a(8.0, k=K_DEFAULT, driver="loadstepper", raise_k=(10 * K_DEFAULT, K_STIFF)),
-            "qs_default": case_a(8.0, k=K_DEFAULT),
-            "plain_default": case_a(8.0, k=K_DEFAULT, driver="loadstepper")}
+    return {"qs": sphere_press(8.0, k=K_STIFF),
+            "plain": sphere_press(8.0, k=K_DEFAULT, driver="loadstepper", raise_k=(10 * K_DEFAULT, K_STIFF)),
+            "qs_default": sphere_press(8.0, k=K_DEFAULT),
+            "plain_default": sphere_press(8.0, k=K_DEFAULT, driver="loadstepper")}
 
 
-# ------------------------------------------------------------------------------ (i) hard case (a), stiff
+# ------------------------------------------------------------------------------ the stiff penalty
 
 
 def test_plain_load_stepping_with_the_stiff_penalty(stiff):
@@ -162,7 +164,7 @@ def test_plain_load_stepping_with_the_stiff_penalty(stiff):
     dolfinx 0.5.2 (with a message naming the level). Where it does get there (dolfinx 0.9: other
     round-off in the first steps), it must find the driver's state."""
     try:
-        plain = case_a(8.0, k=K_STIFF, driver="loadstepper", dt_min=1e-3)
+        plain = sphere_press(8.0, k=K_STIFF, driver="loadstepper", dt_min=1e-3)
     except SolverError as err:
         assert "load stepping failed" in str(err)
         return
@@ -202,7 +204,7 @@ def test_stiff_answer_agrees_with_plain_load_stepping(stiff):
     assert 0.5e-3 < shift < 2e-3, shift
 
 
-# ------------------------------------------------------------------------------ (ii) the regularisation fades
+# ------------------------------------------------------------------------------ the regularisation fades
 
 
 def test_regularisation_fades_to_exactly_zero(stiff):
@@ -222,7 +224,7 @@ def test_regularised_state_is_not_reported_when_the_final_solve_fails():
     with pytest.raises(SolverError, match=r"quasi-static stepping failed at step 1, p = 0.0005 MPa \(t = 0.5\) "
                                           r"\(last converged: p = 0 MPa \(t = 0\).*final Newton solve without "
                                           r"the regularisation failed") as err:
-        case_a(8.0, k=K_DEFAULT, fade=0.5, final_attempts=0, final_max_it=2, dt_min=0.3)
+        sphere_press(8.0, k=K_DEFAULT, fade=0.5, final_attempts=0, final_max_it=2, dt_min=0.3)
     msg = str(err.value)
     assert "|R| = " in msg and "SNES reason" in msg
     r = float(msg.split("|R| = ")[-1].split(",")[0])
@@ -263,7 +265,7 @@ def test_no_equilibrium_is_an_error_not_a_regularised_answer(comm):
     qs.destroy()
 
 
-# ------------------------------------------------------------------------------ (iii) failure messages
+# ------------------------------------------------------------------------------ failure messages
 
 
 def test_failure_names_step_level_and_check():
@@ -272,7 +274,7 @@ def test_failure_names_step_level_and_check():
     with pytest.raises(SolverError, match=r"quasi-static stepping failed at step 2, p = 0.004 MPa \(t = 1\) "
                                           r"\(last converged: p = 0.0005 MPa \(t = 0.5\).*penetration into "
                                           r"<Sphere 'sphere'> beyond the bound: .* mm > 0.0005 mm") as err:
-        case_a(8.0, k=K_DEFAULT, max_penetration=5e-4, dt_min=0.3)
+        sphere_press(8.0, k=K_DEFAULT, max_penetration=5e-4, dt_min=0.3)
     assert "raise the penalty" in str(err.value)
 
 
@@ -294,7 +296,7 @@ def test_degenerate_element_is_named(comm):
     qs.destroy()
 
 
-# ------------------------------------------------------------------------------ (iv) the history
+# ------------------------------------------------------------------------------ the history
 
 
 KEYS = {"step", "t", "load", "level", "newton_iterations", "final_newton_iterations", "pseudo_steps",
@@ -321,7 +323,7 @@ def test_history_records_are_json(stiff):
 def test_step_bound_limits_newton_steps_and_keeps_the_answer(stiff):
     """``max_step``: Newton steps longer than the bound are scaled down to it (counted in
     ``limited_steps``); the state reached is the same equilibrium."""
-    bounded = case_a(8.0, k=K_DEFAULT, max_step=0.05, final_max_it=200)
+    bounded = sphere_press(8.0, k=K_DEFAULT, max_step=0.05, final_max_it=200)
     assert bounded["solver"].limited_steps > 0
     assert bounded["t_final"] == pytest.approx(1.0)
     # the same equilibrium: the unregularised residual to the driver's tolerance, and the state
@@ -330,4 +332,4 @@ def test_step_bound_limits_newton_steps_and_keeps_the_answer(stiff):
     d = _max_diff(bounded["u"], stiff["qs_default"]["u"])
     assert d < 20 * max(bounded["residual"], stiff["qs_default"]["residual"]), d
     with pytest.raises(ValueError, match="max_step"):
-        case_a(8.0, k=K_DEFAULT, max_step=0.0)
+        sphere_press(8.0, k=K_DEFAULT, max_step=0.0)

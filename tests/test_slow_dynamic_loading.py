@@ -1,11 +1,11 @@
-"""Hard case (g) of issue 4: slow dynamic loading of case (a) agrees with the quasi-static answer.
+"""Slow dynamic loading of the membrane pressed onto a sphere agrees with the quasi-static answer.
 
-Case (a) of test_contact.py (a flat, unstressed Ogden membrane clamped APEX_GAP above a
-rigid sphere, pushed onto it by pressure to P_FINAL, penalty k = 10 N/mm^3) is run in
-time: the pressure ramps smoothly (3s^2 - 2s^3) over T_RAMP and is then held, with
-mass-proportional (Rayleigh) damping. Once the motion has died out the state must be
-the quasi-static equilibrium of the LoadStepper: the same apex deflection, contact
-radius, footprint and penetration. The residual is the one of the quasi-static solve,
+The membrane pressed onto a sphere of test_contact.py (a flat, unstressed Ogden membrane
+clamped APEX_GAP above a rigid sphere, pushed onto it by pressure to P_FINAL, penalty
+k = 10 N/mm^3) is run in time: the pressure ramps smoothly (3s^2 - 2s^3) over T_RAMP and
+is then held, with mass-proportional (Rayleigh) damping. Once the motion has died out the
+state must be the quasi-static equilibrium of the LoadStepper: the same apex deflection,
+contact radius, footprint and penetration. The residual is the one of the quasi-static solve,
 contact refreshed by PenaltyContact.update at every Newton iterate (generalized-alpha)
 or every step (explicit).
 
@@ -29,7 +29,7 @@ import pytest
 import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
-from test_contact import APEX_GAP, P_FINAL, R_DISC, R_SPHERE, run_case_a
+from test_contact import APEX_GAP, P_FINAL, R_DISC, R_SPHERE, run_sphere_press
 
 from fenform import compat, meshing, post
 from fenform.contact import PenaltyContact
@@ -46,8 +46,9 @@ K_PENALTY = 10.0
 DYN_OPTIONS = {"snes_rtol": 1e-9, "snes_atol": 1e-9, "snes_max_it": 50, "snes_linesearch_type": "basic"}
 
 
-class CaseA:
-    """The physics of case (a) once: sheet, tool, contact, pressure, residual, clamp."""
+class SpherePress:
+    """The physics of the membrane pressed onto a sphere once: sheet, tool, contact, pressure,
+    residual, clamp."""
 
     def __init__(self, h, comm=MPI.COMM_WORLD):
         self.h = h
@@ -79,10 +80,10 @@ class CaseA:
             "max_penetration": c.max_penetration(),
         }
 
-    # -- the quasi-static answer (as run_case_a: Hencky cap start, p = P t^3) -------------------
+    # -- the quasi-static answer (as run_sphere_press: Hencky cap start, p = P t^3) -------------
     def quasi_static(self, first_step=0.5) -> dict:
         sheet, mat = self.sheet, self.material
-        problem = NonlinearProblem(self.R, sheet.u, [self.bc], prefix="case_g_qs_",
+        problem = NonlinearProblem(self.R, sheet.u, [self.bc], prefix="slow_dyn_qs_",
                                    options={"snes_rtol": 1e-9, "snes_atol": 1e-11, "snes_max_it": 50},
                                    update=self.contact.update)
         w0 = 0.65 * R_DISC * (P_FINAL * first_step**3 * R_DISC / (3.0 * mat.mu0 * mat.thickness)) ** (1 / 3)
@@ -122,7 +123,7 @@ class CaseA:
         self.contact.update(sheet.u)
         updates0 = self.contact.updates
         dyn = Dynamic(sheet, self.R, self.v, [self.bc], self.areal_density, dt, rho_inf=rho_inf,
-                      rayleigh=(damping, 0.0), update=self.contact.update, prefix="case_g_alpha_",
+                      rayleigh=(damping, 0.0), update=self.contact.update, prefix="slow_dyn_alpha_",
                       options={**DYN_OPTIONS, **(options or {})}, **dynamic_args)
         seen = set()  # (snes_max_it, stagnation) of every Newton solve
         solve = dyn.problem.solve
@@ -188,15 +189,15 @@ def _compare(dyn, qs, h):
 
 @pytest.fixture(scope="module")
 def case8():
-    case = CaseA(8.0)
+    case = SpherePress(8.0)
     qs = case.quasi_static()
     return case, qs
 
 
-def test_quasi_static_reference_is_case_a(case8):
-    """The builder here is the physics of test_contact.run_case_a (same answer)."""
+def test_quasi_static_reference_is_run_sphere_press(case8):
+    """The builder here is the physics of test_contact.run_sphere_press (same answer)."""
     _, qs = case8
-    ref = run_case_a(8.0)
+    ref = run_sphere_press(8.0)
     assert qs["cutbacks"] == 0
     for key in ("contact_radius", "footprint_radius", "max_penetration"):
         assert qs[key] == pytest.approx(ref[key], rel=1e-6), key
@@ -248,7 +249,7 @@ def test_adaptive_last_resort_retries_the_smallest_step_with_more_iterations(cas
 
 @pytest.mark.slow
 def test_generalized_alpha_finer_mesh():
-    case = CaseA(4.0)
+    case = SpherePress(4.0)
     qs = case.quasi_static()
     dyn = case.generalized_alpha()
     _compare(dyn, qs, case.h)
@@ -282,7 +283,7 @@ def test_equilibrate_after_a_short_dynamic_run_is_the_quasi_static_state(case8):
     def set_load(t):
         case.p.value = P_FINAL * t
 
-    solver = QuasiStatic(case.R, case.sheet.u, [case.bc], set_load, prefix="case_g_eq_",
+    solver = QuasiStatic(case.R, case.sheet.u, [case.bc], set_load, prefix="slow_dyn_eq_",
                          options={"snes_max_it": 50}, update=case.contact.update)
     rec = solver.equilibrate(1.0)
     assert solver.history == [rec] and rec.load == pytest.approx(1.0) and rec.residual <= rec.residual_tolerance
