@@ -118,6 +118,24 @@ class RunOutput:
             for fn in functions:
                 f.write_function(fn, float(t))
 
+    def write_surface(self, stem: str, points, triangles, cell_data: dict | None = None,
+                      formats=("vtu", "stl")) -> list[Path]:
+        """A triangulated surface (rank 0's arrays, e.g. from ``post.gather_surface``) as
+        ``stem``.vtu (ParaView; with ``cell_data``) and ``stem``.stl (CAD; the triangles only),
+        through meshio; collective (rank 0 writes). Returns the paths written."""
+        paths = [self.path(f"{stem}.{fmt}") for fmt in formats]
+        if self.comm.rank == 0:
+            import meshio
+
+            data = {k: [np.asarray(v, dtype=float)] for k, v in (cell_data or {}).items()}
+            for path, fmt in zip(paths, formats):
+                mesh = meshio.Mesh(np.asarray(points, dtype=float), [("triangle", np.asarray(triangles))],
+                                   cell_data=data if fmt != "stl" else {})
+                extra = {"binary": True} if fmt == "stl" else {}
+                meshio.write(path, mesh, file_format=fmt, **extra)
+        self.comm.Barrier()
+        return paths
+
     def write_csv(self, name: str, header: list[str], rows):
         if self.comm.rank == 0:
             with open(self.path(name), "w") as f:

@@ -1,6 +1,20 @@
-"""PNG pictures (matplotlib, off screen). Called collectively; rank 0 draws."""
+"""PNG pictures, off screen. Called collectively; rank 0 draws.
+
+3D views of sheets and moulds are pyvista (VTK) renders: shaded, smooth-lit triangles, a colour
+bar, a fixed camera (``fenform.render``, in a child process). 2D plots (curves, flat preforms)
+are matplotlib. Where VTK cannot render off screen (no EGL or OSMesa library, or pyvista
+missing), a 3D picture is skipped with a warning; a run never fails for want of a picture.
+"""
 
 from __future__ import annotations
+
+import json
+import logging
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import matplotlib
 
@@ -8,46 +22,63 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpi4py import MPI  # noqa: E402
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 from . import post  # noqa: E402
 
 
-def _save(fig, ax, path, title: str = ""):
-    if title:
-        ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+log = logging.getLogger("fenform")
+
+#: s: a 3D render taking longer than this is given up (its picture skipped)
+RENDER_TIMEOUT = 300.0
 
 
-def _true_scale_axes(ax, tris):
-    """3D axes fitted to the triangles (n, 3, 3), equal scale in x, y, z, labelled in mm."""
-    lo, hi = tris.reshape(-1, 3).min(0), tris.reshape(-1, 3).max(0)
-    ax.set_xlim(lo[0], hi[0]), ax.set_ylim(lo[1], hi[1]), ax.set_zlim(lo[2], hi[2])
-    ax.set_box_aspect(np.maximum(hi - lo, 1e-9 + 0.02 * (hi - lo).max()))
-    ax.set_xlabel("x (mm)"), ax.set_ylabel("y (mm)"), ax.set_zlabel("z (mm)")
+def render(path, surfaces, label: str = "", title: str = "", cmap: str = "viridis", clim=None, elev=30.0,
+           azim=-60.0, lines=()) -> bool:
+    """A 3D picture of triangle sets (rank 0 only, no communication), rendered by pyvista in a
+    child process (``fenform.render``): VTK's wheel and dolfinx's libraries conflict in one process
+    (VTK aborted with std::bad_alloc), and a child's failure cannot end the run. Where the picture
+    cannot be made the reason is logged as a warning and False returned; True once written.
+
+    surfaces: a list of (tris (n, 3, 3) in mm, values (n,) or None); see ``fenform.render.render``
+    for the colours, ``clim``, the camera (``elev``, ``azim`` in degrees) and ``lines``."""
+    path = Path(path)
+    data = {"label": label, "title": title, "cmap": cmap, "elev": float(elev), "azim": float(azim),
+            "clim": [] if clim is None else [float(c) for c in clim], "n_surfaces": len(surfaces),
+            "n_lines": len(lines)}
+    arrays = {}
+    for i, (tris, vals) in enumerate(surfaces):
+        arrays[f"tris_{i}"] = np.asarray(tris, dtype=float).reshape(-1, 3, 3)
+        if vals is not None:
+            arrays[f"vals_{i}"] = np.asarray(vals, dtype=float)
+    for i, ln in enumerate(lines):
+        arrays[f"line_{i}"] = np.asarray(ln, dtype=float).reshape(-1, 3)
+    with tempfile.TemporaryDirectory(prefix="fenform-render-") as tmp:
+        job = Path(tmp) / "scene.npz"
+        np.savez(job, meta=json.dumps(data), **arrays)
+        # the child sees no MPI: it must not join the parent's MPI job
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_", "HYDRA_"))}
+        try:
+            done = subprocess.run([sys.executable, "-m", "fenform.render", str(job), str(path)], env=env,
+                                  capture_output=True, text=True, timeout=RENDER_TIMEOUT)
+        except (OSError, subprocess.TimeoutExpired) as err:
+            log.warning("fenform: picture %s skipped: the renderer did not finish (%s)", path.name, err)
+            return False
+    if done.returncode != 0 or not path.exists():
+        lines_out = [ln for ln in (done.stderr or "").splitlines() if ln.strip()]
+        why = lines_out[-1] if lines_out else f"exit status {done.returncode}"
+        log.warning("fenform: picture %s skipped: %s", path.name, why)
+        return False
+    return True
 
 
-def surface(path, u, cell_values, label: str, title: str = "", cmap: str = "viridis", elev=25, azim=-60):
-    """The deformed sheet, cells coloured by a DG0 field (NaN cells light grey), as a 3D view."""
+def surface(path, u, cell_values, label: str, title: str = "", cmap: str = "viridis", elev=25, azim=-60,
+            clim=None):
+    """The deformed sheet, cells coloured by a DG0 field (NaN cells light grey), as a 3D render
+    (``render``; skipped with a warning where none can be made)."""
     tris, vals = post.gather_triangles(u, cell_values)
     comm = u.function_space.mesh.comm
     if comm.rank == 0:
-        fig = plt.figure(figsize=(7, 5.5))
-        ax = fig.add_subplot(projection="3d")
-        finite = np.isfinite(vals)
-        lo, hi = (vals[finite].min(), vals[finite].max()) if finite.any() else (0.0, 1.0)
-        norm = plt.Normalize(lo, hi if hi > lo else lo + 1e-12)
-        colors = plt.get_cmap(cmap)(norm(np.where(finite, vals, lo)))
-        colors[~finite] = (0.85, 0.85, 0.85, 1.0)
-        pc = Poly3DCollection(tris, facecolors=colors, edgecolor="none", linewidth=0)
-        ax.add_collection3d(pc)
-        _true_scale_axes(ax, tris)
-        ax.view_init(elev=elev, azim=azim)
-        sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
-        fig.colorbar(sm, ax=ax, shrink=0.7, label=label)
-        _save(fig, ax, path, title)
+        render(path, [(tris, vals)], label=label, title=title, cmap=cmap, clim=clim, elev=elev, azim=azim)
     comm.Barrier()
 
 
@@ -71,22 +102,18 @@ def curves(path, series: dict, xlabel: str, ylabel: str, title: str = "", loglog
 
 
 def triangles_with_lines(path, tris, vals, label: str, lines=(), title: str = "", cmap: str = "coolwarm",
-                         elev=35, azim=-120, grey=None, comm=MPI.COMM_WORLD):
-    """Triangles (n, 3, 3) coloured by vals (NaN: drawn light grey), with 3D polylines on top (rank 0)."""
+                         elev=35, azim=-120, comm=MPI.COMM_WORLD):
+    """Triangles (n, 3, 3) coloured by vals (NaN: light grey; with ``coolwarm`` a range symmetric
+    about 0), with 3D polylines on top, lifted 0.3 mm (rank 0; ``render``)."""
     if comm.rank == 0:
-        fig = plt.figure(figsize=(8, 6))
-        ax = fig.add_subplot(projection="3d")
         finite = np.isfinite(vals)
-        lim = np.nanmax(np.abs(vals)) if finite.any() else 1.0
-        norm = plt.Normalize(-lim, lim) if cmap == "coolwarm" else plt.Normalize(np.nanmin(vals), np.nanmax(vals))
-        colors = np.where(finite[:, None], plt.get_cmap(cmap)(norm(np.nan_to_num(vals))), (0.85, 0.85, 0.85, 1.0))
-        ax.add_collection3d(Poly3DCollection(tris, facecolors=colors, edgecolor="none", linewidth=0))
-        for ln in lines:
-            ax.plot(ln[:, 0], ln[:, 1], ln[:, 2] + 0.3, color="k", lw=0.5)
-        _true_scale_axes(ax, tris)
-        ax.view_init(elev=elev, azim=azim)
-        fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, shrink=0.6, label=label)
-        _save(fig, ax, path, title)
+        clim = None
+        if cmap == "coolwarm" and finite.any():
+            lim = float(np.abs(vals[finite]).max()) or 1.0
+            clim = (-lim, lim)
+        lifted = [np.asarray(ln, dtype=float) + np.array([0.0, 0.0, 0.3]) for ln in lines]
+        render(path, [(tris, vals)], label=label, title=title, cmap=cmap, clim=clim, elev=elev, azim=azim,
+               lines=lifted)
     comm.Barrier()
 
 

@@ -147,3 +147,45 @@ def gather_vertex_values(f: dolfinx.fem.Function):
     out = np.full((ids.max() + 1, bs), np.nan)
     out[ids] = vals
     return out
+
+
+def gather_surface(u: dolfinx.fem.Function | None, cells=None, cell_fields=()):
+    """A triangle sheet's (deformed) surface on rank 0, vertices shared, for export.
+
+    u: a displacement on the mesh (P1 or P2; sampled at the vertices), or None for the reference
+    surface. cells: local indices of owned cells to take (default all owned). cell_fields: DG0
+    Functions (scalar or vector) on the mesh. Returns (points (n, 3) in mm, triangles (m, 3) into
+    points, {name: (m,) or (m, k) array}) on rank 0 and (None, None, None) elsewhere; the
+    vertices are numbered by the mesh's input node order (only those used are kept), so the
+    output is the same on any number of ranks."""
+    mesh = u.function_space.mesh if u is not None else cell_fields[0].function_space.mesh
+    comm = mesh.comm
+    n_owned = mesh.topology.index_map(mesh.topology.dim).size_local
+    cells = np.arange(n_owned) if cells is None else np.asarray(cells, dtype=np.int64)
+    cells = cells[cells < n_owned]
+    gdofs = compat.geometry_dofmap(mesh)[cells, :3]
+    ids = np.asarray(mesh.geometry.input_global_indices, dtype=np.int64)[gdofs]  # (m, 3)
+    X = mesh.geometry.x[gdofs]
+    if u is not None:
+        V1 = compat.function_space(mesh, "Lagrange", 1, (3,))
+        u1 = dolfinx.fem.Function(V1)
+        u1.interpolate(u)
+        X = X + u1.x.array.reshape(-1, 3)[compat.dofmap_array(V1)[cells]]
+    fields = {}
+    for f in cell_fields:
+        bs = f.function_space.dofmap.index_map_bs
+        vals = f.x.array.reshape(-1, bs)[compat.dofmap_array(f.function_space)[cells, 0]]
+        fields[f.name] = vals[:, 0] if bs == 1 else vals
+    gathered = comm.gather((ids, X, fields), root=0)
+    if comm.rank != 0:
+        return None, None, None
+    ids = np.concatenate([g[0] for g in gathered]).reshape(-1, 3)
+    X = np.concatenate([g[1] for g in gathered]).reshape(-1, 3, 3)
+    used, triangles = np.unique(ids.ravel(), return_inverse=True)
+    points = np.empty((len(used), 3))
+    points[triangles] = X.reshape(-1, 3)
+    data = {name: np.concatenate([g[2][name] for g in gathered]) for name in fields}
+    # the same cells in the same order whatever the partition: sorted by their vertices' input ids
+    order = np.lexsort(ids.T[::-1])
+    return points, triangles.reshape(-1, 3)[order], {k: v[order] for k, v in data.items()}
+

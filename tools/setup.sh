@@ -4,11 +4,13 @@
 # pinned to the system's version (a newer numpy breaks Debian's petsc4py).
 # libopenblas0-serial: an optimised BLAS for MUMPS (Debian's default is the reference BLAS:
 # a 28 k-dof LU took 0.27 s with it, 0.12 s with OpenBLAS).
+# libegl1, libegl-mesa0, libgl1-mesa-dri: off-screen OpenGL (EGL, Mesa's software renderer) for
+# pyvista's pictures on a machine without a display.
 # A second run installs nothing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV=${VENV:-.venv}
-APT_PACKAGES="python3-dolfinx-real python3-gmsh python3-scipy python3-venv python3-pip python3-mpi4py mpi-default-bin libopenblas0-serial"
+APT_PACKAGES="python3-dolfinx-real python3-gmsh python3-scipy python3-venv python3-pip python3-mpi4py mpi-default-bin libopenblas0-serial libegl1 libegl-mesa0 libgl1-mesa-dri"
 
 missing=()
 for p in $APT_PACKAGES; do
@@ -35,4 +37,4 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   PIP_CONSTRAINT="$constraints" "$VENV/bin/python" -m pip install -q --disable-pip-version-check -e ".[test]"
   echo "$want" > "$stamp"
 fi
-"$VENV/bin/python" -c 'import dolfinx, fenform, matplotlib, pytest' || { echo "setup: the environment is broken" >&2; exit 1; }
+"$VENV/bin/python" -c 'import dolfinx, fenform, matplotlib, meshio, pytest, pyvista' || { echo "setup: the environment is broken" >&2; exit 1; }

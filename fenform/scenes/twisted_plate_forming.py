@@ -634,6 +634,12 @@ class TwistedPlateForming:
             if failure is not None:
                 last = steps[-1]["net_pressure_MPa"] if steps else 0.0
                 out.summary["formed"]["state"] = f"the last converged step (net pressure {last:.5g} MPa): the run failed"
+            # the formed preform for ParaView (fibre angle and direction per cell) and CAD (STL)
+            angle_out = _fibre_angle_cells(plate, sheet, on_part, u=u_preform)
+            direction_out = post.cellwise(sheet.fibre(u_preform), mesh, "fibre_direction")
+            formed_u = post.nodal(u_preform, mesh, (3,)) if coulomb else sheet.u
+            points, triangles, cell_data = post.gather_surface(formed_u, on_part, [angle_out, direction_out])
+            out.write_surface("formed_preform", points, triangles, cell_data)
             from ..io import read_history
 
             start = time.perf_counter()
