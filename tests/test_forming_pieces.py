@@ -425,7 +425,7 @@ def test_forming_scene_defaults_accepted():
 
 
 def test_fibre_angle_measure():
-    from fenform.scenes.twisted_plate_forming import fibre_angle_deg
+    from fenform.forming import fibre_angle_deg
 
     plate = TwistedPlate()
     eta, s = np.array([0.2, 0.5, 0.9]), np.array([-30.0, 0.0, 25.0])
@@ -444,11 +444,11 @@ def test_fibre_angle_measure():
 
 def test_covered_points_and_the_part_coverage_of_a_flat_preform(comm):
     """``post.covered``: a point is covered when it lies in one of the triangles (edges included,
-    a degenerate triangle covers nothing), by any rank. ``_part_coverage`` of a flat preform: the
+    a degenerate triangle covers nothing), by any rank. ``part_coverage`` of a flat preform: the
     part's (x, y) footprint under a rectangle over all of it is 1 exactly, under its half y < S/2
     the area fraction of the part's root half (to the Gauss rule's resolution, 1/48)."""
     from fenform import post
-    from fenform.scenes.twisted_plate_forming import _part_coverage
+    from fenform.forming import part_coverage
 
     tri = np.array([[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], [[5.0, 5.0], [6.0, 5.0], [7.0, 5.0]]])
     pts = np.array([[0.2, 0.2], [0.5, 0.5], [0.6, 0.6], [1.0, 0.0], [-0.01, 0.5], [6.0, 5.0]])
@@ -461,7 +461,7 @@ def test_covered_points_and_the_part_coverage_of_a_flat_preform(comm):
     sheet = Sheet(mesh)  # flat and undeformed: its (x, y) are the reference ones
     n_local = mesh.topology.index_map(2).size_local
     cells = np.arange(n_local)
-    assert _part_coverage(plate, sheet, cells) == 1.0
+    assert part_coverage(plate, sheet, cells) == 1.0
     centre = mesh.geometry.x[compat.geometry_dofmap(mesh)[:n_local]].mean(axis=1)
     root = cells[centre[:, 1] < plate.span / 2]
     # the part's area at eta < 1/2 against the whole (dA = |x_eta x x_s| ds deta), a fine rule
@@ -473,7 +473,7 @@ def test_covered_points_and_the_part_coverage_of_a_flat_preform(comm):
     dA = we[:, None] * c[:, None] * ws[None, :] * np.linalg.norm(np.cross(d_eta, d_s), axis=-1)
     half = float(dA[eta < 0.5].sum() / dA.sum())
     assert 0.5 < half < 0.6  # the root is the wider half
-    assert _part_coverage(plate, sheet, root) == pytest.approx(half, abs=1.0 / 48)
+    assert part_coverage(plate, sheet, root) == pytest.approx(half, abs=1.0 / 48)
 
 
 # ------------------------------------------------------------------------ volume control + contact

@@ -480,7 +480,7 @@ def test_the_search_by_classes_of_the_contact_distance_finds_every_candidate(com
     exclude r_ij)."""
     from fenform import meshing
     from fenform.mould import TwistedPlate
-    from fenform.scenes.twisted_plate_forming import preform_outline
+    from fenform.forming import preform_outline
 
     plate = TwistedPlate()
     md = meshing.chamber_sheet(plate.chamber_bounds, preform_outline(plate, 10.0), 16.0, comm)
