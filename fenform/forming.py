@@ -456,7 +456,9 @@ def build_drivers(problem: FormingProblem, v: dict) -> Drivers:
 class FormingRecorder:
     """Every converged step of a forming run, as it comes: a row of ``out.summary["steps"]``
     (stage, net pressure, Newton iterations, cut-backs, wall time, enclosed volume, extras), a
-    frame of the diaphragm history (every ``history_every`` steps and the last), the XDMF fields
+    frame of the diaphragm history (frame 0 the flat start, then every ``history_every`` steps and
+    the last; the stack's vertex displacements (n, 3), with the coulomb interface and the preform's
+    slip (n, 6); the reference mesh stored with it), the XDMF fields
     (``fields``), summary.json rewritten. ``converged`` keeps the last converged state (the
     unknown's values, the stage, step number and pressure) for a run that fails later
     (``restore``)."""
@@ -474,6 +476,23 @@ class FormingRecorder:
                                      "of the chamber mesh; one frame per stored step")
         self.slip_out = post.nodal(stack.layered.slip, mesh, (3,), name="preform_slip") if stack.coulomb else None
         self.converged = {"u": problem.unknown.x.array.copy(), "stage": "start", "step": 0, "pressure": 0.0}
+        # the history's reference mesh (the flat chamber sheet, input node order) and frame 0: the
+        # flat start at the rim
+        points, triangles, _ = post.gather_surface(None, None, [stack.in_preform])
+        self.history.set_mesh(points, triangles)
+        self._append_frame(0, "start", 0.0)
+
+    def _append_frame(self, step: int, stage: str, pressure: float, **info):
+        stack = self.problem.stack
+        self.u_out.interpolate(stack.sheet.u)
+        slip = None
+        if stack.coulomb:
+            self.slip_out.interpolate(stack.layered.slip)
+            slip = post.gather_vertex_values(self.slip_out)
+        frame = post.gather_vertex_values(self.u_out)
+        if frame is not None and slip is not None:
+            frame = np.hstack([frame, slip])  # (n, 6): the stack's displacement, the preform's slip
+        self.history.append(pressure, frame, step=step, stage=stage, net_pressure_MPa=pressure, **info)
 
     def record(self, stage, pressure, its, cutbacks, wall, **extra):
         out, stack, v = self.out, self.problem.stack, self.v
@@ -493,16 +512,14 @@ class FormingRecorder:
         k = len(out.summary["steps"])
         pmax = v["forming_pressure"]
         if k % v["history_every"] == 0 or pressure >= pmax * (1 - 1e-9):
-            self.u_out.interpolate(stack.sheet.u)
-            self.history.append(pressure, post.gather_vertex_values(self.u_out))
+            self._append_frame(k, stage, pressure, **({"time_s": extra["time_s"]} if "time_s" in extra else {}))
             if v["fields"]:
                 self.fibre_out.interpolate(self._fibre_interp)
                 pc, gap = contacts.tool.output_fields()
                 # XDMF time = the step number (pressures repeat: the dynamic run's last step and
                 # the equilibrium after it); the step's pressure and time are in summary.json
                 extra_fields = [] if contacts.self_contact is None else [contacts.self_contact.output_fields()]
-                if stack.coulomb:
-                    self.slip_out.interpolate(stack.layered.slip)
+                if stack.coulomb:  # (interpolated by _append_frame)
                     extra_fields.append(self.slip_out)
                 out.write_fields("forming", [self.u_out, self.fibre_out, pc, gap, *extra_fields], float(k))
         out.summary["diaphragm_history"] = {"file": self.history.bin.name, "frames": len(self.history.times),

@@ -14,6 +14,7 @@ import os
 import platform
 import resource
 import time
+import zipfile
 from pathlib import Path
 
 import dolfinx
@@ -136,6 +137,31 @@ class RunOutput:
         self.comm.Barrier()
         return paths
 
+    def write_dxf(self, name: str, layers: dict) -> Path:
+        """Flat polylines as an ASCII DXF (R12: POLYLINE entities, units mm) that cutting tables and
+        CAD read: ``layers`` maps a layer name to a list of polylines (k, 2 or 3; the z values are
+        dropped); a polyline whose ends coincide is written closed. Collective (rank 0 writes)."""
+        path = self.path(name)
+        if self.comm.rank == 0:
+            out = ["0", "SECTION", "2", "HEADER", "9", "$INSUNITS", "70", "4", "0", "ENDSEC",
+                   "0", "SECTION", "2", "ENTITIES"]
+            for layer, lines in layers.items():
+                for line in lines:
+                    p = np.asarray(line, dtype=float)[:, :2]
+                    if len(p) < 2:
+                        continue
+                    closed = len(p) > 2 and np.allclose(p[0], p[-1])
+                    if closed:
+                        p = p[:-1]
+                    out += ["0", "POLYLINE", "8", layer, "66", "1", "70", "1" if closed else "0"]
+                    for x, y in p:
+                        out += ["0", "VERTEX", "8", layer, "10", f"{x:.6f}", "20", f"{y:.6f}", "30", "0.0"]
+                    out += ["0", "SEQEND", "8", layer]
+            out += ["0", "ENDSEC", "0", "EOF"]
+            path.write_text("\n".join(out) + "\n")
+        self.comm.Barrier()
+        return path
+
     def write_csv(self, name: str, header: list[str], rows):
         if self.comm.rank == 0:
             with open(self.path(name), "w") as f:
@@ -145,28 +171,50 @@ class RunOutput:
         self.comm.Barrier()
 
 
+class HistoryError(ValueError):
+    """A history file that is missing, truncated, corrupt or does not match what it is applied to."""
+
+
 class BinaryHistory:
     """A field's history in one binary file: ``name``.bin (frames) + ``name``.json (layout).
 
-    Each ``append(t, values)`` (values: an (n, bs) array on rank 0, e.g. from
-    ``post.gather_vertex_values``, ordered by the mesh's input node index so that
-    the file does not depend on the number of ranks) appends one float64 frame
-    to the .bin file and rewrites the small .json header (times, shape), so a
-    run that stops keeps every frame written. ``read_history(path)`` maps the
-    whole history back as an (n_frames, n, bs) array. Collective (rank 0 writes).
+    Each ``append(t, values, **info)`` (values: an (n, bs) array on rank 0, e.g. from
+    ``post.gather_vertex_values``, ordered by the mesh's input node index so that the file does not
+    depend on the number of ranks) appends one float64 frame to the .bin file and rewrites the
+    small .json header (frame count and shape, per frame its time ``t`` and the ``info``, e.g. the
+    pressure), so a run that stops keeps every frame written. ``set_mesh(points, triangles)``
+    stores the reference mesh the frames live on (``name``.mesh.npz: node coordinates in input
+    order, cells), so that the history can be applied on a machine that meshes differently.
+    ``read_history(path)`` maps the whole history back. Collective (rank 0 writes).
     """
 
     def __init__(self, out: RunOutput, name: str, description: str = ""):
         self.out, self.name, self.description = out, name, description
         self.bin = out.path(f"{name}.bin")
         self.header = out.path(f"{name}.json")
+        self.mesh_file = out.path(f"{name}.mesh.npz")
         self.times: list[float] = []
+        self.frames: list[dict] = []
         self.shape = None
         self.write_time = 0.0
-        if out.comm.rank == 0 and self.bin.exists():
-            self.bin.unlink()
+        self._mesh = None
+        if out.comm.rank == 0:
+            for f in (self.bin, self.mesh_file):
+                if f.exists():
+                    f.unlink()
 
-    def append(self, t: float, values):
+    def set_mesh(self, points, triangles):
+        """The frames' reference mesh (rank 0's arrays: points (n, 3) in input node order,
+        triangles (m, 3) into them); written at once. Collective."""
+        if self.out.comm.rank == 0:
+            points = np.ascontiguousarray(points, dtype="<f8")
+            triangles = np.ascontiguousarray(triangles, dtype="<i8")
+            np.savez(self.mesh_file, points=points, triangles=triangles)
+            self._mesh = {"file": self.mesh_file.name, "nodes": int(len(points)), "cells": int(len(triangles))}
+            self._write_header()
+        self.out.comm.Barrier()
+
+    def append(self, t: float, values, **info):
         start = time.perf_counter()
         if self.out.comm.rank == 0:
             a = np.ascontiguousarray(values, dtype="<f8")
@@ -177,21 +225,79 @@ class BinaryHistory:
             with open(self.bin, "ab") as f:
                 a.tofile(f)
             self.times.append(float(t))
-            tmp = self.header.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps({"description": self.description, "dtype": "<f8",
-                                       "frame_shape": list(self.shape), "times": self.times,
-                                       "binary": self.bin.name}, indent=1) + "\n")
-            os.replace(tmp, self.header)
+            self.frames.append({"t": float(t), **{k: _jsonable(v) for k, v in info.items()}})
+            self._write_header()
         self.out.comm.Barrier()
         self.write_time += time.perf_counter() - start
 
+    def _write_header(self):
+        tmp = self.header.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps({"description": self.description, "dtype": "<f8",
+                                   "frame_shape": list(self.shape) if self.shape is not None else None,
+                                   "n_frames": len(self.times), "times": self.times, "frames": self.frames,
+                                   "binary": self.bin.name, "mesh": self._mesh}, indent=1) + "\n")
+        os.replace(tmp, self.header)
+
+
+def _history_files(path):
+    path = Path(path)
+    header = path.with_suffix(".json") if path.suffix in (".bin", ".json") else Path(f"{path}.json")
+    if path.name.endswith(".mesh.npz"):
+        header = path.with_name(path.name[: -len(".mesh.npz")] + ".json")
+    if not header.exists():
+        raise HistoryError(f"history '{header}' does not exist")
+    try:
+        meta = json.loads(header.read_text())
+        meta["dtype"], meta["frame_shape"], meta["binary"]
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise HistoryError(f"history header '{header}' is not a fenform history ({err})") from err
+    return header, meta
+
 
 def read_history(path):
-    """(times, frames) of a ``BinaryHistory``: ``path`` is its .json or .bin; frames (n_frames, n, bs)."""
-    path = Path(path)
-    header = path.with_suffix(".json")
-    meta = json.loads(header.read_text())
-    frames = np.fromfile(header.with_name(meta["binary"]), dtype=meta["dtype"])
-    shape = tuple(meta["frame_shape"])
+    """(times, frames) of a ``BinaryHistory``: ``path`` is its .json or .bin; frames
+    (n_frames, n, bs). Raises ``HistoryError`` naming the file when it is missing,
+    not a history, or holds fewer frames than its header says (a truncated file)."""
+    header, meta = _history_files(path)
+    binary = header.with_name(meta["binary"])
+    if not binary.exists():
+        raise HistoryError(f"history '{header}': its frames '{binary}' do not exist")
     n = len(meta["times"])
-    return np.asarray(meta["times"]), frames[: n * int(np.prod(shape))].reshape((n,) + shape)
+    shape = tuple(meta["frame_shape"] or ())
+    size = n * int(np.prod(shape)) if shape else 0
+    have = binary.stat().st_size // np.dtype(meta["dtype"]).itemsize
+    if have < size:
+        raise HistoryError(f"history '{binary}' is truncated: {have} values for {n} frames of shape {shape} "
+                           f"({size} values)")
+    frames = np.fromfile(binary, dtype=meta["dtype"], count=size)
+    return np.asarray(meta["times"]), frames.reshape((n,) + shape)
+
+
+def read_history_mesh(path):
+    """(points (n, 3), triangles (m, 3)) of a ``BinaryHistory``'s reference mesh (``set_mesh``), in
+    the frames' node order. Raises ``HistoryError`` naming the file when the history has no mesh,
+    the mesh file is missing or corrupt, or its node count differs from the frames'."""
+    header, meta = _history_files(path)
+    info = meta.get("mesh")
+    if not info:
+        raise HistoryError(f"history '{header}' stores no reference mesh")
+    mesh_file = header.with_name(info["file"])
+    try:
+        with np.load(mesh_file) as data:
+            points, triangles = np.asarray(data["points"]), np.asarray(data["triangles"])
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile) as err:
+        raise HistoryError(f"history mesh '{mesh_file}' cannot be read ({err})") from err
+    shape = meta["frame_shape"]
+    if shape is not None and shape[0] != len(points):
+        raise HistoryError(f"history mesh '{mesh_file}' has {len(points)} nodes, the frames of '{header}' "
+                           f"{shape[0]}")
+    if len(triangles) and (triangles.min() < 0 or triangles.max() >= len(points)):
+        raise HistoryError(f"history mesh '{mesh_file}': its cells refer to nodes it does not have")
+    return points, triangles
+
+
+def read_history_frames(path) -> list[dict]:
+    """The per-frame records of a ``BinaryHistory`` header (time ``t`` and the ``info`` given to
+    ``append``, e.g. the pressure), in frame order."""
+    _, meta = _history_files(path)
+    return meta.get("frames") or [{"t": t} for t in meta["times"]]

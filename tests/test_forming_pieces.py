@@ -367,16 +367,38 @@ def test_chamber_sheet_groups_tile_the_rectangle(comm):
 
 
 def test_binary_history_round_trip(tmp_path_factory, comm):
+    """Frames, their records and the reference mesh read back bit for bit; a truncated file, a
+    mesh of another node count and a missing history are refused, naming the file."""
+    from fenform.io import HistoryError, read_history_frames, read_history_mesh
+
     folder = comm.bcast(str(tmp_path_factory.mktemp("history")) if comm.rank == 0 else None, root=0)
     out = RunOutput(folder, comm)
     hist = BinaryHistory(out, "h")
+    points = np.random.default_rng(9).normal(size=(7, 3))
+    triangles = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 6]])
+    hist.set_mesh(points, triangles)
     frames = [np.random.default_rng(i).normal(size=(7, 3)) for i in range(4)]
     for i, f in enumerate(frames):
-        hist.append(0.1 * i, f if comm.rank == 0 else None)
+        hist.append(0.1 * i, f if comm.rank == 0 else None, step=i, stage="test")
     if comm.rank == 0:
         t, a = read_history(hist.header)
         assert np.array_equal(t, [0.0, 0.1, 0.2, 0.30000000000000004])
         assert np.array_equal(a, np.stack(frames))
+        p, c = read_history_mesh(hist.header)
+        assert np.array_equal(p, points) and np.array_equal(c, triangles)
+        assert [r["step"] for r in read_history_frames(hist.header)] == [0, 1, 2, 3]
+        # truncated: the last frame cut short
+        data = hist.bin.read_bytes()
+        hist.bin.write_bytes(data[:-8])
+        with pytest.raises(HistoryError, match="h.bin' is truncated"):
+            read_history(hist.header)
+        hist.bin.write_bytes(data)
+        np.savez(hist.mesh_file, points=points[:5], triangles=triangles[:1])
+        with pytest.raises(HistoryError, match="has 5 nodes, the frames .* 7"):
+            read_history_mesh(hist.header)
+        with pytest.raises(HistoryError, match="does not exist"):
+            read_history(Path(folder) / "missing.json")
+    comm.Barrier()
 
 
 # ------------------------------------------------------------------------------ the scene
@@ -540,7 +562,8 @@ def test_forming_scene_runs_through_volume_control(coarse_quasi_static, comm):
     assert all(b > a for a, b in zip(p, p[1:]))  # monotone loading
     if comm.rank == 0:
         t, frames = read_history(f"{folder}/diaphragm_history.json")
-        assert len(t) == len(s["steps"]) and frames.shape[1:] == (s["dofs"]["stack (diaphragms + preform, tied)"] // 3, 3)
+        # frame 0 the flat start, then one per step
+        assert len(t) == len(s["steps"]) + 1 and frames.shape[1:] == (s["dofs"]["stack (diaphragms + preform, tied)"] // 3, 3)
         assert np.all(np.isfinite(frames))
     f = s["formed"]
     assert f["max_penetration_mm"] < 0.1

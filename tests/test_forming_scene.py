@@ -18,13 +18,6 @@ def _folder(tmp_path_factory, comm, name):
     return comm.bcast(str(tmp_path_factory.mktemp(name)) if comm.rank == 0 else None, root=0)
 
 
-@pytest.fixture(scope="module")
-def formed_16mm(tmp_path_factory, comm):
-    """The scene at its defaults (dynamic driver, tied interface, 0.02 MPa) at h = 16 mm."""
-    folder = _folder(tmp_path_factory, comm, "formed16")
-    return folder, run("twisted-plate-forming", folder, comm=comm, h=16.0, pictures=False, fields=False)
-
-
 @pytest.mark.slow
 def test_forming_reaches_the_forming_pressure(formed_16mm, comm):
     """The main job at a coarse mesh: the ramp, the hold and the final static equilibria reach

@@ -5,7 +5,6 @@ number of ranks."""
 from __future__ import annotations
 
 import logging
-from pathlib import Path
 
 import dolfinx.fem
 import dolfinx.mesh

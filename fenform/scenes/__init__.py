@@ -6,8 +6,9 @@ from ..config import ConfigError, Param, read_scene_file, resolve
 from .inflation import Inflation
 from .twisted_plate_design import TwistedPlateDesign
 from .twisted_plate_forming import TwistedPlateForming
+from .twisted_plate_unforming import TwistedPlateUnforming
 
-SCENES = {cls.name: cls for cls in (Inflation, TwistedPlateDesign, TwistedPlateForming)}
+SCENES = {cls.name: cls for cls in (Inflation, TwistedPlateDesign, TwistedPlateForming, TwistedPlateUnforming)}
 
 
 def get(name: str):

@@ -1,0 +1,152 @@
+"""Un-forming by pull-back (``fenform.unforming``) against exact references.
+
+* a cylinder (developable): a flat sheet rolled onto a cylinder of radius R; designed points
+  on the exact cylinder pull back to its development (R theta, y), helical fibres at angle beta
+  to the axis to straight lines at beta; the errors fall at second order in h (the facets' chord
+  error h^2/(8R));
+* a hoop stretch lambda in the rolling: the flat preform is the development divided by lambda,
+  hoop fibres shortened by 1/lambda, axial ones kept;
+* the round trip: points on the formed triangulation pulled back and pushed forward again are
+  themselves to round-off;
+* the CTS pieces: strips that are translates of a trajectory, the CTS fibre error of a field
+  that is the trajectory's tangent (0) and of one turned by 5 deg (5), the steering radius of a
+  circular arc, the boundary loop of a square and a rigid fit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fenform import unforming
+
+R, BETA = 40.0, np.radians(30.0)
+L, W = 0.5 * np.pi * R, 60.0
+
+
+def _flat_grid(h: float):
+    nx, ny = int(np.ceil(L / h)), int(np.ceil(W / h))
+    X, Y = np.meshgrid(np.linspace(0, L, nx + 1), np.linspace(0, W, ny + 1), indexing="ij")
+    points = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    idx = np.arange(X.size).reshape(X.shape)
+    v0, v1, v2, v3 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    return points, np.vstack([np.c_[v0, v1, v2], np.c_[v0, v2, v3]])
+
+
+def _roll(points, stretch: float = 1.0):
+    """The flat sheet rolled onto the cylinder about the line x = 0, z = R (axis along y), its
+    hoop direction stretched by ``stretch``."""
+    theta = stretch * points[:, 0] / R
+    return np.column_stack([R * np.sin(theta), points[:, 1], R * (1 - np.cos(theta))])
+
+
+def _designed(n: int = 400, seed: int = 1, theta_max: float = 0.4 * np.pi):
+    rng = np.random.default_rng(seed)
+    theta = rng.uniform(0.05, theta_max, n)
+    y = rng.uniform(5.0, W - 5.0, n)
+    P = np.column_stack([R * np.sin(theta), y, R * (1 - np.cos(theta))])
+    e_theta = np.column_stack([np.cos(theta), np.zeros(n), np.sin(theta)])
+    helix = np.cos(BETA) * np.array([0.0, 1.0, 0.0]) + np.sin(BETA) * e_theta
+    return theta, y, P, helix, e_theta
+
+
+def _cylinder_errors(h: float):
+    points, tris = _flat_grid(h)
+    fmap = unforming.FormedMap(points, _roll(points), tris)
+    theta, y, P, helix, _ = _designed()
+    pb = fmap.pull_back(P, helix)
+    pos = np.max(np.linalg.norm(pb.flat[:, :2] - np.column_stack([R * theta, y]), axis=1))
+    exact = np.array([np.sin(BETA), np.cos(BETA)])
+    ang = np.degrees(np.max(np.arccos(np.clip(pb.fibre[:, :2] @ exact, -1, 1))))
+    return pos, ang, pb
+
+
+def test_cylinder_pulls_back_to_its_development_at_second_order():
+    """Designed points on the cylinder pull back to (R theta, y), helical fibres (30 deg to the
+    axis) to straight lines at 30 deg; both errors fall by about 4 when h halves."""
+    (p1, a1, pb1), (p2, a2, _) = _cylinder_errors(4.0), _cylinder_errors(2.0)
+    assert p1 < 0.1 and a1 < 0.5  # mm, deg at h = 4 mm (chord error h^2/(8R) = 0.05 mm)
+    assert p1 / p2 > 3.2 and a1 / a2 > 3.2, (p1, p2, a1, a2)
+    assert np.all(pb1.distance < 4.0**2 / (8 * R) * 1.01)  # each point within the chord error
+    assert np.allclose(pb1.stretch, 1.0, atol=1e-2)  # a rolled sheet keeps fibre lengths
+
+
+def test_hoop_stretch_divides_the_development():
+    """Rolled with its hoop direction stretched by lambda = 1.2: the flat preform is (R theta /
+    lambda, y); a hoop fibre's flat length is 1/lambda of its designed length, an axial fibre's 1."""
+    lam = 1.2
+    points, tris = _flat_grid(1.0)
+    fmap = unforming.FormedMap(points, _roll(points, lam), tris)
+    theta, y, P, _, e_theta = _designed(theta_max=0.4 * np.pi)
+    pb = fmap.pull_back(P, e_theta)
+    assert np.max(np.abs(pb.flat[:, 0] - R * theta / lam)) < 2e-3
+    assert np.max(np.abs(pb.flat[:, 1] - y)) < 2e-3
+    assert np.allclose(pb.stretch, 1.0 / lam, atol=2e-3)
+    axial = fmap.pull_back(P, np.tile([0.0, 1.0, 0.0], (len(P), 1)))
+    assert np.allclose(axial.stretch, 1.0, atol=1e-12)
+
+
+def test_round_trip_is_the_identity_on_the_formed_surface():
+    """Points on the formed triangles (random barycentric weights) pulled back and pushed
+    forward come back to round-off."""
+    points, tris = _flat_grid(5.0)
+    formed = _roll(points)
+    fmap = unforming.FormedMap(points, formed, tris)
+    rng = np.random.default_rng(3)
+    t = rng.integers(0, len(tris), 300)
+    w = rng.dirichlet([1.0, 1.0, 1.0], 300)
+    P = np.einsum("ki,kij->kj", w, formed[tris[t]])
+    back = fmap.pull_back(P)
+    assert np.max(back.distance) < 1e-10
+    assert np.max(np.linalg.norm(fmap.push_forward(back.flat) - P, axis=1)) < 1e-10
+
+
+def test_bad_forming_maps_are_refused():
+    points, tris = _flat_grid(10.0)
+    with pytest.raises(ValueError, match="must both be"):
+        unforming.FormedMap(points, points[:-1], tris)
+    with pytest.raises(ValueError, match="indices into"):
+        unforming.FormedMap(points, points, tris + len(points))
+    bent = points.copy()
+    bent[0, 2] = 1.0
+    with pytest.raises(ValueError, match="flat"):
+        unforming.FormedMap(bent, points, tris)
+
+
+def test_cts_strips_are_translates_with_the_trajectory_tangent():
+    """Strips of a sheared trajectory x = 0.1 y + 5 sin(y / 50): every row's vertices are the
+    trajectory's point plus multiples of the width; each cell's fibre is the tangent at its mid-
+    height; the CTS error of that field is 0, of the field turned by 5 deg it is 5 deg."""
+    y = np.linspace(0.0, 200.0, 401)
+    line = np.column_stack([0.1 * y + 5 * np.sin(y / 50), y])
+    pts, tris, fib = unforming.cts_strips(line, 4.0, (-30.0, 40.0), (0.0, 200.0), dy=2.0)
+    x_line = np.interp(pts[:, 1], line[:, 1], line[:, 0])
+    k = (pts[:, 0] - x_line) / 4.0
+    assert np.allclose(k, np.round(k), atol=1e-9)
+    assert pts[:, 0].min() <= -30.0 and pts[:, 0].max() >= 40.0
+    mid = pts[tris].mean(axis=1)
+    assert np.max(unforming.cts_fibre_error(line, mid, fib)) < 0.05  # the tangent, differenced over dy
+    c, s = np.cos(np.radians(5.0)), np.sin(np.radians(5.0))
+    turned = np.column_stack([c * fib[:, 0] - s * fib[:, 1], s * fib[:, 0] + c * fib[:, 1], fib[:, 2]])
+    assert np.allclose(unforming.cts_fibre_error(line, mid, turned), 5.0, atol=0.06)
+
+
+def test_steering_radius_boundary_loop_and_rigid_fit():
+    """A circular arc of radius 300 mm has steering radius 300; a straight line inf; the boundary
+    of a triangulated square is its 4 x 10 edges; a rotated and shifted copy is fitted exactly."""
+    phi = np.linspace(0, 0.8, 200)
+    arc = 300.0 * np.column_stack([np.sin(phi), 1 - np.cos(phi)])
+    assert unforming.steering_radius(arc) == pytest.approx(300.0, rel=1e-6)
+    assert unforming.steering_radius(arc, smoothing=5.0) == pytest.approx(300.0, rel=1e-3)
+    assert unforming.steering_radius(np.column_stack([phi, 2 * phi])) == np.inf
+    X, Y = np.meshgrid(np.linspace(0, 1, 11), np.linspace(0, 1, 11), indexing="ij")
+    pts = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    idx = np.arange(X.size).reshape(X.shape)
+    v0, v1, v2, v3 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    loop = unforming.boundary_loop(pts, np.vstack([np.c_[v0, v1, v2], np.c_[v0, v2, v3]]))
+    assert len(loop) == 41 and np.array_equal(loop[0], loop[-1])
+    assert unforming.polyline_length(loop) == pytest.approx(4.0, rel=1e-12)
+    a = np.random.default_rng(0).normal(size=(50, 2))
+    rot = np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
+    R_fit, t_fit, worst = unforming.rigid_fit(a, a @ rot.T + [2.0, -1.0])
+    assert np.allclose(R_fit, rot) and np.allclose(t_fit, [2.0, -1.0]) and worst < 1e-12

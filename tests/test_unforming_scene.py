@@ -1,0 +1,110 @@
+"""The scene ``twisted-plate-unforming`` (pull-back) from a coarse forming run: what it writes,
+figures that must agree with each other, and bad input refused before any work."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import meshio
+import numpy as np
+import pytest
+
+from fenform import unforming
+from fenform.config import ConfigError
+from fenform.scenes import load, run
+
+
+@pytest.fixture(scope="module")
+def unformed(formed_16mm, tmp_path_factory, comm):
+    folder, _ = formed_16mm
+    out = comm.bcast(str(tmp_path_factory.mktemp("unformed")) if comm.rank == 0 else None, root=0)
+    return out, run("twisted-plate-unforming", out, comm=comm, forming=folder, design_h=8.0)
+
+
+@pytest.mark.slow
+def test_unforming_writes_the_flat_preform_and_the_cts_path(unformed, comm):
+    """The flat preform (VTU with its fibres, STL), the mid-chord trajectory, the outline as CSV
+    and DXF and the CTS preform are written; the flat preform is flat and its fibres unit; the
+    outline is closed and encloses the flat preform's area (shoelace); the trajectory runs root
+    to tip along y."""
+    out, s = unformed
+    assert s["status"] == "completed" and s["method"] == "pullback"
+    if comm.rank != 0:
+        return
+    out = Path(out)
+    flat = meshio.read(out / "flat_preform.vtu")
+    assert np.allclose(flat.points[:, 2], 0.0)
+    a0 = flat.cell_data["fibre_direction"][0]
+    assert np.allclose(np.linalg.norm(a0, axis=1), 1.0) and np.allclose(a0[:, 2], 0.0)
+    assert meshio.read(out / "flat_preform.stl").cells[0].data.shape == flat.cells[0].data.shape
+    path = np.loadtxt(out / "fibre_path.csv", delimiter=",", skiprows=1)
+    assert len(path) > 10 and np.all(np.diff(path[:, 1]) > 0)
+    outline = np.loadtxt(out / "outline.csv", delimiter=",", skiprows=1)
+    assert np.allclose(outline[0], outline[-1])
+    x, y = outline[:, 0], outline[:, 1]
+    shoelace = 0.5 * abs(np.sum(x[:-1] * y[1:] - x[1:] * y[:-1]))
+    assert shoelace == pytest.approx(s["flat"]["area_mm2"], rel=1e-9)
+    dxf = (out / "outline.dxf").read_text()
+    assert dxf.count("POLYLINE") >= 3 and "OUTLINE" in dxf and "TRAJECTORY" in dxf and dxf.rstrip().endswith("EOF")
+    cts = meshio.read(out / "cts_preform.vtu")
+    assert len(cts.cells[0].data) > 0
+    for name in ("flat_preform.png", "trajectories.png"):
+        assert (out / name).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_unforming_figures_agree_with_each_other(unformed, comm):
+    """Each strip's flat length over its designed length lies within the range of the cells'
+    fibre stretch on the part (a strip's ratio is an average of its cells'); the design lies on
+    the formed stack within the stack's own distance to the part plus the h = 16 mm chord error;
+    the pull-back and the kinematic un-drape (an independent, inextensible flat preform) place
+    the mid-chord trajectory within 5 mm of each other; the CTS fibre field is the flat preform's
+    within 10 deg at the 95th percentile."""
+    _, s = unformed
+    f = s["flat"]
+    r, st = f["strip_length_ratio"], f["fibre_stretch"]
+    assert st["min_on_part"] - 1e-9 <= r["min"] <= r["max"] <= st["max_on_part"] + 1e-9
+    assert f["design_to_stack_mm"]["max_on_part"] < 1.0
+    assert s["kinematic_undrape"]["trajectory_distance_max_mm"] < 5.0
+    assert s["cts"]["fibre_error_deg"]["p95"] < 10.0
+    assert 50.0 < s["cts"]["steering_radius_min_mm"] < np.inf and s["cts"]["lateral_shift_mm"] > 0
+
+
+def test_unforming_refuses_a_missing_or_failed_forming(tmp_path):
+    """A folder without a forming run, a forming run that failed, and a truncated history are
+    refused before any work, naming the folder or file."""
+    with pytest.raises(ConfigError, match="holds no forming run"):
+        load("twisted-plate-unforming", [f"forming={tmp_path}"])
+    (tmp_path / "summary.json").write_text(json.dumps({"scene": "twisted-plate-forming", "status": "failed"}))
+    with pytest.raises(ConfigError, match="did not complete"):
+        load("twisted-plate-unforming", [f"forming={tmp_path}"])
+    (tmp_path / "summary.json").write_text(json.dumps({"scene": "inflation", "status": "completed"}))
+    with pytest.raises(ConfigError, match="not of twisted-plate-forming"):
+        load("twisted-plate-unforming", [f"forming={tmp_path}"])
+    with pytest.raises(ConfigError, match="method"):
+        load("twisted-plate-unforming", ["method=dirichlet"])
+
+
+@pytest.mark.slow
+def test_unforming_refuses_a_truncated_history(formed_16mm, tmp_path, comm):
+    import shutil
+
+    if comm.rank != 0:
+        return
+    folder, _ = formed_16mm
+    copy = tmp_path / "copy"
+    shutil.copytree(folder, copy)
+    data = (copy / "diaphragm_history.mesh.npz").read_bytes()
+    (copy / "diaphragm_history.mesh.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ConfigError, match="diaphragm_history.mesh.npz' cannot be read"):
+        load("twisted-plate-unforming", [f"forming={copy}"])
+
+
+def test_cts_error_of_the_translation_assumption_is_zero_for_a_translate():
+    """A flat fibre field that is itself translates of a trajectory has no CTS error."""
+    y = np.linspace(0, 100, 51)
+    line = np.column_stack([0.002 * y**2, y])
+    pts = np.column_stack([np.full(20, 7.0), np.linspace(1, 99, 20)])
+    t = unforming.trajectory_tangent(line, pts[:, 1])
+    assert np.max(unforming.cts_fibre_error(line, pts, t)) < 1e-6
