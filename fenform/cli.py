@@ -33,10 +33,16 @@ def cmd_list(args) -> int:
     if MPI.COMM_WORLD.rank == 0:
         for name, cls in scenes.SCENES.items():
             print(f"{name}: {cls.description}")
+            sections: dict[str, list] = {}
             for p in cls.params:
-                unit = f" [{p.unit}]" if p.unit else ""
-                choices = f" (one of: {', '.join(map(str, p.choices))})" if p.choices else ""
-                print(f"  {p.name:<14} = {_format_value(p.default):<22}{unit:<8} {p.help}{choices}")
+                sections.setdefault(p.section, []).append(p)
+            for section, params in sections.items():
+                if section:
+                    print(f"  [{section}]")
+                for p in params:
+                    unit = f" [{p.unit}]" if p.unit else ""
+                    choices = f" (one of: {', '.join(map(str, p.choices))})" if p.choices else ""
+                    print(f"  {p.name:<14} = {_format_value(p.default):<22}{unit:<8} {p.help}{choices}")
     return 0
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,7 @@ class Param:
     max: float | None = None
     min_inclusive: bool = True
     choices: tuple | None = None
+    section: str = ""  # the group it is listed in (``fenform list``) and may be given in (TOML)
 
     def convert(self, value, source: str = ""):
         where = f" (from {source})" if source else ""
@@ -94,6 +96,17 @@ class Param:
         raise ValueError(f"unknown parameter kind {self.kind!r}")
 
 
+def in_sections(params: list[Param], sections: dict[str, tuple[str, ...]]) -> list[Param]:
+    """``params`` with their ``section`` set from {section: names}; every parameter must be in one
+    (a ValueError names those that are not or that do not exist), the order of ``params`` kept."""
+    where = {name: sec for sec, names in sections.items() for name in names}
+    names = {p.name for p in params}
+    missing, extra = [p.name for p in params if p.name not in where], sorted(set(where) - names)
+    if missing or extra:
+        raise ValueError(f"in_sections: not in a section: {missing}; not a parameter: {extra}")
+    return [dataclasses.replace(p, section=where[p.name]) for p in params]
+
+
 def _unknown(key: str, known) -> ConfigError:
     close = difflib.get_close_matches(key, list(known), n=1)
     hint = f"; did you mean '{close[0]}'?" if close else f"; known: {', '.join(sorted(known))}"
@@ -136,4 +149,11 @@ def read_scene_file(path) -> tuple[str, dict]:
     values = data.get("parameters", {})
     if not isinstance(values, dict):
         raise ConfigError(f"scene file {str(path)!r}: 'parameters' must be a table")
-    return data["scene"], values
+    flat = {}
+    for key, value in values.items():  # [parameters.<section>] tables: their keys, flattened
+        items = value.items() if isinstance(value, dict) else [(key, value)]
+        for k, v in items:
+            if k in flat:
+                raise ConfigError(f"scene file {str(path)!r}: parameter '{k}' is given twice")
+            flat[k] = v
+    return data["scene"], flat

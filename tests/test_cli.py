@@ -222,3 +222,27 @@ def test_progress_shown_and_compiler_lines_not(capsys):
         assert sum(isinstance(h, cli._StderrHandler) for h in log.handlers) == 1
     finally:
         root.setLevel(level)
+
+
+def test_parameters_listed_and_given_by_section(tmp_path, capsys):
+    """The forming scene's parameters are listed under their sections, every one in a section;
+    a TOML file may give them in [parameters.<section>] tables, and a parameter given twice is
+    refused."""
+    from fenform import scenes
+
+    cls = scenes.get("twisted-plate-forming")
+    assert all(p.section for p in cls.params)
+    assert cli.main(["list"]) == 0
+    if MPI.COMM_WORLD.rank == 0:
+        text = capsys.readouterr().out
+        assert text.index("  [preform]") < text.index("  E1 ") < text.index("  [loading]")
+    d = _shared_tmp(tmp_path)
+    f = d / "sections.toml"
+    _write(f, 'scene = "twisted-plate-forming"\n[parameters]\nh = 16.0\n[parameters.preform]\nE1 = 150.0\n'
+              '[parameters.output]\npictures = false\n')
+    _, v = scenes.load(str(f))
+    assert (v["h"], v["E1"], v["pictures"]) == (16.0, 150.0, False)
+    g = d / "twice.toml"
+    _write(g, 'scene = "twisted-plate-forming"\n[parameters]\nE1 = 140.0\n[parameters.preform]\nE1 = 150.0\n')
+    with pytest.raises(ConfigError, match="'E1' is given twice"):
+        scenes.load(str(g))

@@ -103,7 +103,7 @@ import numpy as np
 from mpi4py import MPI
 
 from .. import compat, forming
-from ..config import ConfigError, Param
+from ..config import ConfigError, Param, in_sections
 from ..forming import preform_outline
 from ..io import read_history
 from ..materials import FibreMembrane, Ogden
@@ -220,6 +220,23 @@ class TwistedPlateForming:
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
         Param("fields", True, "", "write XDMF fields at every stored step", kind="bool"),
     ]
+
+    params = in_sections(params, {
+        "mesh": ("h", "degree"),
+        "chamber": ("rim_clearance", "preform_margin", "tool", "tool_table"),
+        "diaphragms": ("diaphragm_thickness", "mu", "alpha", "wrinkling", "diaphragm_density"),
+        "preform": ("E1", "E2", "G12", "nu12", "preform_thickness", "compression_factor", "bending", "bending_E1",
+                    "bending_E2", "preform_density"),
+        "loading": ("compaction_pressure", "forming_pressure"),
+        "interface": ("interface", "friction", "slip_length", "interface_stiffness"),
+        "contact": ("contact_stiffness", "contact_smoothing", "ramp_smoothing", "max_penetration",
+                    "contact_step_limit", "self_contact", "self_contact_reach", "self_contact_smoothing",
+                    "overhang_stiffness"),
+        "driver": ("driver", "ramp_time", "time_steps", "hold_time", "mass_damping", "newton_stagnation",
+                   "dynamic_atol", "step_cooldown", "volume_control_from", "volume_control_to", "volume_step"),
+        "solver": ("reuse_lu",),
+        "output": ("pictures", "fields", "history_every"),
+    })
 
     # ------------------------------------------------------------------ input checks
     @staticmethod
