@@ -732,3 +732,30 @@ def test_twisted_plate_table_against_the_mould():
     np.testing.assert_array_equal(nodes, MPI.COMM_WORLD.bcast(nodes, root=0))
     if MPI.COMM_WORLD.size > 1:
         np.testing.assert_array_equal(nodes, GraphTool.from_mould(tp, table=0.5)._evaluate._nodes)
+
+
+def test_mesh_tool_from_any_meshio_format(tmp_path_factory, comm):
+    """``MeshTool.from_file``: a unit square written as STL (triangles) and as VTU (two quads) reads
+    back as a tool whose signed gap above it is the height; a file without surface cells and a
+    missing file are refused naming the file."""
+    import meshio
+
+    from fenform.tools import MeshTool
+
+    folder = comm.bcast(str(tmp_path_factory.mktemp("meshio")) if comm.rank == 0 else None, root=0)
+    pts = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], dtype=float)
+    if comm.rank == 0:
+        meshio.write(f"{folder}/sq.stl", meshio.Mesh(pts, [("triangle", np.array([[0, 1, 4], [0, 4, 3],
+                                                                                      [1, 2, 5], [1, 5, 4]]))]))
+        meshio.write(f"{folder}/sq.vtu", meshio.Mesh(pts, [("quad", np.array([[0, 1, 4, 3], [1, 2, 5, 4]]))]))
+        meshio.write(f"{folder}/line.vtu", meshio.Mesh(pts, [("line", np.array([[0, 1]]))]))
+    comm.Barrier()
+    x = np.array([[0.5, 0.5, 0.3], [1.5, 0.25, -0.2]])
+    for name in ("sq.stl", "sq.vtu"):
+        tool = MeshTool.from_file(f"{folder}/{name}", comm=comm, orientation=(0, 0, 1))
+        assert len(tool.triangles) == 4
+        assert np.allclose(tool.query(x).gap, [0.3, -0.2], atol=1e-12)
+    with pytest.raises(ValueError, match="line.vtu: .*no triangles"):
+        MeshTool.from_file(f"{folder}/line.vtu", comm=comm)
+    with pytest.raises(ValueError, match="missing.stl: .*no such file"):
+        MeshTool.from_file(f"{folder}/missing.stl", comm=comm)

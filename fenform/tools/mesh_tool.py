@@ -281,6 +281,43 @@ class MeshTool(RigidTool):
         return cls(V, T, **kw)
 
     @classmethod
+    def from_file(cls, path, comm=None, **kw) -> "MeshTool":
+        """From a surface mesh file in any format meshio reads (STL, OBJ, PLY, VTU, OFF, ...; a gmsh
+        ``.msh`` goes through ``from_msh`` with all its surfaces): its triangles, quadrilaterals
+        split in two. Rank 0 of ``comm`` (default COMM_WORLD) reads it, every rank gets the tool.
+        Raises ValueError naming the file when it cannot be read or holds no surface cells."""
+        from mpi4py import MPI
+
+        comm = MPI.COMM_WORLD if comm is None else comm
+        if str(path).lower().endswith(".msh"):
+            return cls.from_msh(path, groups=None, comm=comm, **kw)
+        data, err = None, None
+        if comm.rank == 0:
+            try:
+                import meshio
+
+                if not Path(path).is_file():
+                    raise FileNotFoundError("no such file")
+                m = meshio.read(path)
+                tris = [c.data for c in m.cells if c.type == "triangle"]
+                tris += [c.data[:, [0, 1, 2]] for c in m.cells if c.type == "quad"]
+                tris += [c.data[:, [0, 2, 3]] for c in m.cells if c.type == "quad"]
+                if not tris:
+                    kinds = ", ".join(c.type for c in m.cells) or "none"
+                    raise ValueError(f"no triangles or quadrilaterals (cells: {kinds})")
+                points = np.asarray(m.points, dtype=float)
+                if points.shape[1] == 2:
+                    points = np.hstack([points, np.zeros((len(points), 1))])
+                data = (points, np.vstack(tris).astype(np.int64))
+            except Exception as e:  # reported on every rank
+                err = f"{type(e).__name__}: {e}"
+        data, err = comm.bcast((data, err), root=0)
+        if err is not None:
+            raise ValueError(f"cannot read the tool from {path}: {err}")
+        kw.setdefault("name", Path(path).name)
+        return cls(data[0], data[1], **kw)
+
+    @classmethod
     def from_msh(cls, path, groups: Sequence[str] | None = ("part", "platform", "skirt", "floor"), comm=None,
                  **kw) -> "MeshTool":
         """From a gmsh ``.msh`` file: rank 0 of ``comm`` (default COMM_WORLD) reads it, all ranks get the tool."""
