@@ -18,9 +18,11 @@ setup:
 	@bash tools/setup.sh
 
 # the main job: double-diaphragm forming of the twisted plate at the scene's defaults (h = 8 mm,
-# dynamic driver: about 5 min to 0.02 MPa on one core, see README "Scenes"); demo-inflation is the one-minute demo
+# dynamic driver: well under a minute on one core), then un-forming the designed strips through it
+# to the flat steered preform and its CTS path (a second); demo-inflation: the inflation scene
 demo: setup
-	$(VENV)/bin/fenform run twisted-plate-forming --out results/demo
+	$(VENV)/bin/fenform run twisted-plate-forming --out results/demo/forming
+	$(VENV)/bin/fenform run twisted-plate-unforming --set forming=results/demo/forming --out results/demo/unforming
 
 demo-inflation: setup
 	$(VENV)/bin/fenform run inflation --out results/demo-inflation
@@ -43,7 +45,7 @@ bench: setup
 	$(PY) benchmarks/bench_quasistatic.py
 	$(PY) benchmarks/bench_kernels.py
 
-# the forming scene at h = 16, 12, 8 mm serially and 8 mm on 2 ranks (about 40 minutes)
+# the forming scene at h = 16, 12, 8 mm serially and 8 mm on 2 ranks (a few minutes)
 bench-forming: setup
 	$(PY) benchmarks/bench_forming.py --h 16 12 8 --ranks 1
 	$(PY) benchmarks/bench_forming.py --h 8 --ranks 2 --out results/bench/forming-2ranks
