@@ -56,6 +56,7 @@ from petsc4py import PETSc
 
 from . import compat
 from .solvers import NonlinearProblem, SolverError
+from .stepping import StepController
 
 log = logging.getLogger("fenform")
 
@@ -282,21 +283,18 @@ class Dynamic:
         failed again). The step size and this count start afresh at every call.
         Returns the steps as (t, dt, Newton iterations, cut-backs, wall time); raises
         SolverError naming the time."""
-        if isinstance(cooldown, bool) or not (isinstance(cooldown, (int, np.integer)) and cooldown >= 0):
-            raise ValueError(f"cooldown must be an integer >= 0 (steps), got {cooldown!r}")
         if not (dt_max > 0 and t_end > self.time):
             raise ValueError(f"run needs dt_max > 0 and t_end > the current time {self.time}, got "
                              f"dt_max = {dt_max!r}, t_end = {t_end!r}")
         dt_min = dt_max / 64 if dt_min is None else dt_min
-        dt, steps, clean = dt_max, [], cooldown
+        control = StepController(self.time, t_end, dt_max, dt_max, dt_min, growth, easy_iterations, cooldown)
+        steps = []
         snes = self.problem.snes
         max_it, stagnation = snes.getTolerances()[3], self.problem.stagnation
-        while self.time < t_end * (1 - 1e-12):
+        while not control.done:
             start, cutbacks, resort = time.perf_counter(), 0, False
             while True:
-                h = min(dt, t_end - self.time)
-                if t_end - self.time - h < 0.2 * h:  # no sliver at the end
-                    h = t_end - self.time
+                h = control.next_step()
                 if set_load is not None:
                     set_load(self.time + (1 - self.scheme.alpha_f) * h)
                 if resort:  # twice the iterations, and no stagnation test
@@ -309,8 +307,8 @@ class Dynamic:
                     self.sheet.u.x.array[:] = self.u_n.x.array
                     cutbacks += 1
                     log.debug("step from t = %.6g s with dt = %.3g s cut back: %s", self.time, h, err)
-                    if 0.5 * h >= dt_min:
-                        dt = 0.5 * h
+                    if control.cut_back(h):
+                        pass
                     elif last_resort and not resort:
                         resort = True  # the same step once more, with twice the iterations
                         self.last_resorts += 1
@@ -327,12 +325,7 @@ class Dynamic:
             steps.append((self.time, h, its, cutbacks, wall))
             if on_step is not None:
                 on_step(self.time, its, cutbacks, wall)
-            if cutbacks:
-                clean = 0
-            else:
-                clean += 1
-            if its <= easy_iterations and clean >= cooldown:
-                dt = min(dt * growth, dt_max)
+            control.accept(self.time, its, cutbacks)
         return steps
 
     def kinetic_energy_form(self):

@@ -29,6 +29,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
+from .stepping import SecantPredictor, StepController
 
 log = logging.getLogger("fenform")
 
@@ -471,52 +472,38 @@ class LoadStepper:
         step; the current u may differ from it (an initial guess). Without it
         extrapolation starts after two converged steps.
         """
-        for name, v in (("dt0", self.dt0), ("dt_min", self.dt_min), ("dt_max", self.dt_max)):
-            if not v > 0:
-                raise ValueError(f"{name} must be positive, got {v!r}")
         u = self.problem.u
-        t = self.t0
-        dt = min(self.dt0, self.dt_max, self.t_end - self.t0)
-        guess = u.x.array.copy()
-        # converged states (t, dofs) for the predictor; the last one is the restart point
-        states = [] if converged_start is None else [(t, np.asarray(converged_start).copy())]
+        steps = StepController(self.t0, self.t_end, self.dt0, self.dt_max, self.dt_min, self.growth,
+                               self.easy_iterations)
+        predictor = SecantPredictor(self.t0, u.x.array, converged_start)
         cutbacks = 0
-        while t < self.t_end - 1e-12:
-            t_new = min(t + dt, self.t_end)
-            if self.t_end - t_new < 0.2 * dt:  # do not leave a sliver for the last step
-                t_new = self.t_end
-            if not self.history:
-                u.x.array[:] = guess
-            elif len(states) >= 2:
-                (ta, ua), (tb, ub) = states[-2:]
-                u.x.array[:] = ub + (t_new - tb) / (tb - ta) * (ub - ua)
-            else:
-                u.x.array[:] = states[-1][1]
+        while not steps.done:
+            t, t_new = steps.t, steps.next_time()
+            converged_before = bool(self.history) and bool(predictor.states)
+            u.x.array[:] = predictor.predict(t_new, converged_before)
             self.set_load(t_new)
             start = time.perf_counter()
             try:
                 its = self.problem.solve()
             except SolverError as err:
                 cutbacks += 1
-                dt = 0.5 * (t_new - t)
-                log.info("  step to %s failed (%s); cutting back to dt = %.3g", self.describe(t_new), err, dt)
-                u.x.array[:] = states[-1][1] if self.history else guess
-                if dt < self.dt_min:
+                log.info("  step to %s failed (%s); cutting back to dt = %.3g", self.describe(t_new), err,
+                         0.5 * (t_new - t))
+                u.x.array[:] = predictor.last(converged_before)
+                if not steps.cut_back(t_new - t):
                     self.set_load(t)
                     raise SolverError(
                         f"load stepping failed at {self.describe(t_new)} (last converged: {self.describe(t)}, "
                         f"step size below dt_min = {self.dt_min:g}): {err}") from err
                 continue
             wall = time.perf_counter() - start
-            states = (states + [(t_new, u.x.array.copy())])[-2:]
-            t = t_new
-            self.history.append(StepRecord(t, its, wall, cutbacks))
-            log.info("step %d: %s, %d Newton iterations, %.2f s", len(self.history), self.describe(t), its, wall)
+            predictor.add(t_new, u.x.array)
+            self.history.append(StepRecord(t_new, its, wall, cutbacks))
+            log.info("step %d: %s, %d Newton iterations, %.2f s", len(self.history), self.describe(t_new), its, wall)
             if on_step is not None:
-                on_step(t, its)
+                on_step(t_new, its)
+            steps.accept(t_new, its, cutbacks)
             cutbacks = 0
-            if its <= self.easy_iterations:
-                dt = min(dt * self.growth, self.dt_max)
         return self.history
 
 
@@ -931,52 +918,39 @@ class QuasiStatic:
     def run(self, on_step: Callable[[float, int], None] | None = None, converged_start: np.ndarray | None = None):
         """Step from t0 to t_end starting from the current u (see ``LoadStepper.run``); the history."""
         u = self.u
-        t = self.t0
-        dt = min(self.dt0, self.dt_max, self.t_end - self.t0)
-        guess = u.x.array.copy()
-        states = [] if converged_start is None else [(t, np.asarray(converged_start).copy())]
+        steps = StepController(self.t0, self.t_end, self.dt0, self.dt_max, self.dt_min, self.growth,
+                               self.easy_iterations)
+        predictor = SecantPredictor(self.t0, u.x.array, converged_start)
         cutbacks = 0
-        while t < self.t_end - 1e-12:
-            t_new = min(t + dt, self.t_end)
-            if self.t_end - t_new < 0.2 * dt:
-                t_new = self.t_end
-            converged_before = len(self.history) > 0
-            if not converged_before:
-                u.x.array[:] = guess
-            elif len(states) >= 2:
-                (ta, ua), (tb, ub) = states[-2:]
-                u.x.array[:] = ub + (t_new - tb) / (tb - ta) * (ub - ua)
-            else:
-                u.x.array[:] = states[-1][1]
+        while not steps.done:
+            t, t_new = steps.t, steps.next_time()
+            converged_before = len(self.history) > 0 and bool(predictor.states)
+            u.x.array[:] = predictor.predict(t_new, converged_before)
             self.set_load(t_new)
             try:
-                rec = self._step(t_new, cutbacks, states[-1][1] if states else guess)
+                rec = self._step(t_new, cutbacks, predictor.states[-1][1] if predictor.states else predictor.guess)
             except SolverError as err:
                 cutbacks += 1
-                dt = 0.5 * (t_new - t)
                 log.info("  step %d to %s failed (%s); cutting back to dt = %.3g",
-                         len(self.history) + 1, self.describe(t_new), err, dt)
-                u.x.array[:] = states[-1][1] if converged_before else guess
-                if dt < self.dt_min:
+                         len(self.history) + 1, self.describe(t_new), err, 0.5 * (t_new - t))
+                u.x.array[:] = predictor.last(converged_before)
+                if not steps.cut_back(t_new - t):
                     self.set_load(t)
                     self.c.value = 0.0
-                    if converged_before or states:
-                        u.x.array[:] = states[-1][1] if states else guess
+                    u.x.array[:] = predictor.states[-1][1] if predictor.states else predictor.guess
                     raise SolverError(
                         f"quasi-static stepping failed at step {len(self.history) + 1}, {self.describe(t_new)} "
                         f"(last converged: {self.describe(t)}, {cutbacks} cut-backs, step size below "
                         f"dt_min = {self.dt_min:g}): {err}") from err
                 continue
-            states = (states + [(t_new, u.x.array.copy())])[-2:]
-            t = t_new
+            predictor.add(t_new, u.x.array)
             self.history.append(rec)
             log.info("step %d: %s, %d pseudo-steps, %d Newton iterations, |R| = %.2e, %.2f s", rec.step,
                      rec.level, rec.pseudo_steps, rec.newton_iterations, rec.residual, rec.wall_time)
             if on_step is not None:
-                on_step(t, rec.newton_iterations)
+                on_step(t_new, rec.newton_iterations)
+            steps.accept(t_new, rec.newton_iterations, cutbacks)
             cutbacks = 0
-            if rec.newton_iterations <= self.easy_iterations:
-                dt = min(dt * self.growth, self.dt_max)
         return self.history
 
     def equilibrate(self, t: float) -> QuasiStaticRecord:
