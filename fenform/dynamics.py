@@ -56,6 +56,7 @@ from petsc4py import PETSc
 
 from . import compat
 from .solvers import NonlinearProblem, SolverError
+from .kinematics import vertex_dx
 from .stepping import StepController
 
 log = logging.getLogger("fenform")
@@ -100,8 +101,8 @@ def mass_form(sheet, areal_density: float, a, v, lumped: bool = False):
         raise ValueError("lumped mass needs a P1 sheet (vertex quadrature gives no mass to P2 mid-side nodes)")
     if isinstance(areal_density, (int, float)) and not areal_density > 0:
         raise ValueError(f"areal_density must be positive, got {areal_density!r}")
-    md = {"quadrature_rule": "vertex", "quadrature_degree": 1} if lumped else {"quadrature_degree": 2 * sheet.degree}
-    dx = ufl.dx(domain=sheet.mesh, metadata=md)
+    dx = vertex_dx(sheet.mesh) if lumped else \
+        ufl.dx(domain=sheet.mesh, metadata={"quadrature_degree": 2 * sheet.degree})
     if len(getattr(areal_density, "ufl_shape", ())) == 2:
         return ufl.dot(ufl.dot(areal_density, a), v) * dx
     return areal_density * ufl.dot(a, v) * dx

@@ -41,7 +41,7 @@ from .contact import CoulombFriction, NodalContacts, PenaltyContact, Penetration
 from .continuation import VolumeControl
 from .dynamics import Dynamic
 from .io import BinaryHistory
-from .kinematics import LayeredSheet, Sheet
+from .kinematics import LayeredSheet, Sheet, vertex_dx
 from .materials import FibreMembrane, Ogden
 from .mould import PART, PLATFORM, TwistedPlate
 from .solvers import QuasiStatic, SolverError
@@ -134,7 +134,7 @@ def build_stack(plate: TwistedPlate, v: dict, comm) -> Stack:
     """The chamber mesh (``meshing.chamber_sheet``: size h over the preform, gmsh on rank 0), the
     rim height (``rim_clearance`` above the mould's highest point), the tied stack's energy
     (Ogden diaphragms of twice the thickness, the fibre membrane with UD fibres along the span on
-    the preform, its bending, the optional overhang penalty) and, with ``interface = coulomb``,
+    the preform, its bending) and, with ``interface = coulomb``,
     the preform's slip field."""
     h = v["h"]
     t_d, t_p = v["diaphragm_thickness"], v["preform_thickness"]
@@ -165,10 +165,6 @@ def build_stack(plate: TwistedPlate, v: dict, comm) -> Stack:
         bending = OrthotropicBending.from_plies(E1=v["bending_E1"], E2=v["bending_E2"], thickness=t_p) \
             .energy_form(sheet, region=in_preform)
         energy += bending
-    if v["overhang_stiffness"] > 0:
-        # experimental, off by default: a penalty on a stack facing downwards (a fold turning over)
-        k_o = dolfinx.fem.Constant(mesh, PETSc.ScalarType(v["overhang_stiffness"]))
-        energy += sheet.overhang_energy(k_o) * sheet.dx
     ct = md.cell_tags
     n_owned = mesh.topology.index_map(2).size_local
     cells = ct.indices[ct.values == preform_tag]
@@ -349,7 +345,7 @@ def coulomb_interface(v, layered, in_preform):
     the sheet's displacement, the slip and their test functions (``LayeredSheet``)."""
     sheet, w = layered.sheet, layered.slip
     mesh = sheet.mesh
-    dxv = ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+    dxv = vertex_dx(mesh)
     n = sheet.normal()
     k_n = dolfinx.fem.Constant(mesh, PETSc.ScalarType(v["interface_stiffness"]))
     tie = 0.5 * k_n * in_preform * ufl.dot(w, n) ** 2 * dxv

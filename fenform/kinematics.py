@@ -31,6 +31,13 @@ def _normalize(v):
     return v / ufl.sqrt(ufl.dot(v, v))
 
 
+
+def vertex_dx(mesh):
+    """The cell measure with the vertex quadrature rule (degree 1): integrals as sums over the
+    nodes, each with a third of its cells' areas (P1). Lumps a mass or a penalty to the nodes:
+    node-wise contact, lumped mass, the coulomb interface."""
+    return ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+
 class Sheet:
     """A sheet body: mesh, displacement space and the kinematic quantities as UFL.
 
@@ -138,15 +145,6 @@ class Sheet:
     def normal(self, u=None):
         """Deformed unit normal (same side as the reference normal N0)."""
         return _normalize(self.area_normal(u))
-
-    def overhang_energy(self, stiffness, up=(0.0, 0.0, 1.0), u=None):
-        """Energy density (per reference area) 1/2 k <-n . e>^2 of a sheet facing away from ``up``
-        (e): zero wherever the deformed normal n has n . e >= 0. A sheet draped over a height field
-        from above never overhangs; without self-contact a fold can turn over, and a pressure then
-        inflates the inverted pocket (the forming scene's diaphragms did): this penalises it.
-        ``stiffness``: k (N/mm), a number or a Constant."""
-        e = ufl.as_vector([float(c) for c in up])
-        return 0.5 * stiffness * ufl.max_value(-ufl.dot(self.normal(u), e), 0.0) ** 2
 
     def fibre(self, u=None):
         """Current fibre direction a = F a0 / |F a0| (unit 3-vector)."""
@@ -298,7 +296,7 @@ class LayeredSheet:
         V = self.sheet.V
         w = dolfinx.fem.petsc.assemble_vector(compat.form(
             abs(indicator) * ufl.dot(ufl.TestFunction(V), ufl.as_vector([1.0, 0.0, 0.0]))
-            * ufl.dx(domain=self.mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})))
+            * vertex_dx(self.mesh)))
         w.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         w.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with w.localForm() as local:

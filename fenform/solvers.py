@@ -29,6 +29,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
+from .kinematics import vertex_dx
 from .stepping import SecantPredictor, StepController
 
 log = logging.getLogger("fenform")
@@ -560,7 +561,6 @@ class LinearSolver:
 # Quasi-static driver with fading pseudo-transient regularisation
 # ------------------------------------------------------------------------------------------------
 
-_CONVERGED = int(PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE)
 _CONVERGED_ABS = int(PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS)
 _ITERATING = int(PETSc.SNES.ConvergedReason.CONVERGED_ITERATING)
 _DIVERGED_MAX_IT = int(PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT)
@@ -582,7 +582,7 @@ def regularisation_measure(u):
     degree = V.ufl_element().degree
     degree = int(degree() if callable(degree) else degree)  # a method in UFL 2022, a property in basix.ufl
     if degree == 1 and compat.cell_type_name(mesh) == "triangle":
-        return ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+        return vertex_dx(mesh)
     return ufl.dx(domain=mesh, metadata={"quadrature_degree": 2 * degree})
 
 
@@ -781,13 +781,13 @@ class QuasiStatic:
         F.copy(self._prev_F), x.copy(self._prev_x)
         if self._final:
             if fnorm <= self.atol + self.rtol * self._f_ref and self._energy <= self.energy_rtol:
-                return _CONVERGED
+                return _CONVERGED_REL
             return _DIVERGED_MAX_IT if it >= self.final_max_it else _ITERATING
         # a pseudo-step: converged, or pseudo_max_it Newton iterations taken, the last one a full step
         # (pseudo_max_it = 1: the Kelley-Keyes Psi-tc); else it is repeated with a larger c
         if fnorm <= self.atol + self.pseudo_rtol * self._f_start or \
                 (it >= self.pseudo_max_it and self._step_fraction >= self.stall):
-            return _CONVERGED
+            return _CONVERGED_REL
         return _DIVERGED_MAX_IT if it >= self.pseudo_max_it else _ITERATING
 
     # -- pieces ----------------------------------------------------------------------------------

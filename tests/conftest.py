@@ -1,12 +1,12 @@
 """Shared pytest configuration of the fenform test suite.
 
-* markers ``slow`` and ``serial`` (registered here so ``--strict-markers`` works);
+* the markers ``slow`` and ``serial`` are registered in pyproject.toml;
 * under ``mpirun -n 2`` the automatic garbage collector is off, and garbage is
   collected after every test on all ranks together (then a barrier): PETSc/dolfinx
   objects have collective destructors, and a collection that a rank's own
   allocations triggered mid-test hung the other rank (Debian 13, dolfinx 0.9:
   ``test_contact.py`` on 2 ranks);
-* a few session-scoped fixtures (communicator, a small flat mesh).
+* a few session-scoped fixtures (communicator, a small flat mesh, the 16 mm forming run).
 """
 
 from __future__ import annotations
@@ -18,8 +18,6 @@ from mpi4py import MPI
 
 
 def pytest_configure(config):
-    config.addinivalue_line("markers", "slow: a slow test (deselect with -m 'not slow')")
-    config.addinivalue_line("markers", "serial: test meaningful on one rank only")
     comm = MPI.COMM_WORLD
     if comm.size > 1:
         gc.disable()  # collected after every test, together (_collective_teardown)

@@ -24,7 +24,7 @@ import ufl
 from mpi4py import MPI
 
 from fenform import compat, post
-from fenform.dynamics import ExplicitDynamics, lumped_mass, max_eigenvalue, membrane_modulus, stable_time_step
+from fenform.dynamics import ExplicitDynamics, lumped_mass, membrane_modulus, stable_time_step
 from fenform.kinematics import Sheet
 from fenform.materials import FibreMembrane, Ogden
 from fenform.solvers import SolverError

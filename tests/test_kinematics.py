@@ -356,16 +356,3 @@ def test_enclosed_volume_of_a_lifted_flat_disc_is_zero(disc):
         sheet.u.x.array[:] = 0.0
     assert abs(V_plane) < 1e-12
     assert V_origin == pytest.approx(2.0 * area / 3.0, rel=1e-12)
-
-
-@pytest.mark.parametrize("angle", [0.0, 80.0, 120.0, 180.0])
-def test_overhang_energy_of_a_rotated_sheet(comm, angle):
-    """A flat unit square rigidly rotated by `angle` about x: n_z = cos(angle); the overhang
-    energy is 1/2 k <-cos(angle)>^2 per area: zero up to 90 degrees, k/2 upside down."""
-    mesh = dolfinx.mesh.create_unit_square(comm, 3, 3)
-    sheet = Sheet(mesh)
-    R = rotation((1.0, 0.0, 0.0), math.radians(angle))
-    sheet.u.interpolate(lambda x: (R @ np.vstack([x[0], x[1], 0 * x[0]])) - np.vstack([x[0], x[1], 0 * x[0]]))
-    k = 3.0
-    e = assemble(compat.form(sheet.overhang_energy(k) * sheet.dx), comm)
-    assert e == pytest.approx(0.5 * k * max(-math.cos(math.radians(angle)), 0.0) ** 2, abs=1e-12)

@@ -49,6 +49,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .. import compat
+from ..kinematics import vertex_dx
 from .base import _check_number
 
 if TYPE_CHECKING:  # (the annotation of ``on_tool`` only: friction needs no contact module at run time)
@@ -127,7 +128,7 @@ class CoulombFriction:
         self._l = dolfinx.fem.Constant(mesh, PETSc.ScalarType(length))
         lumped = degree == 1 and compat.cell_type_name(mesh) == "triangle"
         if dx is None:
-            dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"}) \
+            dx = vertex_dx(mesh) \
                 if lumped else ufl.dx(domain=mesh, metadata={"quadrature_degree": 2 * degree})
         self.dx = dx
         # history per cell vertex (DG): exact for the vertex rule, see the module docstring

@@ -17,6 +17,7 @@ import numpy as np
 import ufl
 
 from .. import compat
+from ..kinematics import vertex_dx
 from .base import _node_map
 from .penalty import PenaltyContact
 from .self_contact import SelfContact
@@ -59,7 +60,7 @@ class NodalContacts:
             raise ValueError("NodalContacts: P1 triangle sheets only (node-wise contact forms)")
         self.sheet, self.u = sheet, sheet.u
         V = sheet.V
-        self.dx = ufl.dx(domain=sheet.mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+        self.dx = vertex_dx(sheet.mesh)
         self.force = dolfinx.fem.Function(V, name="contact_force")
         self.stiffness_matrix = dolfinx.fem.Function(compat.function_space(sheet.mesh, "Lagrange", 1, (9,)),
                                                      name="contact_stiffness")

@@ -89,6 +89,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .. import compat
+from ..kinematics import vertex_dx
 from .base import _check_number, _check_stiffness, _Penalty, _positions_at
 
 
@@ -139,7 +140,7 @@ class PenaltyContact(_Penalty):
         self._eps = dolfinx.fem.Constant(mesh, PETSc.ScalarType(eps if eps > 0 else 1.0))
         lumped = sheet.degree == 1 and compat.cell_type_name(mesh) == "triangle"
         self.lumped = lumped
-        self.dx = ufl.dx(domain=mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"}) \
+        self.dx = vertex_dx(mesh) \
             if lumped else ufl.dx(domain=mesh, metadata={"quadrature_degree": 2 * sheet.degree})
 
         self.Q = compat.function_space(mesh, "Lagrange", sheet.degree)

@@ -50,6 +50,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from .. import compat
+from ..kinematics import vertex_dx
 from .base import _check_number, _check_stiffness, _node_map, _Penalty, _positions_at
 
 
@@ -112,7 +113,7 @@ class SelfContact(_Penalty):
         self.sheet, self.mesh, self.u = sheet, sheet.mesh, sheet.u
         comm = self.mesh.comm
         V = sheet.V
-        self.dx = ufl.dx(domain=self.mesh, metadata={"quadrature_degree": 1, "quadrature_rule": "vertex"})
+        self.dx = vertex_dx(self.mesh)
         self.force = dolfinx.fem.Function(V, name="self_contact_force")
         Q9 = compat.function_space(self.mesh, "Lagrange", sheet.degree, (9,))
         self.stiffness_matrix = dolfinx.fem.Function(Q9, name="self_contact_stiffness")

@@ -173,8 +173,6 @@ class TwistedPlateForming:
               min_inclusive=False),
         Param("preform_density", 1.55e-9, "t/mm^3", "preform density (dynamic driver)", min=0.0,
               min_inclusive=False),
-        Param("overhang_stiffness", 0.0, "N/mm", "energy 1/2 k <-n_z>^2 per area of a stack that faces downwards "
-              "(a fold turning over; tried before self-contact); experimental, 0: off", min=0.0),
         Param("self_contact", True, "", "node-to-node self-contact of the stack (keeps a diaphragm fold's walls "
               "from passing through each other)", kind="bool"),
         Param("self_contact_reach", 1.0, "", "self-contact distance as a multiple of the local node spacing "
@@ -230,8 +228,7 @@ class TwistedPlateForming:
         "loading": ("compaction_pressure", "forming_pressure"),
         "interface": ("interface", "friction", "slip_length", "interface_stiffness"),
         "contact": ("contact_stiffness", "contact_smoothing", "ramp_smoothing", "max_penetration",
-                    "contact_step_limit", "self_contact", "self_contact_reach", "self_contact_smoothing",
-                    "overhang_stiffness"),
+                    "contact_step_limit", "self_contact", "self_contact_reach", "self_contact_smoothing"),
         "driver": ("driver", "ramp_time", "time_steps", "hold_time", "mass_damping", "newton_stagnation",
                    "dynamic_atol", "step_cooldown", "volume_control_from", "volume_control_to", "volume_step"),
         "solver": ("reuse_lu",),
@@ -332,9 +329,10 @@ class TwistedPlateForming:
 
         with out.stage("evaluate"):
             out.summary["formed"] = forming.formed_figures(problem, v)
+            last = steps[-1]["net_pressure_MPa"] if steps else 0.0
             if failure is not None:
-                last = steps[-1]["net_pressure_MPa"] if steps else 0.0
-                out.summary["formed"]["state"] = f"the last converged step (net pressure {last:.5g} MPa): the run failed"
+                out.summary["formed"]["state"] = (f"the last converged step (net pressure {last:.5g} MPa): "
+                                                  "the run failed")
             forming.export_formed(out, stack)
             start = time.perf_counter()
             if comm.rank == 0:
@@ -344,8 +342,8 @@ class TwistedPlateForming:
 
         if v["pictures"]:
             with out.stage("pictures"):
-                when = "" if failure is None else f" (failed: last converged step, {steps[-1]['net_pressure_MPa']:.4g} MPa)" \
-                    if steps else " (failed before the first step)"
+                when = "" if failure is None else f" (failed: last converged step, {last:.4g} MPa)" if steps \
+                    else " (failed before the first step)"
                 forming.formed_pictures(out, stack, when)
         drivers.destroy()
         if failure is not None:
