@@ -1,5 +1,13 @@
 """A neo-Hookean spherical balloon taken through its pressure maximum by volume control.
 
+* ``continuation.VolumeControl`` on the balloon: the pressure against the analytic one at every
+  step of the volume ramp and through its maximum, in few Newton iterations; a failed solve is
+  reported, a step too large cut back, one large step taken by the line search, and
+  ``ramp_to_pressure`` lands on its target; pressure control stops at the maximum; the sphere
+  mesh, and dV is the pressure work;
+* ``VolumeControl`` with extra terms (a contact term): its residual G equals dPi - p dV + the
+  contact residual assembled separately.
+
 R = 10 mm, H = 0.1 mm, mu = 0.5 MPa, P1 displacement on a sphere mesh h = 1.5 mm
 (1528 triangles). Reference (docs/verification.md): p = 2 mu H / R (1/lam - 1/lam^7),
 lam = (V/V0)^(1/3), with a maximum at lam = 7^(1/6) ~ 1.383.
@@ -22,6 +30,7 @@ import time
 
 import dolfinx.fem
 import dolfinx.fem.petsc
+import dolfinx.mesh
 import numpy as np
 import pytest
 import ufl
@@ -29,10 +38,12 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from fenform import compat, continuation, meshing
+from fenform.contact import PenaltyContact
 from fenform.kinematics import Sheet
 from fenform.materials import Ogden
 from fenform.reference import neo_hookean_balloon_pressure
 from fenform.solvers import LoadStepper, NonlinearProblem, SolverError
+from fenform.tools import Plane
 
 R, H, MU, MESH_H = 10.0, 0.1, 0.5, 1.5
 LAM_MAX = 7.0 ** (1.0 / 6.0)
@@ -230,3 +241,35 @@ def test_ramp_to_pressure_lands_on_the_target():
     assert p == pytest.approx(0.5 * P_MAX, rel=1e-8)
     assert len(seen) >= 3 and all(b[1] > a[1] for a, b in zip(seen, seen[1:]))
     assert abs(p / neo_hookean_balloon_pressure(lam, MU, H, R) - R * A0 / (3.0 * V0)) < 3e-4
+
+
+def test_volume_control_extra_terms_assembled_apart(comm):
+    """VolumeControl with a contact term: G equals dPi - p dV + the contact residual assembled
+    separately (one FFCx 0.5 kernel holding the vertex rule and dV's spatial coordinate is wrong)."""
+    mesh = dolfinx.mesh.create_unit_square(comm, 6, 6)
+    sheet = Sheet(mesh, degree=1)
+    sheet.u.interpolate(lambda x: np.vstack([0.2 * x[0] * (1 - x[0]) * x[1] * (1 - x[1]), 0 * x[0], -4.0 * x[0] * (1 - x[0]) * x[1] * (1 - x[1])]))
+    mesh.topology.create_connectivity(1, 2)
+    bc = sheet.clamp(dolfinx.mesh.exterior_facet_indices(mesh.topology))
+    contact = PenaltyContact(sheet, Plane((0, 0, -0.05), (0, 0, 1)), 1.0, smoothing=0.01)
+    v = ufl.TestFunction(sheet.V)
+    energy = Ogden().energy(sheet) * sheet.dx
+    vc = continuation.VolumeControl(sheet, energy, [bc], residual_terms=contact.residual(v), update=contact.update)
+    vc.p.value = -0.01
+    contact.update(sheet.u)
+    vc._assemble_vectors()
+    parts = [ufl.derivative(energy, sheet.u, v), 0.01 * ufl.derivative(sheet.enclosed_volume(), sheet.u, v),
+             contact.residual(v)]
+    ref_vec = vc.G.duplicate()
+    ref_vec.set(0.0)
+    for f in parts:
+        b = dolfinx.fem.petsc.assemble_vector(compat.form(f))
+        with ref_vec.localForm() as r_loc, b.localForm() as b_loc:  # ghost entries too, reduced below
+            r_loc.axpy(1.0, b_loc)
+    ref_vec.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    dolfinx.fem.petsc.set_bc(ref_vec, [bc], compat.petsc_vec(sheet.u), -1.0)
+    diff = ref_vec.copy()
+    diff.axpy(-1.0, vc.G)
+    assert contact.max_penetration() > 0.1  # the contact term is active
+    assert diff.norm() <= 1e-12 * ref_vec.norm()
+    vc.destroy()

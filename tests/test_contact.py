@@ -1,5 +1,16 @@
 """Penalty contact (fenform.contact): patch tests, Taylor test, and the membrane pressed onto a sphere.
 
+* bad stiffnesses and penetration limits refused;
+* a flat sheet pressed on a plane (P1 and P2, the plane's closed form and the nodal gap): the
+  contact pressure, penetration, force and area; the step limiter's factors reach the depth
+  exactly, and a sheet pushed onto a plane from above stops at it;
+* ``PenaltyContact(smoothing=eps)``: a sheet pressed on a plane sits at the gap of the
+  closed-form softplus law, k eps ln(1 + exp(-g/eps)) = p, also with eps narrowed between solves;
+* Taylor tests of the contact tangent on a plane, a sphere and a ``GraphTool``; the plane's
+  closed form equals the nodal linearised gap;
+* the membrane pressed onto a sphere, penalty continuation and a penetration bound (below);
+* the contacts' node positions are the interpolated position.
+
 The membrane pressed onto a sphere: a flat, unstressed Ogden membrane (no bending) clamped
 1 mm above the apex of a rigid sphere, pushed onto it by pressure, to the final pressure
 without a failed step; contact radius and penetration converge in h. Penalty continuation:
@@ -9,6 +20,7 @@ Failure: a penetration beyond a bound raises SolverError naming it.
 
 from __future__ import annotations
 
+import math
 import time
 
 import dolfinx.fem
@@ -275,6 +287,60 @@ def test_sheet_pushed_onto_plane_from_above(comm):
     assert first1 == pytest.approx(-0.05, abs=1e-12)
     assert comm.allreduce(limit.limited, op=MPI.SUM) == comm.allreduce(n, op=MPI.SUM)  # the first step only
     assert its1 <= its0
+
+
+# -------------------------------------------------------------------------------- smoothed contact
+
+@pytest.mark.parametrize("eps", [0.05, 0.2])
+def test_smoothed_penalty_gap_of_a_pressed_sheet(comm, eps):
+    """A flat sheet (in-plane motion held) pushed onto z = 0 by p: k eps ln(1 + exp(-g/eps)) = p."""
+    mesh = dolfinx.mesh.create_unit_square(comm, 4, 4)
+    sheet = Sheet(mesh, degree=1)
+    k, p = 1.0, 0.02
+    contact = PenaltyContact(sheet, Plane((0, 0, 0), (0, 0, 1)), k, smoothing=eps)
+    v = ufl.TestFunction(sheet.V)
+    pc = dolfinx.fem.Constant(mesh, PETSc.ScalarType(p))
+    # in-plane motion is held by a weak spring (the load and contact act along z only)
+    R = contact.residual(v) + pc * v[2] * sheet.dx_load + 1e-3 * (sheet.u[0] * v[0] + sheet.u[1] * v[1]) * contact.dx
+    bcs = []
+    sheet.u.x.array[:] = 0.0
+    prob = NonlinearProblem(R, sheet.u, bcs, update=contact.update,
+                            options={"ksp_type": "preonly", "pc_type": "lu", "snes_rtol": 1e-12, "snes_atol": 1e-14})
+    prob.solve()
+    g_exact = -eps * math.log(math.expm1(p / (k * eps)))
+    uz = sheet.u.x.array.reshape(-1, 3)[:, 2]
+    assert np.allclose(uz, g_exact, rtol=1e-9, atol=1e-12)
+    assert np.allclose(contact.pressure.x.array, p, rtol=1e-8)
+    prob.destroy()
+    with pytest.raises(ValueError, match="smoothing"):
+        PenaltyContact(sheet, Plane(), 1.0, smoothing=-1.0)
+
+
+def test_smoothing_narrowed_between_solves(comm):
+    """The forming scene's continuation: the pressed sheet solved with eps = 0.2, then eps
+    narrowed to 0.05 (the same compiled forms) and solved again sits at the new closed-form gap."""
+    mesh = dolfinx.mesh.create_unit_square(comm, 2, 2)
+    sheet = Sheet(mesh, degree=1)
+    k, p = 1.0, 0.02
+    contact = PenaltyContact(sheet, Plane((0, 0, 0), (0, 0, 1)), k, smoothing=0.2)
+    v = ufl.TestFunction(sheet.V)
+    pc = dolfinx.fem.Constant(mesh, PETSc.ScalarType(p))
+    R = contact.residual(v) + pc * v[2] * sheet.dx_load + 1e-3 * (sheet.u[0] * v[0] + sheet.u[1] * v[1]) * contact.dx
+    sheet.u.x.array[:] = 0.0
+    prob = NonlinearProblem(R, sheet.u, [], update=contact.update,
+                            options={"ksp_type": "preonly", "pc_type": "lu", "snes_rtol": 1e-12, "snes_atol": 1e-14})
+    uz = sheet.u.x.array.reshape(-1, 3)[:, 2]
+    for eps in (0.2, 0.05):
+        contact.smoothing = eps
+        assert contact.smoothing == pytest.approx(eps)
+        prob.solve()
+        assert np.allclose(uz, -eps * math.log(math.expm1(p / (k * eps))), rtol=1e-9, atol=1e-12)
+    prob.destroy()
+    # the forms are built with smoothing or without: no switching between the two
+    with pytest.raises(ValueError, match="contact smoothing"):
+        contact.smoothing = 0.0
+    with pytest.raises(ValueError, match="contact smoothing"):
+        PenaltyContact(sheet, Plane(), 1.0).smoothing = 0.1
 
 
 # ----------------------------------------------------------------------------------- Taylor test

@@ -1,5 +1,15 @@
-"""The forming scene run whole: to its forming pressure at a coarse mesh, and a run that a PETSc
-error stops, which must end as a failure with the last converged state reported."""
+"""The forming scene (``twisted-plate-forming``): its input checks, and the scene run whole.
+
+* at its defaults at h = 16 mm: the forming pressure reached, the preform on the part (covering
+  it, close to it, barely penetrating it), the mean fibre angle of docs/performance.md;
+* a run that a PETSc error stops, and one that breaks a penetration bound, end as failures with
+  the last converged state reported;
+* bad input refused naming the key; the defaults accepted;
+* coarse runs to 0.004 MPa: the quasi-static driver through volume control; the dynamic driver
+  ends at the quasi-static state (the contact smoothing narrowed on the way); the ``coulomb``
+  interface with a friction that sticks ends at the tied stack's state, with a low one it slips;
+  preform bending on a P2 stack ends at the P1 tied state to discretisation error.
+"""
 
 from __future__ import annotations
 
@@ -9,8 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fenform.config import ConfigError
 from fenform.io import read_history
-from fenform.scenes import run
+from fenform.scenes import load, run
 from fenform.solvers import NonlinearProblem, SolverError
 
 
@@ -74,3 +85,181 @@ def test_petsc_error_in_a_solve_ends_the_run_as_a_failure(tmp_path_factory, comm
     for name in ("formed_fibre_angle.png", "diaphragm_stretch.png"):
         assert (Path(folder) / name).stat().st_size > 10_000
     assert "Traceback" in (Path(folder) / "error.log").read_text()
+
+
+# ------------------------------------------------------------------------------------ input checks
+
+def _values(**kw):
+    return load("twisted-plate-forming", [f"{k}={v}" for k, v in kw.items()])
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"forming_pressure": 0.2}, "forming_pressure"),
+    ({"preform_margin": 30.0}, "preform_margin"),
+    ({"preform_margin": 23.0}, "corners"),
+    ({"volume_control_to": 0.001}, "volume_control_to"),
+    ({"interface": "coulomb", "driver": "quasi-static"}, "interface"),
+    ({"interface": "friction"}, "interface"),
+    ({"slip_length": 0.0}, "slip_length"),
+    ({"driver": "explicit"}, "driver"),
+    ({"alpha": "3.0"}, "diaphragm material"),
+    ({"E1": -1.0}, "E1"),
+    ({"wrinkling": "tension"}, "wrinkling"),
+    ({"bending": True}, "degree = 2"),
+    ({"degree": 2, "interface": "coulomb"}, "interface = tied"),
+    ({"degree": 3}, "degree"),
+    ({"bending_E1": 0.0}, "bending_E1"),
+    ({"tool_table": -0.5}, "tool_table"),
+    ({"tool_table": 0.01}, "tool_table"),
+    ({"newton_stagnation": 2}, "newton_stagnation"),
+    ({"newton_stagnation": -1}, "newton_stagnation"),
+    ({"contact_step_limit": -0.1}, "contact_step_limit"),
+    ({"step_cooldown": -1}, "step_cooldown"),
+    ({"ramp_smoothing": 0.1, "contact_smoothing": 0.0}, "ramp_smoothing"),
+])
+def test_forming_scene_refuses_bad_input(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        _values(**kw)
+
+
+def test_forming_scene_defaults_accepted():
+    _, v = _values()
+    assert v["forming_pressure"] == 0.02 and v["interface"] == "tied"
+    # ramp_smoothing is the dynamic driver's: the quasi-static driver takes a plain penalty ramp
+    _, v = _values(driver="quasi-static", contact_smoothing=0.0)
+    assert v["ramp_smoothing"] > 0 and v["contact_smoothing"] == 0.0
+
+
+# ------------------------------------------------------------------------ coarse runs to 0.004 MPa
+
+def _coarse_forming(tmp_path_factory, comm, **kw):
+    folder = _folder(tmp_path_factory, comm, "forming")
+    return folder, run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004,
+                       pictures=False, fields=False, **kw)
+
+
+@pytest.fixture(scope="module")
+def coarse_quasi_static(tmp_path_factory, comm):
+    return _coarse_forming(tmp_path_factory, comm, driver="quasi-static")
+
+
+@pytest.mark.slow
+def test_forming_scene_runs_through_volume_control(coarse_quasi_static, comm):
+    """A coarse forming run to 0.004 MPa: pressure control, then volume control past the
+    soft range; every step converged, the history file reads back, the figures are finite."""
+    folder, s = coarse_quasi_static
+    assert s["status"] == "completed"
+    stages = [r["stage"] for r in s["steps"]]
+    assert stages[0] == "pressure" and "volume" in stages
+    assert s["steps"][-1]["net_pressure_MPa"] == pytest.approx(0.004, rel=1e-6)
+    p = [r["net_pressure_MPa"] for r in s["steps"]]
+    assert all(b > a for a, b in zip(p, p[1:]))  # monotone loading
+    if comm.rank == 0:
+        t, frames = read_history(f"{folder}/diaphragm_history.json")
+        # frame 0 the flat start, then one per step
+        assert len(t) == len(s["steps"]) + 1 and frames.shape[1:] == (s["dofs"]["stack (diaphragms + preform, tied)"] // 3, 3)
+        assert np.all(np.isfinite(frames))
+    f = s["formed"]
+    assert f["max_penetration_mm"] < 0.1
+    assert np.isfinite(f["fibre_angle_deg"]["mean"])
+    assert f["part_coverage"] == 1.0  # the preform (10 mm beyond the part's edges) covers all of it
+
+
+COARSE_DYNAMIC = dict(driver="dynamic", time_steps=10, ramp_time=0.1, hold_time=0.02)
+
+
+@pytest.fixture(scope="module")
+def coarse_dynamic(tmp_path_factory, comm):
+    return _coarse_forming(tmp_path_factory, comm, **COARSE_DYNAMIC)
+
+
+@pytest.mark.slow
+def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(coarse_dynamic, coarse_quasi_static, comm):
+    """The dynamic driver (pressure ramped over 10 steps, generalized-alpha, mass damping, then
+    ``QuasiStatic.equilibrate``) ends at the static equilibrium the quasi-static driver reaches
+    at 0.004 MPa: the same enclosed volume and conformity, whatever inertia did on the way."""
+    _, qs = coarse_quasi_static
+    _, dyn = coarse_dynamic
+    assert dyn["status"] == "completed"
+    stages = [r["stage"] for r in dyn["steps"]]
+    n, m, k = stages.count("dynamic"), stages.count("hold"), stages.count("equilibrium")
+    assert n >= 10 and m >= 2 and stages == ["dynamic"] * n + ["hold"] * m + ["equilibrium"] * k
+    # the contacts' smoothing: ramp_smoothing through the ramp and hold, then one equilibrium per
+    # smoothing length, narrowed by factors of at most 4 to contact_smoothing
+    eps_ramp, eps_end = dyn["parameters"]["ramp_smoothing"], dyn["parameters"]["contact_smoothing"]
+    assert eps_ramp > eps_end > 0  # (the defaults: the continuation is what this test checks)
+    assert all(r["contact_smoothing_mm"] == pytest.approx(eps_ramp, rel=1e-12) for r in dyn["steps"][:n + m])
+    eps = [r["contact_smoothing_mm"] for r in dyn["steps"][n + m:]]
+    assert eps[-1] == pytest.approx(eps_end, rel=1e-12)
+    # the fewest equal factors of at most 4: (0.1 / 0.02)^(1/2) = 2.24 at the defaults
+    ratio = eps_ramp / eps_end
+    assert ratio ** (1 / k) <= 4.0 * (1 + 1e-12) and (k == 1 or ratio ** (1 / (k - 1)) > 4.0)
+    assert all(a / b == pytest.approx(ratio ** (1 / k), rel=1e-9) for a, b in zip([eps_ramp] + eps, eps))
+    times = [r["time_s"] for r in dyn["steps"][:n + m]]
+    assert all(b > a for a, b in zip(times, times[1:]))
+    assert times[n - 1] == pytest.approx(0.1, rel=1e-12) and times[-1] == pytest.approx(0.12, rel=1e-12)
+    assert all(r["net_pressure_MPa"] == pytest.approx(0.004, rel=1e-12) for r in dyn["steps"][n:])
+    assert all(np.isfinite(r["kinetic_energy_mJ"]) and r["kinetic_energy_mJ"] >= 0 for r in dyn["steps"][:n + m])
+    end_q, end_d = qs["steps"][-1], dyn["steps"][-1]
+    assert end_d["net_pressure_MPa"] == pytest.approx(0.004, rel=1e-12)
+    assert end_d["enclosed_volume_mm3"] == pytest.approx(end_q["enclosed_volume_mm3"], rel=1e-6)
+    for key in ("distance_to_part_max_mm", "distance_to_part_mean_mm", "max_penetration_mm"):
+        assert dyn["formed"][key] == pytest.approx(qs["formed"][key], rel=1e-4, abs=1e-6), key
+
+
+@pytest.mark.slow
+def test_forming_failure_keeps_the_last_converged_state(tmp_path_factory, comm):
+    """A run that fails (here: a penetration bound of 1 um that contact breaks) reports status
+    "failed", keeps its converged steps, and still writes the figures and pictures of the last
+    converged state, marked as such."""
+    folder = _folder(tmp_path_factory, comm, "failing")
+    with pytest.raises(SolverError, match="penetrat"):
+        run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004, driver="dynamic",
+            time_steps=10, ramp_time=0.1, hold_time=0.0, max_penetration=1e-3, fields=False,
+            ramp_smoothing=0.0)  # (the sharp ramp: the bound breaks within the first steps)
+    s = json.loads((Path(folder) / "summary.json").read_text())
+    assert s["status"] == "failed" and "penetrat" in s["error"]
+    assert 0 < len(s["steps"]) < 10 and s["steps"][-1]["stage"] == "dynamic"
+    assert s["formed"]["state"].startswith("the last converged step")
+    assert s["formed"]["max_penetration_mm"] <= 1e-3  # the last converged state passed the check
+    for name in ("formed_fibre_angle.png", "diaphragm_stretch.png"):
+        assert (Path(folder) / name).stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_coulomb_interface_sticking_is_the_tied_stack(tmp_path_factory, coarse_dynamic, comm):
+    """The ``coulomb`` interface (the preform's slip w a second field) with a friction so high that
+    the preform sticks (stick stiffness mu 2 p_c / l = 4000 N/mm^3) ends where the tied stack does;
+    with a low friction the preform slips, and the slip is reported."""
+    _, tied = coarse_dynamic
+    runs = {mu: _coarse_forming(tmp_path_factory, comm, interface="coulomb", friction=mu, **COARSE_DYNAMIC)[1]
+            for mu in (1000.0, 0.02)}
+    stuck = runs[1000.0]
+    assert stuck["status"] == "completed" and set(stuck["dofs"]) == {"stack (diaphragms)", "preform slip (coulomb)"}
+    assert stuck["steps"][-1]["enclosed_volume_mm3"] == pytest.approx(tied["steps"][-1]["enclosed_volume_mm3"],
+                                                                     rel=1e-4)
+    for key in ("distance_to_part_max_mm", "distance_to_part_mean_mm"):
+        assert stuck["formed"][key] == pytest.approx(tied["formed"][key], rel=1e-3, abs=1e-4), key
+    assert stuck["formed"]["fibre_angle_deg"]["mean"] == pytest.approx(tied["formed"]["fibre_angle_deg"]["mean"],
+                                                                      abs=0.02)
+    slips = {mu: r["formed"]["preform_slip"]["max_mm"] for mu, r in runs.items()}
+    assert slips[1000.0] < 1e-3 < slips[0.02], slips
+    assert all("preform_slip_max_mm" in r for r in runs[0.02]["steps"])
+
+
+@pytest.mark.slow
+def test_forming_with_preform_bending_on_the_p2_stack(tmp_path_factory, coarse_dynamic, comm):
+    """``bending=true`` (with ``degree=2``, self-contact at the vertices): the preform's C0-IP bending on its region of a P2 stack
+    (``OrthotropicBending.energy_form(region=)``, tested in test_bending.py) runs to 0.004 MPa and ends
+    at the P1 tied stack's state to discretisation error: enclosed volume within 2 % (measured 1.05 %),
+    mean fibre angle within 0.5 deg (measured -0.25 deg). The bending energy is reported (the term's
+    own effect on the state is ~1e-5 deg: README)."""
+    _, p1 = coarse_dynamic
+    _, s = _coarse_forming(tmp_path_factory, comm, degree=2, bending=True, **COARSE_DYNAMIC)  # self-contact on
+    assert s["status"] == "completed"
+    key = "stack (diaphragms + preform, tied)"
+    assert s["dofs"][key] > 3.5 * p1["dofs"][key]  # P2: vertices and edges
+    assert s["steps"][-1]["enclosed_volume_mm3"] == pytest.approx(p1["steps"][-1]["enclosed_volume_mm3"], rel=0.02)
+    assert s["formed"]["fibre_angle_deg"]["mean"] == pytest.approx(p1["formed"]["fibre_angle_deg"]["mean"], abs=0.5)
+    assert s["formed"]["max_penetration_part_mm"] < 0.1
+    assert s["formed"]["preform_bending_energy_mJ"] > 0  # the bending term is in the run

@@ -1,5 +1,16 @@
 """Constitutive tests of ``fenform.materials`` on homogeneous states (docs/design.md section 3, docs/verification.md).
 
+* ``Ogden``: uniaxial, equibiaxial and pure-shear nominal stresses against the closed forms;
+  the tangent at C = I is the linear plane-stress one, smooth near equal stretches,
+  continuous across the series switch and accurate below it;
+* ``FibreMembrane``: the off-axis modulus and the on-axis constants;
+* both energies invariant under rigid rotations; bad parameters refused;
+* ``Ogden(relaxed=True)``: the tension-field energy equals the taut energy where
+  both principal stresses are tensile, the uniaxial energy (with zero stress
+  across) where the membrane wrinkles, zero where it is slack; its tangent has
+  no negative stiffness in the wrinkled state (the plain energy's has);
+* ``FibreMembrane(compression_factor=r)``: r Q11 E11^2 t/2 in fibre compression.
+
 Every quantity is an assembled scalar form on a small flat mesh, summed over
 the ranks, so the file passes serially and under ``mpirun -n 2``. The
 deformation is imposed by interpolating u = G X (exact for Lagrange elements);
@@ -418,6 +429,121 @@ def test_rigid_rotation_invariance(hom, pointwise, rot):
     # the unrotated fibre is F0 a0 / |F0 a0|, a0 at 0.4 rad from x
     a = (np.eye(3) + G0_ROT) @ np.array([math.cos(0.4), math.sin(0.4), 0.0])
     assert np.max(np.abs(s0["fibre"] - a / np.linalg.norm(a)), initial=0.0) < 1e-14
+
+
+# -------------------------------------------------------------------------------------
+# 5. the relaxed (tension-field) Ogden energy; the fibre compression factor
+# -------------------------------------------------------------------------------------
+
+
+def _set_stretch(f, l1, l2):
+    f.interpolate(lambda x: np.vstack([(l1 - 1.0) * x[0], (l2 - 1.0) * x[1], 0 * x[0]]))
+    f.x.scatter_forward()
+
+
+class Energy:
+    """W, dW[du] and d2W[du1, du2] per unit area of a homogeneous state u = diag(l1 - 1, l2 - 1) X."""
+
+    def __init__(self, mesh, W_of):
+        self.comm = mesh.comm
+        self.sheet = Sheet(mesh, degree=1, fibre=0.0)
+        V = self.sheet.V
+        self.du1, self.du2 = dolfinx.fem.Function(V), dolfinx.fem.Function(V)
+        Pi = W_of(self.sheet) * self.sheet.dx
+        dPi = ufl.derivative(Pi, self.sheet.u, self.du1)
+        self.forms = [compat.form(f) for f in (Pi, dPi, ufl.derivative(dPi, self.sheet.u, self.du2))]
+        one = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))
+        self.area = self._sum(compat.form(one * self.sheet.dx))
+
+    def _sum(self, form):
+        return self.comm.allreduce(dolfinx.fem.assemble_scalar(form), op=MPI.SUM)
+
+    def at(self, l1, l2):
+        _set_stretch(self.sheet.u, l1, l2)
+        return self
+
+    def W(self):
+        return self._sum(self.forms[0]) / self.area
+
+    def dW(self, D):
+        self.du1.interpolate(lambda x: np.asarray(D, float) @ x)
+        return self._sum(self.forms[1]) / self.area
+
+    def hessian(self, dirs):
+        K = np.zeros((len(dirs), len(dirs)))
+        for i, Di in enumerate(dirs):
+            self.du1.interpolate(lambda x, D=Di: np.asarray(D, float) @ x)
+            for j, Dj in enumerate(dirs):
+                self.du2.interpolate(lambda x, D=Dj: np.asarray(D, float) @ x)
+                K[i, j] = self._sum(self.forms[2]) / self.area
+        return 0.5 * (K + K.T)
+
+
+#: DIRECTIONS without the in-plane rotation
+DIRS = [unit(0, 0), unit(1, 1), unit(0, 1) + unit(1, 0), unit(2, 0), unit(2, 1)]
+MAT = materials.Ogden()
+
+
+def _W_uniaxial(l2, mat=MAT):
+    """Closed-form uniaxial energy at stretch lambda = l2 (natural width lambda^-1/2)."""
+    return mat.thickness * sum(2 * m / a**2 * (l2**a + 2 * l2 ** (-a / 2) - 3) for m, a in zip(mat.mu, mat.alpha))
+
+
+@pytest.fixture(scope="module")
+def ogden_pair(unit_square):
+    plain = Energy(unit_square, lambda s: materials.Ogden().energy(s))
+    relaxed = Energy(unit_square, lambda s: materials.Ogden(relaxed=True).energy(s))
+    return plain, relaxed
+
+
+def test_relaxed_ogden_taut_state_is_the_plain_energy(ogden_pair):
+    plain, relaxed = ogden_pair
+    for l1, l2 in [(1.0, 1.0), (1.2, 1.2), (1.1, 1.4), (0.95, 1.3)]:
+        assert relaxed.at(l1, l2).W() == pytest.approx(plain.at(l1, l2).W(), rel=1e-12, abs=1e-15)
+    # the first tangent (C = I) is the full elastic one, not the relaxed rank-one one
+    Kp, Kr = plain.at(1.0, 1.0).hessian(DIRS), relaxed.at(1.0, 1.0).hessian(DIRS)
+    assert np.allclose(Kr, Kp, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("lam", [1.2, 1.5, 2.0])
+def test_relaxed_ogden_wrinkled_state_is_the_tension_field(ogden_pair, lam):
+    plain, relaxed = ogden_pair
+    across = 0.8 * lam**-0.5  # narrower than the natural width: wrinkles
+    r = relaxed.at(across, lam)
+    assert r.W() == pytest.approx(_W_uniaxial(lam), rel=1e-10)
+    # the stress across the tension field is zero, along it the uniaxial nominal stress
+    assert abs(r.dW(unit(0, 0))) < 1e-12
+    assert r.dW(unit(1, 1)) == pytest.approx(ref.ogden_uniaxial_nominal(lam, MAT.mu, MAT.alpha) * MAT.thickness,
+                                             rel=1e-9)
+    # no negative stiffness in the wrinkled state; the plain energy has some (it would buckle)
+    assert np.linalg.eigvalsh(r.hessian(DIRS)).min() > -1e-12
+    assert np.linalg.eigvalsh(plain.at(across, lam).hessian(DIRS)).min() < -1e-4
+
+
+def test_relaxed_ogden_continuous_at_the_wrinkling_boundary_and_slack(ogden_pair):
+    plain, relaxed = ogden_pair
+    lam = 1.5
+    for f in (1 - 1e-7, 1 + 1e-7):  # either side of the natural width
+        assert relaxed.at(f * lam**-0.5, lam).W() == pytest.approx(_W_uniaxial(lam), rel=1e-6)
+    assert relaxed.at(0.9, 0.95).W() == 0.0  # both stretches below the natural ones: slack
+    # far narrower than the natural width, the tension field still carries the larger stretch
+    for l1, l2 in [(0.3, 1.5), (0.825, 1.1)]:
+        assert relaxed.at(l1, l2).W() == pytest.approx(_W_uniaxial(l2), rel=1e-10)
+    assert plain.at(0.9, 0.95).W() > 0
+
+
+def test_fibre_compression_factor(unit_square):
+    r = 0.01
+    mat = materials.FibreMembrane(compression_factor=r)
+    e = Energy(unit_square, lambda s: mat.energy(s))
+    Q11, _, Q22, _ = mat.stiffness()
+    for l1, l2, factor in [(0.98, 1.0, r), (1.02, 1.0, 1.0)]:
+        E11 = 0.5 * (l1**2 - 1)
+        assert e.at(l1, l2).W() == pytest.approx(0.5 * mat.thickness * factor * Q11 * E11**2, rel=1e-12)
+    E22 = 0.5 * (0.97**2 - 1)
+    assert e.at(1.0, 0.97).W() == pytest.approx(0.5 * mat.thickness * r * Q22 * E22**2, rel=1e-12)
+    with pytest.raises(ValueError, match="compression_factor"):
+        materials.FibreMembrane(compression_factor=0.0)
 
 
 # -------------------------------------------------------------------------------------

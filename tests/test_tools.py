@@ -1,5 +1,20 @@
 """Rigid tools (fenform.tools): signed gap and outward normal of analytic and meshed tools.
 
+* bad point arrays and tool parameters refused;
+* ``Plane``, ``Sphere``, ``Cylinder``: points at known signed distances; ``HeightField``: a bump
+  against dense sampling, exact within reach of surface points, a steep slope;
+* ``GraphTool``: exact on planes, second order in the gap on a sphere; its linearisation (the
+  projected gap's gradient), the closed-form normal gradient, the true distance within
+  ``distance_within``; ``Offset``: the gap less the distance;
+* the point-triangle projection and ``MeshTool``: the search against brute force, sign, normals
+  and orientation, non-orientable surfaces refused, the blended normal continuous across an edge,
+  the gap second order on spheres (also distributed gmsh ones); read from .msh files and gmsh
+  models;
+* ``ToolUnion``: the smallest gap;
+* the twisted-plate mould as a ``MeshTool``, a ``HeightField`` and a table;
+* ``HermiteTable``: cubics reproduced, convergence, its hessian;
+* ``MeshTool.from_file``: any meshio format.
+
 Fast, and meaningful under ``mpirun -n 2``: every rank queries its own points;
 meshed tools built from a distributed dolfinx mesh are gathered to all ranks.
 """
@@ -11,8 +26,8 @@ import pytest
 from mpi4py import MPI
 
 from fenform import compat, meshing
-from fenform.tools import (Cylinder, GraphTool, HeightField, HermiteTable, MeshTool, Plane, Sphere, ToolUnion,
-                           closest_point_on_triangles, icosphere)
+from fenform.tools import (Cylinder, GraphTool, HeightField, HermiteTable, MeshTool, Offset, Plane, RigidTool, Sphere,
+                           ToolUnion, closest_point_on_triangles, icosphere)
 
 COMM = MPI.COMM_WORLD
 
@@ -200,6 +215,139 @@ def test_heightfield_steep_slope():
     np.testing.assert_allclose(tool.gap(x), d, atol=1e-8)
     vert = x[:, 2] - f(x[:, 0], x[:, 1])
     np.testing.assert_allclose(vert / d, 1 / np.cos(np.radians(70.0)), rtol=1e-3)
+
+
+# ------------------------------------------------------------------------- graph tools and offsets
+
+def test_graph_tool_exact_on_a_plane_and_second_order_on_a_sphere():
+    rng = np.random.default_rng(1)
+    a, b, c = 0.3, -0.2, 5.0
+    tool = GraphTool(lambda x, y: (a * x + b * y + c, np.stack([np.full_like(x, a), np.full_like(x, b)], -1)))
+    x = rng.uniform(-10, 10, (200, 3))
+    exact = Plane((0, 0, c), (-a, -b, 1.0))
+    g, n = tool.gap_and_normal(x)
+    ge, ne = exact.gap_and_normal(x)
+    assert np.allclose(g, ge, atol=1e-12) and np.allclose(n, ne, atol=1e-12)
+    # the upper cap of a sphere of radius R as a graph: error / gap^2 bounded (second order)
+    R = 50.0
+    f = lambda x, y: (np.sqrt(R**2 - x**2 - y**2), np.stack([-x, -y], -1) / np.sqrt(R**2 - x**2 - y**2)[..., None])  # noqa: E731
+    cap, ball = GraphTool(f), Sphere((0, 0, 0), R)
+    errs = []
+    for gap in (1.0, 0.5, 0.25):
+        dirs = rng.normal(size=(100, 3))
+        dirs[:, 2] = np.abs(dirs[:, 2]) + 2.0
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        p = (R + gap) * dirs
+        errs.append(np.abs(cap.gap(p) - ball.gap(p)).max())
+        assert np.all(np.sign(cap.gap(p)) == 1) and np.all(np.sign(cap.gap((R - gap) * dirs)) == -1)
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(rates > 1.8), (errs, rates)
+
+
+def test_tool_linearisation():
+    """``RigidTool.linearisation``: a sphere's exact gradients (grad g = n, grad n = (I - n n) / r),
+    and a GraphTool's projected gap, whose gradient is n + (z - f) grad n_z (not n)."""
+    rng = np.random.default_rng(4)
+    R = 10.0
+    ball = Sphere((0, 0, 0), R)
+    p = rng.normal(size=(50, 3))
+    p *= (R + rng.uniform(-1, 1, 50))[:, None] / np.linalg.norm(p, axis=1, keepdims=True)
+    dg, dn = ball.linearisation(p)
+    n = p / np.linalg.norm(p, axis=1, keepdims=True)
+    r = np.linalg.norm(p, axis=1)
+    assert np.allclose(dg, n, atol=1e-14)
+    assert np.allclose(dn, (np.eye(3) - n[:, :, None] * n[:, None, :]) / r[:, None, None], atol=1e-6)
+    assert np.array_equal(ball.linearisation(p, normal_gradient=False)[1], np.zeros((50, 3, 3)))
+    # the paraboloid z = c r^2: g = (z - f) n_z with n_z = (1 + 4 c^2 r^2)^(-1/2)
+    c = -0.05
+    graph = GraphTool(lambda x, y: (c * (x**2 + y**2), np.stack([2 * c * x, 2 * c * y], -1)))
+    x = np.column_stack([rng.uniform(-5, 5, (50, 2)), rng.uniform(-1, 3, 50)])
+    dg, dn = graph.linearisation(x)
+    rr2 = x[:, 0] ** 2 + x[:, 1] ** 2
+    nz = 1 / np.sqrt(1 + 4 * c**2 * rr2)
+    h = x[:, 2] - c * rr2
+    grad_nz = -4 * c**2 * nz[:, None] ** 3 * x[:, :2]
+    exact = nz[:, None] * np.column_stack([-2 * c * x[:, 0], -2 * c * x[:, 1], np.ones(50)])
+    exact[:, :2] += h[:, None] * grad_nz
+    assert np.allclose(dg, exact, atol=1e-6)
+    # n = (-2c x, -2c y, 1) n_z depends on x, y only: dn[a, b] = d n_a / d x_b, not symmetric
+    m = np.column_stack([-2 * c * x[:, 0], -2 * c * x[:, 1], np.ones(50)])
+    dn_exact = np.zeros((50, 3, 3))
+    for b_ in range(2):
+        dm = np.zeros((50, 3))
+        dm[:, b_] = -2 * c
+        dn_exact[:, :, b_] = nz[:, None] * dm + m * grad_nz[:, b_:b_ + 1]
+    assert np.allclose(dn, dn_exact, atol=1e-6)
+    assert np.abs(dn[:, 2, :2]).max() > 1e-3 and np.array_equal(dn[:, :, 2], np.zeros((50, 3)))
+    assert np.abs(dg - graph.query(x).normal).max() > 0.01  # not the normal
+    assert np.allclose(Offset(graph, 1.0).linearisation(x)[0], dg)
+
+
+def test_graph_tool_closed_form_normal_gradient():
+    """Within ``distance_within`` a GraphTool's grad n is closed-form (the Weingarten map
+    carried along the normal): for a spherical cap z = sqrt(R^2 - r^2) it is (I - n n)/|x|,
+    exactly; on a saddle it is the six-query difference of the generic linearisation; through
+    an Offset it is the tool's own."""
+    rng = np.random.default_rng(7)
+    R = 20.0
+
+    def cap(x, y):
+        z = np.sqrt(R**2 - x**2 - y**2)
+        return z, np.stack([-x / z, -y / z], -1)
+
+    tool = GraphTool(cap, distance_within=3.0)
+    p = rng.normal(size=(60, 3))
+    p[:, 2] = np.abs(p[:, 2]) + 3.0  # upper half, away from the cap's rim
+    p *= (R + rng.uniform(-2, 2, 60))[:, None] / np.linalg.norm(p, axis=1, keepdims=True)
+    q = tool.query(p)
+    assert q.distance.all()
+    dg, dn = tool.linearisation(p, query=q)
+    n = p / np.linalg.norm(p, axis=1, keepdims=True)
+    exact = (np.eye(3) - n[:, :, None] * n[:, None, :]) / np.linalg.norm(p, axis=1)[:, None, None]
+    assert np.allclose(dg, n, atol=1e-9)
+    assert np.abs(dn - exact).max() < 1e-6 * np.abs(exact).max()
+    # a saddle with the true distance: the closed form against the differenced normals
+    saddle = GraphTool(lambda x, y: (0.02 * (x**2 - y**2), np.stack([0.04 * x, -0.04 * y], -1)),
+                       distance_within=3.0)
+    x = np.column_stack([rng.uniform(-10, 10, (40, 2)), rng.uniform(-2, 2, 40)])
+    x[:, 2] += 0.02 * (x[:, 0] ** 2 - x[:, 1] ** 2)
+    _, dn_closed = saddle.linearisation(x)
+    _, dn_fd = RigidTool.linearisation(saddle, x)
+    assert np.abs(dn_closed).max() > 0.01
+    assert np.abs(dn_closed - dn_fd).max() < 1e-5, np.abs(dn_closed - dn_fd).max()
+    _, dn_off = Offset(saddle, 1.0).linearisation(x)
+    assert np.allclose(dn_off, dn_closed, atol=1e-12)
+
+
+def test_graph_tool_distance_within():
+    """``distance_within``: the true signed distance (and its normal, the gap's gradient) near the
+    graph, the projected gap beyond."""
+    R = 50.0
+    f = lambda x, y: (np.sqrt(R**2 - x**2 - y**2), np.stack([-x, -y], -1) / np.sqrt(R**2 - x**2 - y**2)[..., None])  # noqa: E731
+    cap, ball = GraphTool(f, distance_within=2.0), Sphere((0, 0, 0), R)
+    rng = np.random.default_rng(5)
+    dirs = rng.normal(size=(100, 3))
+    dirs[:, 2] = np.abs(dirs[:, 2]) + 2.0
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    near = (R + rng.uniform(-1.5, 1.5, 100))[:, None] * dirs
+    q, qe = cap.query(near), ball.query(near)
+    assert np.allclose(q.gap, qe.gap, atol=1e-8) and np.allclose(q.normal, qe.normal, atol=1e-8)
+    assert np.allclose(cap.linearisation(near)[0], qe.normal, atol=1e-8)
+    far = (R + 5.0) * dirs
+    assert np.allclose(cap.gap(far), GraphTool(f).gap(far), atol=1e-12)
+    assert not np.allclose(cap.gap(far), ball.gap(far), atol=1e-3)
+    with pytest.raises(ValueError, match="distance_within"):
+        GraphTool(f, distance_within=0.0)
+
+
+def test_offset_tool():
+    base = Sphere((0, 0, 0), 10.0)
+    off = Offset(base, 1.5)
+    p = np.array([[0.0, 0.0, 12.0], [3.0, 4.0, 0.0]])
+    assert np.allclose(off.gap(p), base.gap(p) - 1.5)
+    assert np.allclose(off.closest_points(p), 11.5 * p / np.linalg.norm(p, axis=1, keepdims=True))
+    with pytest.raises(ValueError, match="distance"):
+        Offset(base, -1.0)
 
 
 # ------------------------------------------------------------------------- point-triangle projection
