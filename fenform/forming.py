@@ -44,7 +44,8 @@ from .io import BinaryHistory
 from .kinematics import LayeredSheet, Sheet, vertex_dx
 from .materials import FibreMembrane, Ogden
 from .mould import PART, PLATFORM, TwistedPlate
-from .solvers import QuasiStatic, SolverError
+from .solvers import PseudoTransient, QuasiStatic, SolverError
+from .stepping import Stepping
 from .tools import GraphTool, MeshTool, Offset, Plane
 
 log = logging.getLogger("fenform")
@@ -413,9 +414,10 @@ def build_drivers(problem: FormingProblem, v: dict) -> Drivers:
     static = QuasiStatic(problem.residual, problem.unknown, problem.bcs, problem.set_load, options=options,
                          prefix="forming_", update=contacts.update, check=problem.checks,
                          describe=lambda t: f"net pressure {pmax * t:.4g} MPa (t = {t:.4g})",
-                         load_level=lambda t: pmax * t, dt0=0.25 * p_switch / pmax,
-                         dt_max=0.5 * p_switch / pmax, dt_min=1e-3 * p_switch / pmax,
-                         t_end=p_switch / pmax, c0="auto", first_increment=1.0, rtol=1e-7,
+                         load_level=lambda t: pmax * t,
+                         steps=Stepping(dt0=0.25 * p_switch / pmax, dt_max=0.5 * p_switch / pmax,
+                                        dt_min=1e-3 * p_switch / pmax, t_end=p_switch / pmax),
+                         pseudo=PseudoTransient(c0="auto", first_increment=1.0), rtol=1e-7,
                          atol=1e-6,  # N: the differenced contact direction carries ~1e-7 of noise
                          max_step=0.5 * h, jacobian_terms=contacts.pair_terms, reuse_lu=v["reuse_lu"],
                          step_limiter=contacts.limiter)

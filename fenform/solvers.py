@@ -30,7 +30,7 @@ from petsc4py import PETSc
 
 from . import compat
 from .kinematics import vertex_dx
-from .stepping import SecantPredictor, StepController
+from .stepping import SecantPredictor, StepController, Stepping
 
 log = logging.getLogger("fenform")
 
@@ -614,6 +614,39 @@ class QuasiStaticRecord:
         return {k: (list(map(float, v)) if isinstance(v, list) else v) for k, v in self.__dict__.items()}
 
 
+@dataclass(frozen=True)
+class PseudoTransient:
+    """The fading pseudo-transient term of ``QuasiStatic`` (its docstring: steps 1-3).
+
+    c0: initial regularisation coefficient, N/mm^3, or ``"auto"`` (0: Newton with the two criteria).
+    first_increment: length scale of the automatic c0 (mm).
+    fade: switch-off ratio |R|/R_0 for the final unregularised solve.
+    shrink: c falls at least by this factor per pseudo-step that lowered the residual.
+    stall: with ``pseudo_max_it`` iterations taken, the last step must be at least this fraction of
+        the Newton step (not cut by the line search) for the pseudo-step to count.
+    max_pseudo_steps, max_pseudo_retries, final_attempts: limits per load step.
+    pseudo_max_it: Newton iterations of a pseudo-step (default ``snes_max_it``).
+    safe_predictor: start from the last converged state when the prediction's residual is larger.
+    fade_reference: ``"start"`` (R_0, default) or ``"restart"`` (R_ref) for the switch-off.
+    check_pseudo_steps: run the problem's ``check`` on every pseudo-step too.
+    pseudo_rtol: relative residual of a pseudo-step solve.
+    """
+
+    c0: float | str = "auto"
+    first_increment: float = 1.0
+    fade: float = 1e-3
+    shrink: float = 0.5
+    stall: float = 0.9
+    max_pseudo_steps: int = 40
+    max_pseudo_retries: int = 10
+    pseudo_max_it: int | None = None
+    final_attempts: int = 2
+    safe_predictor: bool = False
+    fade_reference: str = "start"
+    check_pseudo_steps: bool = False
+    pseudo_rtol: float = 1e-4
+
+
 class QuasiStatic:
     """Quasi-static load (or displacement) stepping for contact- and instability-dominated problems.
 
@@ -656,43 +689,41 @@ class QuasiStatic:
     ``history_records()`` is the history as a list of plain dicts for summary.json.
     ``c0 = 0`` switches the regularisation off (Newton with the two criteria).
 
-    Parameters (besides those of ``NonlinearProblem`` and ``LoadStepper``)
+    Parameters (besides those of ``NonlinearProblem``)
     ----------
+    steps: the load steps (``Stepping``: dt0, dt_min, dt_max, growth, easy_iterations, t0,
+        t_end; the attributes of the same names may be changed between runs).
+    pseudo: the pseudo-transient term (``PseudoTransient``).
     dx: measure of the regularisation term (default ``regularisation_measure(u)``).
-    load_level: t -> the load value recorded in the history (default t).
-    c0: initial regularisation coefficient, N/mm^3, or ``"auto"``.
-    first_increment: length scale of the automatic c0 (mm).
-    fade: switch-off ratio |R|/R_0 for the final unregularised solve.
-    shrink: c falls at least by this factor per pseudo-step that lowered the residual.
-    stall: with ``pseudo_max_it`` iterations taken, the last step must be at least this
-        fraction of the Newton step (not cut by the line search) for the pseudo-step to count.
-    max_pseudo_steps, max_pseudo_retries, final_attempts: limits per load step.
+    describe: t -> the load level's text in messages; load_level: t -> the load value recorded
+        in the history (default t).
     rtol, atol, energy_rtol: criteria of the final solve (above).
-    pseudo_rtol: relative residual of a pseudo-step solve.
     final_max_it: Newton iteration limit of the final solve (default ``snes_max_it``).
     max_step: the bound of ``NonlinearProblem`` on every Newton step (pseudo-steps and final
         solve; a bounded step counts as a partial one for ``stall``).
     jacobian_terms, reuse_lu, step_limiter: passed to ``NonlinearProblem`` (a step shortened by
         ``step_limiter`` also counts as a partial one for ``stall``).
-    safe_predictor: start from the last converged state when the prediction's residual is larger.
-    fade_reference: ``"start"`` (R_0, default) or ``"restart"`` (R_ref) for the switch-off.
-    check_pseudo_steps: run ``check`` on every pseudo-step too.
+    Raises ValueError for settings out of range.
     """
 
     def __init__(self, F, u, bcs, set_load: Callable[[float], None], J=None, *, prefix: str = "quasistatic_",
                  options: dict | None = None, check: Callable | None = None, update: Callable | None = None,
-                 jit_options: dict | None = None, dx=None,
-                 dt0: float = 0.25, dt_min: float = 1e-4, dt_max: float = 1.0, growth: float = 1.5,
-                 easy_iterations: int = 10, t0: float = 0.0, t_end: float = 1.0,
+                 jit_options: dict | None = None, dx=None, steps: Stepping = Stepping(),
+                 pseudo: PseudoTransient = PseudoTransient(),
                  describe: Callable[[float], str] | None = None, load_level: Callable[[float], float] | None = None,
-                 c0: float | str = "auto", first_increment: float = 1.0, fade: float = 1e-3,
-                 shrink: float = 0.5, stall: float = 0.9, max_pseudo_steps: int = 40, max_pseudo_retries: int = 10,
-                 pseudo_max_it: int | None = None, final_attempts: int = 2, safe_predictor: bool = False,
-                 fade_reference: str = "start", check_pseudo_steps: bool = False,
-                 rtol: float = 1e-8, atol: float = 1e-10, energy_rtol: float = 1e-12, pseudo_rtol: float = 1e-4,
+                 rtol: float = 1e-8, atol: float = 1e-10, energy_rtol: float = 1e-12,
                  final_max_it: int | None = None, max_step: float | None = None,
                  jacobian_terms: Callable | None = None, reuse_lu: int = 0,
                  step_limiter: Callable | None = None):
+        dt0, dt_min, dt_max, growth = steps.dt0, steps.dt_min, steps.dt_max, steps.growth
+        easy_iterations, t0, t_end = steps.easy_iterations, steps.t0, steps.t_end
+        c0, first_increment, fade, shrink, stall = pseudo.c0, pseudo.first_increment, pseudo.fade, pseudo.shrink, \
+            pseudo.stall
+        max_pseudo_steps, max_pseudo_retries, pseudo_max_it = pseudo.max_pseudo_steps, pseudo.max_pseudo_retries, \
+            pseudo.pseudo_max_it
+        final_attempts, safe_predictor, fade_reference = pseudo.final_attempts, pseudo.safe_predictor, \
+            pseudo.fade_reference
+        check_pseudo_steps, pseudo_rtol = pseudo.check_pseudo_steps, pseudo.pseudo_rtol
         for name, val in (("dt0", dt0), ("dt_min", dt_min), ("dt_max", dt_max), ("first_increment", first_increment),
                           ("fade", fade), ("rtol", rtol), ("energy_rtol", energy_rtol), ("pseudo_rtol", pseudo_rtol)):
             if not (isinstance(val, (int, float)) and np.isfinite(val) and val > 0):
@@ -740,7 +771,8 @@ class QuasiStatic:
         self.c0, self.first_increment, self.fade = c0, float(first_increment), float(fade)
         self.shrink, self.stall = float(shrink), float(stall)
         self.safe_predictor, self.fade_reference = bool(safe_predictor), fade_reference
-        self.pseudo_max_it = int(self.problem.options.get("snes_max_it", 25)) if pseudo_max_it is None else int(pseudo_max_it)
+        self.pseudo_max_it = int(self.problem.options.get("snes_max_it", 25)) if pseudo_max_it is None \
+            else int(pseudo_max_it)
         self.final_attempts = int(final_attempts)
         self.max_pseudo_steps, self.max_pseudo_retries = int(max_pseudo_steps), int(max_pseudo_retries)
         self.rtol, self.atol, self.energy_rtol, self.pseudo_rtol = rtol, atol, energy_rtol, pseudo_rtol

@@ -5,13 +5,30 @@ follow: the next step is dt (no sliver shorter than a fifth of a step left at th
 that fails is retried from the last converged state at half its size, until it would fall below
 dt_min; a step that converged in at most ``easy_iterations`` Newton iterations grows the next by
 ``growth`` (up to dt_max), once the last ``cooldown`` steps needed no cut-back (0: after every
-easy step). ``SecantPredictor`` is the load steppers' start for Newton: the linear extrapolation
-of the last two converged states.
+easy step); ``Stepping`` holds these settings for a driver. ``SecantPredictor`` is the load
+steppers' start for Newton: the linear extrapolation of the last two converged states.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+
+@dataclass(frozen=True)
+class Stepping:
+    """A driver's load steps: t from ``t0`` to ``t_end``, the first step ``dt0``, at least
+    ``dt_min`` and at most ``dt_max``; after a step of at most ``easy_iterations`` Newton
+    iterations the next grows by ``growth`` (``StepController``)."""
+
+    dt0: float = 0.25
+    dt_min: float = 1e-4
+    dt_max: float = 1.0
+    growth: float = 1.5
+    easy_iterations: int = 10
+    t0: float = 0.0
+    t_end: float = 1.0
 
 
 class StepController:

@@ -26,7 +26,8 @@ from fenform import compat, meshing, post
 from fenform.contact import PenaltyContact, all_checks
 from fenform.kinematics import Sheet
 from fenform.materials import Ogden
-from fenform.solvers import LoadStepper, NonlinearProblem, QuasiStatic, SolverError
+from fenform.solvers import LoadStepper, NonlinearProblem, PseudoTransient, QuasiStatic, SolverError
+from fenform.stepping import Stepping
 from fenform.tools import Sphere
 
 # the membrane pressed onto a sphere, as in tests/test_contact.py
@@ -93,9 +94,13 @@ def sphere_press(h, k=K_DEFAULT, driver="quasistatic", p_final=P_FINAL, first_st
     contact.update(sheet.u)
     steps = []
     if driver == "quasistatic":
+        # the keywords of the option objects go into them, the rest to QuasiStatic itself
+        stepping = {k: driver_args.pop(k) for k in list(driver_args) if k in Stepping.__dataclass_fields__}
+        pseudo = {k: driver_args.pop(k) for k in list(driver_args) if k in PseudoTransient.__dataclass_fields__}
         solver = QuasiStatic(F, sheet.u, [bc], set_load, J=J, prefix="qs_sphere_press_",
                              options={**OPTIONS, **(options or {})}, check=check, update=contact.update,
-                             dt0=first_step, describe=describe, load_level=load, **driver_args)
+                             steps=Stepping(dt0=first_step, **stepping), pseudo=PseudoTransient(**pseudo),
+                             describe=describe, load_level=load, **driver_args)
         problem = solver.problem
     else:
         problem = NonlinearProblem(F, sheet.u, [bc], J=J, prefix="qs_plain_sphere_press_", options=OPTIONS,
@@ -251,8 +256,8 @@ def test_no_equilibrium_is_an_error_not_a_regularised_answer(comm):
         load.value = f * t
 
     u.x.array[:] = 0.0
-    qs = QuasiStatic(F, u, [], set_load, prefix="qs_noroot_", c0=1.0, max_pseudo_steps=8, dt0=1.0, dt_min=0.6,
-                     describe=lambda t: f"f = {f * t:.3g}")
+    qs = QuasiStatic(F, u, [], set_load, prefix="qs_noroot_", pseudo=PseudoTransient(c0=1.0, max_pseudo_steps=8),
+                     steps=Stepping(dt0=1.0, dt_min=0.6), describe=lambda t: f"f = {f * t:.3g}")
     seen = []
     with pytest.raises(SolverError, match=r"quasi-static stepping failed at step 1, f = 0.5 \(last converged: "
                                           r"f = 0, 1 cut-backs.*") as err:
@@ -290,7 +295,7 @@ def test_degenerate_element_is_named(comm):
     target = ufl.as_vector([0.0, -squash * X[1], 0.0])
     F = ufl.inner(sheet.u - target, v) * ufl.dx
     qs = QuasiStatic(F, sheet.u, [], lambda t: setattr(squash, "value", t), prefix="qs_degen_", check=check,
-                     dt0=1.0, dt_min=0.6, describe=lambda t: f"squash = {t:.3g}")
+                     steps=Stepping(dt0=1.0, dt_min=0.6), describe=lambda t: f"squash = {t:.3g}")
     with pytest.raises(SolverError, match=r"failed at step 1, squash = 1 .*collapsed: area stretch J"):
         qs.run()
     qs.destroy()
