@@ -1,97 +1,39 @@
 """Scene ``twisted-plate-forming``: double-diaphragm forming of a UD preform onto the twisted plate.
 
 Two Ogden diaphragms (docs/design.md section 3.3) clamped at the rim of the forming chamber,
-the surrogate preform between them (UD fibres along the span, fibre-frame
-orthotropic membrane, docs/design.md section 3.1), the twisted-plate tool below (part,
-platform, skirt, floor; ``fenform.mould``). Sun et al. (2021): compaction
-pressure on both diaphragms, then the lower one reduced, leaving the net
-forming pressure (0.02 MPa) that pushes the stack onto the tool.
+the surrogate preform between them (UD fibres along the span, fibre-frame orthotropic
+membrane, section 3.1), the twisted-plate tool below (part, platform, skirt, floor;
+``fenform.mould``). Sun et al. (2021): compaction pressure on both diaphragms, then the lower
+one reduced, leaving the net forming pressure (0.02 MPa) that pushes the stack onto the tool.
+The model is docs/design.md, section 7; the stages are ``fenform.forming``:
 
-What this version models (see the README, "Scenes", for what it leaves out)
----------------------------------------------------------------------------
-* interface ``tied``: no slip between the diaphragms and the preform (the
-  paper saw none). The stack is then one sheet -- one displacement field on
-  one flat reference mesh of the chamber, the preform a conforming region of
-  it -- with the energies of both diaphragms everywhere and the preform's on
-  its region: two energy terms on one field. The compaction pressure acts on
-  the stack from both sides and cancels; only the net forming pressure (a
-  follower load) deforms it.
-* the tool: the stack's mid-surface is the preform's, so contact is with the
-  tool grown by the thickness below that surface (``Offset``: lower diaphragm
-  + half the preform); penalty contact, smoothed over ``contact_smoothing``,
-  with the analytic mould (``GraphTool``, the default, with the true distance
-  within 1.5 mm of the offset surface; its height read from a 0.5 mm ``HermiteTable``,
-  ``tool_table``) or its gmsh mesh (``MeshTool``). The gap is
-  linearised along its gradient and, from stage 2 on, with the turning of the
-  tool normal (``PenaltyContact(curvature=...)``): with the normal in place of
-  the gradient of the projected gap Newton converged linearly (0.8 per
-  iteration) and needed 15-25 iterations per volume step; now 6-8.
-* Newton steps near the tool: a node off the tool has no contact stiffness, so a Newton step
-  moved it as if the tool were not there, deep into it, and Newton spent iterations pulling it
-  back. ``contact_step_limit`` (0.05 mm, ``contact.PenetrationLimit``) scales down the update of
-  a node that would go more than that deeper into the tool or a wall (by its linearised gap);
-  near convergence it changes nothing.
-* the lower chamber's walls: one penalty contact per wall (planes at the rim's edges).
-  Without them the stack's corners, hanging between the rim and the floor, ballooned out
-  of the chamber (150 mm beyond the rim at 0.0144 MPa under the dynamic driver, measured);
-  the quasi-static driver stalled at 0.011-0.013 MPa without them (at 0.015 with them).
-* driver ``dynamic`` (the default; the paper's forming is Abaqus/Explicit): the net
-  pressure ramps linearly from the flat, unstressed stack over ``ramp_time``;
-  generalized-alpha (rho_inf = 0.5), lumped mass of both diaphragms and the preform,
-  mass-proportional damping ``mass_damping``, adaptive steps (``Dynamic.run``: a failed
-  step is halved, down to 1/256 of the largest, and the smallest is retried once with twice
-  the Newton iterations: a fold forming at h = 4 mm needed both). Inertia carries the
-  stack through the pressure limit point of the inflated sheet and through the local snaps
-  where it lands on the tool. At the end,
-  ``QuasiStatic.equilibrate`` finds the static equilibrium at the forming pressure from
-  the last dynamic state: the reported state is static, whatever inertia did on the way
-  (at 0.004 MPa it is the quasi-static driver's to 1e-6 in volume, tested).
-* driver ``quasi-static``, in three stages, every reported step a static equilibrium:
-  1. pressure control (``solvers.QuasiStatic``, fading pseudo-transient term) from the
-     flat, unstressed stack to ``volume_control_from`` (0.002 MPa);
-  2. volume control (``continuation.VolumeControl``, bordered Newton): the enclosed volume
-     under the rim plane is the load and the pressure its multiplier, to
-     ``volume_control_to`` (0.006 MPa). An inflated Ogden sheet of this size has an
-     almost flat p(V) (a clamped disc of radius 200 mm, 2 mm thick: 0.0036 MPa at pole
-     stretch 2, 0.0046 at 3, ``reference.inflation_pressure``), a limit point for
-     pressure control that stalled every earlier attempt; evacuating the lower chamber
-     is in fact volume-driven;
-  3. pressure control again to the forming pressure, the stack now held by the tool.
-  It stalls near 0.015 MPa at h = 12 mm (Newton cycles with period 2 in stage 3,
-  measured): use it for the early, smooth part of forming and for checks.
+* interface ``tied``: no slip between the diaphragms and the preform (the paper saw none). The
+  stack is one sheet -- one displacement field on one flat reference mesh of the chamber, the
+  preform a conforming region of it -- with the energies of both diaphragms everywhere and the
+  preform's on its region. The compaction pressure acts from both sides and cancels; only the
+  net forming pressure (a follower load) deforms the stack.
+* interface ``coulomb`` (dynamic driver only): the preform slips on the stack by a second field
+  w (``LayeredSheet``, U = (u, w)); its normal part tied by a penalty, its tangential part
+  resisted by regularised Coulomb friction at the compaction pressure on both faces (friction
+  stress up to 2 mu p_c). The diaphragms stay tied to each other.
+* the tool: contact of the stack's mid-surface with the mould grown by the lower diaphragm and
+  half the preform (``Offset``); penalty contact smoothed over ``contact_smoothing``, with the
+  analytic mould (``GraphTool`` on a ``HermiteTable``) or its gmsh mesh (``MeshTool``); the four
+  walls of the lower chamber; self-contact of the stack (its folds' walls keep apart); a Newton
+  step moves no node more than ``contact_step_limit`` into the tool or a wall.
+* driver ``dynamic`` (default): the net pressure ramps linearly over ``ramp_time``
+  (generalized-alpha, lumped mass, mass damping, adaptive steps), is held ``hold_time``, and the
+  static equilibrium at the forming pressure is found from the last state: the reported state
+  is static whatever inertia did on the way. Driver ``quasi-static``: pressure control, volume
+  control through the inflated sheet's limit point, pressure control again; it stalls near
+  0.015 MPa (h = 12 mm) and serves for the early, smooth part of forming.
+* ``bending`` (off by default): the preform's Kirchhoff-Love bending on a P2 stack.
+* ``wrinkling = "relaxed"`` (tension-field diaphragms) and ``compression_factor < 1`` exist:
+  their tangents jump where a cell changes branch (the dynamic driver runs them; the
+  quasi-static one cycles there).
 
-A failed run writes the figures and pictures of its last converged state (marked as
-such in summary.json and the pictures' titles) and then reports the failure.
-
-* self-contact of the stack (``SelfContact``, on by default): between the part and the
-  x+ wall the diaphragms gather into a fold. Without self-contact its walls passed through
-  each other, the net pressure inflated the inverted pocket and the fold toppled over the
-  part (measured at h = 4 mm, and at 8 mm on 2 ranks and with tension-field diaphragms).
-  Nodes of the stack that were not neighbours and come within the contact distance
-  (``self_contact_reach`` x the local node spacing, at least the stack's thickness) push
-  each other apart; the fold's walls then stay about one node spacing apart. A step that
-  lifts the stack more than h/2 above the rim still fails, with a message naming the fold.
-
-* interface ``coulomb`` (dynamic driver only): the preform slips on the stack by a second
-  field w (``LayeredSheet``: one unknown U = (u, w), 6 components per node, w = 0 off the
-  preform); the preform's energy is that of u + w, the normal part of w is tied by a
-  penalty (``interface_stiffness``), the tangential part resisted by regularised Coulomb
-  friction (``CoulombFriction``, ``friction`` = 0.52 and ``slip_length``) at the compaction
-  pressure on both of its faces (2 p_c): friction stress up to 2 mu p_c = 0.104 MPa. The
-  diaphragms stay tied to each other (their mutual friction, 0.6, is not modelled), and the
-  slip's inertia is the preform's, lumped apart from the stack's. ``summary.json`` reports the
-  largest slip, XDMF the field ``preform_slip``.
-
-* ``bending`` (off by default): the preform's Kirchhoff-Love bending (``OrthotropicBending``,
-  D11 = 33 MPa t^3/12, D22 = 5 MPa t^3/12) on its cells and interior facets. Its curvature
-  needs a P2 stack (``degree = 2``: 4x the dofs, a consistent mass) with the tied interface
-  (the coulomb one is P1 only); self-contact acts at the P2 stack's vertices.
-
-``wrinkling = "relaxed"``
-(tension-field diaphragms) and ``compression_factor < 1`` exist but are not the
-default: their tangents jump where a cell changes branch, and under the quasi-static
-driver Newton cycles there (volume control stalls at 0.00476 MPa with them); the
-dynamic driver runs them (h = 12 mm, measured).
+A failed run writes the figures and pictures of its last converged state (marked as such in
+summary.json and the pictures' titles) and then raises the failure.
 """
 
 from __future__ import annotations
