@@ -131,8 +131,9 @@ def resolve(params: list[Param], file_values: dict | None = None, overrides: lis
     return values
 
 
-def read_scene_file(path) -> tuple[str, dict]:
-    """(scene name, parameter values) from a TOML scene file."""
+def read_scene_file(path) -> tuple[str, dict, dict]:
+    """(scene name, parameter values, {parameter: section it was given in}) from a TOML scene
+    file; values may be given in [parameters] or in [parameters.<section>] tables."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
@@ -149,11 +150,23 @@ def read_scene_file(path) -> tuple[str, dict]:
     values = data.get("parameters", {})
     if not isinstance(values, dict):
         raise ConfigError(f"scene file {str(path)!r}: 'parameters' must be a table")
-    flat = {}
+    flat, sections = {}, {}
     for key, value in values.items():  # [parameters.<section>] tables: their keys, flattened
         items = value.items() if isinstance(value, dict) else [(key, value)]
         for k, v in items:
             if k in flat:
                 raise ConfigError(f"scene file {str(path)!r}: parameter '{k}' is given twice")
             flat[k] = v
-    return data["scene"], flat
+            if isinstance(value, dict):
+                sections[k] = key
+    return data["scene"], flat, sections
+
+
+def check_sections(params: list[Param], sections: dict[str, str], source: str = ""):
+    """Each parameter given in a [parameters.<section>] table must belong to that section
+    (``read_scene_file``'s third value); ConfigError naming the parameter and both sections."""
+    where = {p.name: p.section for p in params}
+    for key, section in sections.items():
+        if key in where and where[key] != section:
+            known = where[key] or "none (give it under [parameters])"
+            raise ConfigError(f"{source}parameter '{key}' is given in section '{section}'; its section is {known}")

@@ -479,6 +479,7 @@ class FormingRecorder:
         points, triangles, _ = post.gather_surface(None, None, [stack.in_preform])
         self.history.set_mesh(points, triangles)
         self._append_frame(0, "start", 0.0)
+        out.summary["diaphragm_history"] = {"file": self.history.bin.name, "frames": 1, "write_time_s": 0.0}
 
     def _append_frame(self, step: int, stage: str, pressure: float, **info):
         stack = self.problem.stack
@@ -747,10 +748,10 @@ def conformity_figures(plate, sheet, contact, preform_cells, offset, u=None) -> 
     }
 
 
-def formed_figures(problem: FormingProblem, v: dict, failed: bool = False) -> dict:
+def formed_figures(problem: FormingProblem, v: dict) -> dict:
     """summary.json's ``formed``: ``conformity_figures``, the walls' penetration, with coulomb the
     preform's slip (largest, normal residue, accumulated), the bending energy (mJ), the
-    self-contact's nodes, pressure and region; ``failed``: marked as the last converged step's."""
+    self-contact's nodes, pressure and region."""
     stack, contacts = problem.stack, problem.contacts
     sheet, mesh, comm = stack.sheet, stack.mesh, stack.mesh.comm
     formed = conformity_figures(stack.plate, sheet, contacts.tool, stack.preform_cells, stack.offset,

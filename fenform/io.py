@@ -38,6 +38,22 @@ def _jsonable(x):
     return x
 
 
+def on_rank0(comm, fn, *args, **kwargs):
+    """``fn(*args, **kwargs)`` on rank 0 of ``comm``: its result there (None on the other ranks).
+    An exception it raises is raised on every rank (broadcast), so that no rank is left waiting
+    in a collective call for one that failed. Collective."""
+    result, err = None, None
+    if comm.rank == 0:
+        try:
+            result = fn(*args, **kwargs)
+        except Exception as e:  # handed to every rank
+            err = e
+    err = comm.bcast(err, root=0)
+    if err is not None:
+        raise err
+    return result
+
+
 class RunOutput:
     """One run's output folder and its ``summary.json``.
 
@@ -125,7 +141,8 @@ class RunOutput:
         ``stem``.vtu (ParaView; with ``cell_data``) and ``stem``.stl (CAD; the triangles only),
         through meshio; collective (rank 0 writes). Returns the paths written."""
         paths = [self.path(f"{stem}.{fmt}") for fmt in formats]
-        if self.comm.rank == 0:
+
+        def write():
             import meshio
 
             data = {k: [np.asarray(v, dtype=float)] for k, v in (cell_data or {}).items()}
@@ -134,16 +151,17 @@ class RunOutput:
                                    cell_data=data if fmt != "stl" else {})
                 extra = {"binary": True} if fmt == "stl" else {}
                 meshio.write(path, mesh, file_format=fmt, **extra)
-        self.comm.Barrier()
+        on_rank0(self.comm, write)
         return paths
 
     def write_dxf(self, name: str, layers: dict) -> Path:
-        """Flat polylines as an ASCII DXF (R12: POLYLINE entities, units mm) that cutting tables and
-        CAD read: ``layers`` maps a layer name to a list of polylines (k, 2 or 3; the z values are
+        """Flat polylines as an ASCII DXF (R12, AC1009: POLYLINE entities, in mm) that cutting tables
+        and CAD read: ``layers`` maps a layer name to a list of polylines (k, 2 or 3; the z values are
         dropped); a polyline whose ends coincide is written closed. Collective (rank 0 writes)."""
         path = self.path(name)
-        if self.comm.rank == 0:
-            out = ["0", "SECTION", "2", "HEADER", "9", "$INSUNITS", "70", "4", "0", "ENDSEC",
+
+        def write():
+            out = ["0", "SECTION", "2", "HEADER", "9", "$ACADVER", "1", "AC1009", "0", "ENDSEC",
                    "0", "SECTION", "2", "ENTITIES"]
             for layer, lines in layers.items():
                 for line in lines:
@@ -153,22 +171,24 @@ class RunOutput:
                     closed = len(p) > 2 and np.allclose(p[0], p[-1])
                     if closed:
                         p = p[:-1]
-                    out += ["0", "POLYLINE", "8", layer, "66", "1", "70", "1" if closed else "0"]
+                    out += ["0", "POLYLINE", "8", layer, "66", "1", "10", "0.0", "20", "0.0", "30", "0.0",
+                            "70", "1" if closed else "0"]
                     for x, y in p:
                         out += ["0", "VERTEX", "8", layer, "10", f"{x:.6f}", "20", f"{y:.6f}", "30", "0.0"]
                     out += ["0", "SEQEND", "8", layer]
             out += ["0", "ENDSEC", "0", "EOF"]
             path.write_text("\n".join(out) + "\n")
-        self.comm.Barrier()
+        on_rank0(self.comm, write)
         return path
 
     def write_csv(self, name: str, header: list[str], rows):
-        if self.comm.rank == 0:
+        """Rows of numbers and text as ``name`` (CSV with a header line); collective (rank 0 writes)."""
+        def write():
             with open(self.path(name), "w") as f:
                 f.write(",".join(header) + "\n")
                 for r in rows:
                     f.write(",".join(f"{v:.10g}" if isinstance(v, float) else str(v) for v in r) + "\n")
-        self.comm.Barrier()
+        on_rank0(self.comm, write)
 
 
 class HistoryError(ValueError):
@@ -206,28 +226,32 @@ class BinaryHistory:
     def set_mesh(self, points, triangles):
         """The frames' reference mesh (rank 0's arrays: points (n, 3) in input node order,
         triangles (m, 3) into them); written at once. Collective."""
-        if self.out.comm.rank == 0:
-            points = np.ascontiguousarray(points, dtype="<f8")
-            triangles = np.ascontiguousarray(triangles, dtype="<i8")
-            np.savez(self.mesh_file, points=points, triangles=triangles)
-            self._mesh = {"file": self.mesh_file.name, "nodes": int(len(points)), "cells": int(len(triangles))}
+        def write():
+            p = np.ascontiguousarray(points, dtype="<f8")
+            t = np.ascontiguousarray(triangles, dtype="<i8")
+            np.savez(self.mesh_file, points=p, triangles=t)
+            self._mesh = {"file": self.mesh_file.name, "nodes": int(len(p)), "cells": int(len(t))}
             self._write_header()
-        self.out.comm.Barrier()
+        on_rank0(self.out.comm, write)
 
     def append(self, t: float, values, **info):
         start = time.perf_counter()
-        if self.out.comm.rank == 0:
+
+        def write():
             a = np.ascontiguousarray(values, dtype="<f8")
             if self.shape is None:
                 self.shape = a.shape
             elif a.shape != self.shape:
                 raise ValueError(f"BinaryHistory {self.name}: frame shape {a.shape} != {self.shape}")
+            if self._mesh is not None and a.shape[0] != self._mesh["nodes"]:
+                raise ValueError(f"BinaryHistory {self.name}: a frame of {a.shape[0]} nodes on a mesh of "
+                                 f"{self._mesh['nodes']} (a mesh with nodes no cell uses?)")
             with open(self.bin, "ab") as f:
                 a.tofile(f)
             self.times.append(float(t))
             self.frames.append({"t": float(t), **{k: _jsonable(v) for k, v in info.items()}})
             self._write_header()
-        self.out.comm.Barrier()
+        on_rank0(self.out.comm, write)
         self.write_time += time.perf_counter() - start
 
     def _write_header(self):
@@ -252,6 +276,25 @@ def _history_files(path):
     except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise HistoryError(f"history header '{header}' is not a fenform history ({err})") from err
     return header, meta
+
+
+def check_history(path) -> dict:
+    """The header of a ``BinaryHistory`` after checking, without reading the frames, that its
+    frames file holds every frame the header lists and that its reference mesh (if any) reads
+    and matches them. Raises ``HistoryError`` naming the file."""
+    header, meta = _history_files(path)
+    binary = header.with_name(meta["binary"])
+    if not binary.exists():
+        raise HistoryError(f"history '{header}': its frames '{binary}' do not exist")
+    shape = tuple(meta["frame_shape"] or ())
+    size = len(meta["times"]) * int(np.prod(shape)) if shape else 0
+    have = binary.stat().st_size // np.dtype(meta["dtype"]).itemsize
+    if have < size:
+        raise HistoryError(f"history '{binary}' is truncated: {have} values for {len(meta['times'])} frames "
+                           f"of shape {shape} ({size} values)")
+    if meta.get("mesh"):
+        read_history_mesh(header)
+    return meta
 
 
 def read_history(path):

@@ -52,17 +52,17 @@ def render(path, surfaces, label: str = "", title: str = "", cmap: str = "viridi
             arrays[f"vals_{i}"] = np.asarray(vals, dtype=float)
     for i, ln in enumerate(lines):
         arrays[f"line_{i}"] = np.asarray(ln, dtype=float).reshape(-1, 3)
-    with tempfile.TemporaryDirectory(prefix="fenform-render-") as tmp:
-        job = Path(tmp) / "scene.npz"
-        np.savez(job, meta=json.dumps(data), **arrays)
-        # the child sees no MPI: it must not join the parent's MPI job
-        env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_", "HYDRA_"))}
-        try:
+    try:
+        with tempfile.TemporaryDirectory(prefix="fenform-render-") as tmp:
+            job = Path(tmp) / "scene.npz"
+            np.savez(job, meta=json.dumps(data), **arrays)
+            # the child sees no MPI: it must not join the parent's MPI job
+            env = {k: v for k, v in os.environ.items() if not k.startswith(("OMPI_", "PMIX_", "PMI_", "HYDRA_"))}
             done = subprocess.run([sys.executable, "-m", "fenform.render", str(job), str(path)], env=env,
                                   capture_output=True, text=True, timeout=RENDER_TIMEOUT)
-        except (OSError, subprocess.TimeoutExpired) as err:
-            log.warning("fenform: picture %s skipped: the renderer did not finish (%s)", path.name, err)
-            return False
+    except (OSError, subprocess.TimeoutExpired) as err:
+        log.warning("fenform: picture %s skipped: the renderer did not finish (%s)", path.name, err)
+        return False
     if done.returncode != 0 or not path.exists():
         lines_out = [ln for ln in (done.stderr or "").splitlines() if ln.strip()]
         why = lines_out[-1] if lines_out else f"exit status {done.returncode}"

@@ -158,6 +158,8 @@ def gather_surface(u: dolfinx.fem.Function | None, cells=None, cell_fields=()):
     points, {name: (m,) or (m, k) array}) on rank 0 and (None, None, None) elsewhere; the
     vertices are numbered by the mesh's input node order (only those used are kept), so the
     output is the same on any number of ranks."""
+    if u is None and not cell_fields:
+        raise ValueError("gather_surface needs a displacement u or a cell field (for the mesh)")
     mesh = u.function_space.mesh if u is not None else cell_fields[0].function_space.mesh
     comm = mesh.comm
     n_owned = mesh.topology.index_map(mesh.topology.dim).size_local

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import re
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -67,12 +68,16 @@ _REASONS = {
 }
 
 
+#: a line of PETSc's error stack that names where, not what: "[0] MatSolve() at ./src/mat/...:3678"
+_STACK_LINE = re.compile(r"^\S+\(\) at \S+:\d+$")
+
+
 def petsc_error_text(err) -> str:
-    """One line for a ``petsc4py.PETSc.Error``: its code and the innermost message of PETSc's
-    error stack (e.g. "PETSc error 76: MUMPS error in solve: INFOG(1)=-3 ...")."""
+    """One line for a ``petsc4py.PETSc.Error``: its code and the messages of PETSc's error stack
+    (the lines that are not "Function() at file:line"), e.g. "PETSc error 76: Error in external
+    library; MUMPS error in solve: INFOG(1)=-3 ..."."""
     lines = [ln.strip() for ln in str(err).splitlines() if ln.strip()]
-    # the stack's lines are "[rank] Function() at file:line"; the messages are the other lines
-    messages = [ln.split("] ", 1)[-1] for ln in lines[1:] if not ln.rstrip().endswith(")") and " at " not in ln]
+    messages = [m for m in (ln.split("] ", 1)[-1] for ln in lines[1:]) if not _STACK_LINE.match(m)]
     code = getattr(err, "ierr", None)
     head = f"PETSc error {code}" if code is not None else "a PETSc error"
     return f"{head}: {'; '.join(messages)}" if messages else head
@@ -310,7 +315,8 @@ class NonlinearProblem:
             b_local.set(0.0)
         dolfinx.fem.petsc.assemble_vector(b, self.F_form)
         if self._bcs_violated(x):
-            dolfinx.fem.petsc.apply_lifting(b, [self.J_form], [self.bcs], [x], -1.0)  # positional: scale (0.5) = alpha (0.9)
+            # (positional: the scale is "scale" in dolfinx 0.5, "alpha" in 0.9)
+            dolfinx.fem.petsc.apply_lifting(b, [self.J_form], [self.bcs], [x], -1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 

@@ -199,7 +199,8 @@ def cts_strips(line, width: float, x_range, y_range, dy: float | None = None):
     trajectory ``line`` translated across the chord, k integer) covering x_range = (x_min, x_max)
     at every y of y_range = (y_min, y_max), rows every ``dy`` (default the width) along y; the
     trajectory is extended straight beyond its ends. Returns (points (n, 3), triangles (m, 3),
-    fibres (m, 3)): the fibre of a cell is the trajectory's tangent at the cell's mid-height."""
+    fibres (m, 3)): the fibre of a cell is the direction of its row's strip edges (the
+    trajectory's chord over the row: its tangent at the row's mid-height to O(dy^2))."""
     if not width > 0:
         raise ValueError(f"width must be positive, got {width!r}")
     p = _monotone_in_y(line)
@@ -224,10 +225,11 @@ def cts_strips(line, width: float, x_range, y_range, dy: float | None = None):
     idx = np.arange(X.size).reshape(X.shape)
     v0, v1, v2, v3 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
     triangles = np.vstack([np.c_[v0, v1, v2], np.c_[v0, v2, v3]])
-    ymid = points[triangles, 1].mean(axis=1)
-    # the tangent of the extended trajectory
-    d = np.column_stack([x_of(ymid + 0.5 * dy) - x_of(ymid - 0.5 * dy), np.full(len(ymid), dy)])
+    # a row's two triangles per strip: the fibre along the row's strip edges (their common direction)
+    d = np.column_stack([np.diff(xc), np.diff(ys)])
     d /= np.linalg.norm(d, axis=1, keepdims=True)
+    per_row = np.repeat(d, len(ks) - 1, axis=0)
+    d = np.vstack([per_row, per_row])
     return points, triangles, np.hstack([d, np.zeros((len(d), 1))])
 
 
@@ -254,8 +256,10 @@ def boundary_loop(points, triangles) -> np.ndarray:
             if not out[cur]:
                 del out[cur]
             cur = nxt
-            if cur == start or cur not in out:
+            if cur == start:
                 break
+            if cur not in out:
+                raise ValueError("boundary_loop: the boundary does not close (triangles not consistently oriented)")
             cycle.append(cur)
         length = polyline_length(P[cycle + cycle[:1]])
         if length > best_len:

@@ -246,3 +246,7 @@ def test_parameters_listed_and_given_by_section(tmp_path, capsys):
     _write(g, 'scene = "twisted-plate-forming"\n[parameters]\nE1 = 140.0\n[parameters.preform]\nE1 = 150.0\n')
     with pytest.raises(ConfigError, match="'E1' is given twice"):
         scenes.load(str(g))
+    w = d / "wrong.toml"
+    _write(w, 'scene = "twisted-plate-forming"\n[parameters.prefrom]\nE1 = 150.0\n')
+    with pytest.raises(ConfigError, match="'E1' is given in section 'prefrom'; its section is preform"):
+        scenes.load(str(w))

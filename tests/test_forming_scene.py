@@ -59,6 +59,7 @@ def test_petsc_error_in_a_solve_ends_the_run_as_a_failure(tmp_path_factory, comm
     steps are cut back, then the run ends as a failure. summary.json says "failed", names the
     PETSc error and the last converged step; the figures and pictures are those of that step, and
     the traceback is in error.log."""
+    from_tangent = 20
     original = NonlinearProblem._jacobian
     count = {"n": 0}
 
@@ -66,7 +67,7 @@ def test_petsc_error_in_a_solve_ends_the_run_as_a_failure(tmp_path_factory, comm
         original(self, snes, x, A, P)
         if self.prefix == "forming_dynamic_":
             count["n"] += 1
-            if count["n"] == 20:
+            if count["n"] == from_tangent:
                 pc = snes.getKSP().getPC()
                 pc.reset()
                 pc.setFactorSolverType("no-such-package")
@@ -85,6 +86,27 @@ def test_petsc_error_in_a_solve_ends_the_run_as_a_failure(tmp_path_factory, comm
     for name in ("formed_fibre_angle.png", "diaphragm_stretch.png"):
         assert (Path(folder) / name).stat().st_size > 10_000
     assert "Traceback" in (Path(folder) / "error.log").read_text()
+
+
+@pytest.mark.slow
+def test_failure_before_the_first_step_reports_the_start(tmp_path_factory, comm, monkeypatch):
+    """Every time step failing (a scripted SolverError): no step converges, and the run still ends
+    as its failure promises: status "failed" after step 0 ("start", 0 MPa), the start's figures
+    and pictures, the diaphragm history holding the flat start."""
+    from fenform.dynamics import Dynamic
+
+    def failing_step(self, dt=None):
+        raise SolverError("scripted failure")
+
+    monkeypatch.setattr(Dynamic, "step", failing_step)
+    folder = _folder(tmp_path_factory, comm, "fails_at_once")
+    with pytest.raises(SolverError, match=r"forming failed after step 0 \(start, net pressure 0 MPa\).*scripted"):
+        run("twisted-plate-forming", folder, comm=comm, h=16.0, fields=False)
+    s = json.loads((Path(folder) / "summary.json").read_text())
+    assert s["status"] == "failed" and s["steps"] == [] and s["failed_after"]["step"] == 0
+    assert s["formed"]["state"].startswith("the last converged step") and s["diaphragm_history"]["frames"] == 1
+    for name in ("formed_fibre_angle.png", "diaphragm_stretch.png"):
+        assert (Path(folder) / name).stat().st_size > 10_000
 
 
 # ------------------------------------------------------------------------------------ input checks

@@ -48,3 +48,19 @@ def test_binary_history_round_trip(tmp_path_factory, comm):
         with pytest.raises(HistoryError, match="does not exist"):
             read_history(Path(folder) / "missing.json")
     comm.Barrier()
+
+
+def test_an_error_on_rank_0_is_raised_on_every_rank(comm):
+    """``io.on_rank0``: the result on rank 0; an exception raised there is raised on every rank,
+    so no rank waits in a collective call for one that failed."""
+    from fenform.io import on_rank0
+
+    assert on_rank0(comm, lambda: 42) == (42 if comm.rank == 0 else None)
+
+    def fail():
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        on_rank0(comm, fail)
+    comm.Barrier()
+

@@ -357,3 +357,22 @@ def test_petsc_error_in_a_solve_is_a_solver_error(bar):
     prob.snes.getKSP().getPC().setFactorSolverType("mumps")
     assert prob.solve() > 0 and prob.residual_norm() < 1e-8
     prob.destroy()
+
+
+def test_petsc_error_text_keeps_the_messages():
+    """The one line for a PETSc error: its code and every message of the stack, the MUMPS one
+    included (it ends in a parenthesis), without the "Function() at file:line" lines."""
+    from fenform.solvers import petsc_error_text
+
+    class Error(Exception):
+        ierr = 76
+
+        def __str__(self):
+            return ("error code 76\n[0] SNESSolve() at ./src/snes/interface/snes.c:4844\n"
+                    "[0] MatSolve_MUMPS() at ./src/mat/impls/aij/mpi/mumps/mumps.c:1497\n"
+                    "[0] Error in external library\n"
+                    '[0] MUMPS error in solve: INFOG(1)=-3 (see users manual "Error and warning diagnostics")')
+
+    assert petsc_error_text(Error()) == ('PETSc error 76: Error in external library; MUMPS error in solve: '
+                                         'INFOG(1)=-3 (see users manual "Error and warning diagnostics")')
+

@@ -115,8 +115,9 @@ def test_bad_forming_maps_are_refused():
 
 def test_cts_strips_are_translates_with_the_trajectory_tangent():
     """Strips of a sheared trajectory x = 0.1 y + 5 sin(y / 50): every row's vertices are the
-    trajectory's point plus multiples of the width; each cell's fibre is the tangent at its mid-
-    height; the CTS error of that field is 0, of the field turned by 5 deg it is 5 deg."""
+    trajectory's point plus multiples of the width; each cell's fibre is the tangent at its row's
+    mid-height; the CTS error of that field is 0, of the field turned by 5 deg it is 5 deg; the
+    strips extend the trajectory straight beyond its ends."""
     y = np.linspace(0.0, 200.0, 401)
     line = np.column_stack([0.1 * y + 5 * np.sin(y / 50), y])
     pts, tris, fib = unforming.cts_strips(line, 4.0, (-30.0, 40.0), (0.0, 200.0), dy=2.0)
@@ -124,8 +125,17 @@ def test_cts_strips_are_translates_with_the_trajectory_tangent():
     k = (pts[:, 0] - x_line) / 4.0
     assert np.allclose(k, np.round(k), atol=1e-9)
     assert pts[:, 0].min() <= -30.0 and pts[:, 0].max() >= 40.0
-    mid = pts[tris].mean(axis=1)
-    assert np.max(unforming.cts_fibre_error(line, mid, fib)) < 0.05  # the tangent, differenced over dy
+    ext, _, ext_fib = unforming.cts_strips(line, 4.0, (-30.0, 40.0), (-20.0, 220.0), dy=2.0)
+    low = ext[:, 1] < 0
+    slope0 = (line[1, 0] - line[0, 0]) / (line[1, 1] - line[0, 1])
+    k = (ext[low, 0] - (line[0, 0] + slope0 * ext[low, 1])) / 4.0
+    assert low.any() and np.allclose(k, np.round(k), atol=1e-9)  # the straight extension below y = 0
+    # each cell at its row's mid-height, where the row's chord is the tangent to O(dy^2); the
+    # reference tangent is that of the 0.5 mm polyline segment starting there: off by at most
+    # max|x''| 0.25 mm = 0.002 / mm x 0.25 mm = 0.0286 deg
+    y = pts[tris, 1]
+    mid = np.column_stack([pts[tris, 0].mean(axis=1), 0.5 * (y.min(axis=1) + y.max(axis=1))])
+    assert np.max(unforming.cts_fibre_error(line, mid, fib)) < 0.0287
     c, s = np.cos(np.radians(5.0)), np.sin(np.radians(5.0))
     turned = np.column_stack([c * fib[:, 0] - s * fib[:, 1], s * fib[:, 0] + c * fib[:, 1], fib[:, 2]])
     assert np.allclose(unforming.cts_fibre_error(line, mid, turned), 5.0, atol=0.06)

@@ -99,6 +99,11 @@ def test_unforming_refuses_a_truncated_history(formed_16mm, tmp_path, comm):
     (copy / "diaphragm_history.mesh.npz").write_bytes(data[: len(data) // 2])
     with pytest.raises(ConfigError, match="diaphragm_history.mesh.npz' cannot be read"):
         load("twisted-plate-unforming", [f"forming={copy}"])
+    (copy / "diaphragm_history.mesh.npz").write_bytes(data)
+    frames = (copy / "diaphragm_history.bin").read_bytes()
+    (copy / "diaphragm_history.bin").write_bytes(frames[:-8])
+    with pytest.raises(ConfigError, match="diaphragm_history.bin' is truncated"):
+        load("twisted-plate-unforming", [f"forming={copy}"])
 
 
 def test_cts_error_of_the_translation_assumption_is_zero_for_a_translate():

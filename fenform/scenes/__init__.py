@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..config import ConfigError, Param, read_scene_file, resolve
+from ..config import ConfigError, Param, check_sections, read_scene_file, resolve
 from .inflation import Inflation
 from .twisted_plate_design import TwistedPlateDesign
 from .twisted_plate_forming import TwistedPlateForming
@@ -20,11 +20,13 @@ def get(name: str):
 
 def load(scene_or_file: str, overrides: list[str] | None = None):
     """(scene class, checked parameter dict) from a scene name or a TOML file, plus overrides."""
+    sections = {}
     if scene_or_file.endswith(".toml"):
-        name, file_values = read_scene_file(scene_or_file)
+        name, file_values, sections = read_scene_file(scene_or_file)
     else:
         name, file_values = scene_or_file, {}
     cls = get(name)
+    check_sections(cls.params, sections, f"scene file {scene_or_file!r}: ")
     values = resolve(cls.params, file_values, overrides)
     cls.check(values)
     return cls, values

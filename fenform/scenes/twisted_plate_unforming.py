@@ -40,7 +40,7 @@ import numpy as np
 
 from .. import compat, drape, fibres, plot, post, unforming
 from ..config import ConfigError, Param
-from ..io import HistoryError, read_history, read_history_frames, read_history_mesh
+from ..io import HistoryError, check_history, on_rank0, read_history, read_history_frames, read_history_mesh
 from ..kinematics import Sheet
 from ..mould import TwistedPlate
 
@@ -65,6 +65,7 @@ def _forming_run(folder: str) -> dict:
                           f"(status '{s.get('status')}'): it has no formed state to un-form")
     header = Path(folder) / "diaphragm_history.json"
     try:
+        check_history(header)
         read_history_mesh(header)
         frames = read_history_frames(header)
     except HistoryError as err:
@@ -128,17 +129,20 @@ class TwistedPlateUnforming:
                                   "fibre_angle_mean_deg": forming["formed"]["fibre_angle_deg"]["mean"]}
 
         with out.stage("history"):
-            fmap = None
             header = Path(folder) / "diaphragm_history.json"
-            if comm.rank == 0:
+
+            def formed_map():
                 ref_points, ref_tris = read_history_mesh(header)
                 times, frames = read_history(header)
                 last = frames[-1]
                 u_formed = last[:, :3] + (last[:, 3:6] if last.shape[1] >= 6 else 0.0)  # stack (+ slip)
-                fmap = unforming.FormedMap(ref_points, ref_points + u_formed, ref_tris)
-                out.summary["history"] = {"frames": int(len(times)), "nodes": int(len(ref_points)),
-                                          "cells": int(len(ref_tris))}
-        out.summary["history"] = comm.bcast(out.summary.get("history"), root=0)
+                try:
+                    fmap = unforming.FormedMap(ref_points, ref_points + u_formed, ref_tris)
+                except ValueError as err:
+                    raise HistoryError(f"history '{header}': {err}") from err
+                return fmap, {"frames": int(len(times)), "nodes": int(len(ref_points)), "cells": int(len(ref_tris))}
+            fmap, info = on_rank0(comm, formed_map) or (None, None)
+        out.summary["history"] = comm.bcast(info, root=0)
         out.summary["history"]["read_time_s"] = out.summary["wall_time_s"]["history"]
 
         with out.stage("design"):
@@ -151,10 +155,9 @@ class TwistedPlateUnforming:
         net, lines = design.net, design.net_lines
         j0 = int(np.argmin(np.abs(lines)))
 
-        result = None
         with out.stage("unform"):
-            if comm.rank == 0:
-                result = _pull_back(plate, fmap, points, tris, data["fibre"], net, offset)
+            result = on_rank0(comm, _pull_back, plate, fmap, points, tris, data["fibre"] if data else None, net,
+                              offset)
         result = comm.bcast(result, root=0)
 
         with out.stage("kinematic"):
@@ -162,6 +165,7 @@ class TwistedPlateUnforming:
             kin = drape.undrape(np.nan_to_num(net), mask, seed_index=(len(design.eta) // 2, j0),
                                 generators="develop", normals=np.nan_to_num(design.net_normals))
         comparison = _compare_with_kinematic(result["net_flat"], kin, mask, j0)
+        fit = comparison.pop("_fit")
 
         with out.stage("cts"):
             cts = _cts(result, j0, w, v["cts_margin"])
@@ -198,13 +202,12 @@ class TwistedPlateUnforming:
                 plot.flat_lines(out.path("flat_preform.png"), strips[::step], outline=outline,
                                 highlight=trajectory, comm=comm,
                                 title=f"flat preform by pull-back: {len(strips)} fibre lines, w = {w:g} mm")
-                R, t = comparison.pop("_fit")
+                R, t = fit
                 kin_mid = kin[:, j0][mask[:, j0]] @ R.T + t
                 plot.curves(out.path("trajectories.png"),
                             {"pull-back": (trajectory[:, 1], trajectory[:, 0]),
                              "kinematic un-drape (fitted)": (kin_mid[:, 1], kin_mid[:, 0])},
                             "y (mm)", "x (mm)", title="flat mid-chord trajectory", comm=comm)
-        comparison.pop("_fit", None)
         return out.summary
 
 
@@ -288,9 +291,9 @@ def _cts(result, j0, width, margin) -> dict:
                                                   (lo[1] - margin, hi[1] + margin))
     mid = flat[result["triangles"]].mean(axis=1)
     err = unforming.cts_fibre_error(line, mid, result["a0"])
+    first_row = np.isclose(points[:, 1], points[:, 1].min())
     return {"points": points, "triangles": triangles, "fibres": fib, "summary": {
-        "strips": int(len(np.unique(np.round((points[:, 0] - np.interp(points[:, 1], line[:, 1], line[:, 0]))
-                                              / width)))) - 1,
+        "strips": int(first_row.sum()) - 1,
         "steering_radius_min_mm": unforming.steering_radius(line, smoothing=width),
         "lateral_shift_mm": float(line[:, 0].max() - line[:, 0].min()),
         "fibre_error_deg": {"mean": float(err.mean()), "p95": float(np.percentile(err, 95)), "max": float(err.max())},
