@@ -6,7 +6,7 @@
   objects have collective destructors, and a collection that a rank's own
   allocations triggered mid-test hung the other rank (Debian 13, dolfinx 0.9:
   ``test_contact.py`` on 2 ranks);
-* a few session-scoped fixtures (communicator, a small flat mesh, the 16 mm forming run).
+* a few fixtures shared by the whole run (communicator, a small flat mesh, the 16 mm forming run).
 """
 
 from __future__ import annotations
