@@ -36,13 +36,16 @@ class PullBack:
     """Designed points and fibres carried back to the flat reference (``FormedMap.pull_back``).
 
     flat: (k, 3) flat positions (mm, z = 0); distance: (k,) distance of each designed point to
-    the formed triangulation (mm); triangle: (k,) the formed triangle it projects on; fibre:
-    (k, 3) unit flat fibres (z = 0) or None; stretch: (k,) |F^+ a_d|, the flat length of a unit
-    designed fibre, or None."""
+    the formed triangulation (mm); triangle: (k,) the formed triangle it projects on; weights:
+    (k, 3) its barycentric weights there (the partner point on the stack, in the stack's own
+    coordinates: ``FormedMap.carry`` moves it with any frame of the history); fibre: (k, 3) unit
+    flat fibres (z = 0) or None; stretch: (k,) |F^+ a_d|, the flat length of a unit designed fibre,
+    or None."""
 
     flat: np.ndarray
     distance: np.ndarray
     triangle: np.ndarray
+    weights: np.ndarray
     fibre: np.ndarray | None = None
     stretch: np.ndarray | None = None
 
@@ -83,10 +86,18 @@ class FormedMap:
         P = np.asarray(points, dtype=float).reshape(-1, 3)
         dist, tri, _, bary = self._formed_tool.closest(P)
         flat = np.einsum("ki,kij->kj", bary, self.reference[self.triangles[tri]])
-        out = PullBack(flat=flat, distance=dist, triangle=tri)
+        out = PullBack(flat=flat, distance=dist, triangle=tri, weights=bary)
         if fibres is not None:
             out.fibre, out.stretch = pulled_back_fibres(self.F[tri], np.asarray(fibres, dtype=float).reshape(-1, 3))
         return out
+
+    def carry(self, pulled: PullBack, displacement) -> np.ndarray:
+        """The partner points of a pull-back (k, 3) on the stack displaced by ``displacement``
+        (n, 3) (another frame of the history: the frame 0 gives the flat positions, the formed
+        frame the projections onto the formed stack): the un-forming sequence of the tied limit."""
+        u = np.asarray(displacement, dtype=float)[:, :3]
+        corners = self.reference[self.triangles[pulled.triangle]] + u[self.triangles[pulled.triangle]]
+        return np.einsum("ki,kij->kj", pulled.weights, corners)
 
     def push_forward(self, flat_points) -> np.ndarray:
         """Flat points (k, 3) (or (k, 2)) to their formed positions: the reference triangle that

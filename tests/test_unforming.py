@@ -88,7 +88,8 @@ def test_hoop_stretch_divides_the_development():
 
 def test_round_trip_is_the_identity_on_the_formed_surface():
     """Points on the formed triangles (random barycentric weights) pulled back and pushed
-    forward come back to round-off."""
+    forward come back to round-off; carried by the formed frame they are themselves, by the flat
+    frame their pulled-back positions."""
     points, tris = _flat_grid(5.0)
     formed = _roll(points)
     fmap = unforming.FormedMap(points, formed, tris)
@@ -99,6 +100,9 @@ def test_round_trip_is_the_identity_on_the_formed_surface():
     back = fmap.pull_back(P)
     assert np.max(back.distance) < 1e-10
     assert np.max(np.linalg.norm(fmap.push_forward(back.flat) - P, axis=1)) < 1e-10
+    # carried by the frames of the history: the formed frame gives P, the flat start the flat points
+    assert np.max(np.linalg.norm(fmap.carry(back, formed - points) - P, axis=1)) < 1e-10
+    assert np.max(np.linalg.norm(fmap.carry(back, 0 * points) - back.flat, axis=1)) < 1e-12
 
 
 def test_bad_forming_maps_are_refused():

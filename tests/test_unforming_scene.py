@@ -49,7 +49,7 @@ def test_unforming_writes_the_flat_preform_and_the_cts_path(unformed, comm):
     assert dxf.count("POLYLINE") >= 3 and "OUTLINE" in dxf and "TRAJECTORY" in dxf and dxf.rstrip().endswith("EOF")
     cts = meshio.read(out / "cts_preform.vtu")
     assert len(cts.cells[0].data) > 0
-    for name in ("flat_preform.png", "trajectories.png"):
+    for name in ("flat_preform.png", "trajectories.png", "unforming_sequence.png"):
         assert (out / name).stat().st_size > 10_000
 
 

@@ -26,8 +26,8 @@ the designed preform back to the flat preform a tow-steering machine must lay do
 Writes ``flat_preform.vtu`` / ``.stl`` (the flat preform, per cell its fibre, the flat length of
 a unit designed fibre, the residual in-plane shear), ``fibre_path.csv`` (the flat mid-chord
 trajectory, mm), ``outline.csv`` and ``outline.dxf`` (outline, strips and trajectory for a
-cutting table or a path planner), ``cts_preform.vtu``, the pictures ``flat_preform.png`` and
-``trajectories.png``, and ``summary.json``.
+cutting table or a path planner), ``cts_preform.vtu``, the pictures ``flat_preform.png``,
+``trajectories.png`` and ``unforming_sequence.png``, and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -140,8 +140,9 @@ class TwistedPlateUnforming:
                     fmap = unforming.FormedMap(ref_points, ref_points + u_formed, ref_tris)
                 except ValueError as err:
                     raise HistoryError(f"history '{header}': {err}") from err
-                return fmap, {"frames": int(len(times)), "nodes": int(len(ref_points)), "cells": int(len(ref_tris))}
-            fmap, info = on_rank0(comm, formed_map) or (None, None)
+                info = {"frames": int(len(times)), "nodes": int(len(ref_points)), "cells": int(len(ref_tris))}
+                return fmap, frames, read_history_frames(header), info
+            fmap, frames, records, info = on_rank0(comm, formed_map) or (None, None, None, None)
         out.summary["history"] = comm.bcast(info, root=0)
         out.summary["history"]["read_time_s"] = out.summary["wall_time_s"]["history"]
 
@@ -208,7 +209,29 @@ class TwistedPlateUnforming:
                             {"pull-back": (trajectory[:, 1], trajectory[:, 0]),
                              "kinematic un-drape (fitted)": (kin_mid[:, 1], kin_mid[:, 0])},
                             "y (mm)", "x (mm)", title="flat mid-chord trajectory", comm=comm)
+                if comm.rank == 0:
+                    _sequence_picture(out.path("unforming_sequence.png"), fmap, frames, records, result)
+                comm.Barrier()
         return out.summary
+
+
+def _sequence_picture(path, fmap, frames, records, result, fractions=(1.0, 0.5, 0.25, 0.0)):
+    """The un-forming sequence of the tied limit (rank 0): the designed preform carried by the
+    stack through the history's frames nearest to these fractions of the forming pressure, from
+    the formed state to the flat one, side by side along x, coloured by height."""
+    pressure = np.array([r.get("net_pressure_MPa", r["t"]) for r in records])
+    pmax = pressure.max() if len(pressure) else 1.0
+    tris, surfaces, shift = result["triangles"], [], 0.0
+    for f in fractions:
+        k = int(np.argmin(np.abs(pressure - f * pmax)))
+        x = fmap.carry(result["pulled"], frames[k])
+        if surfaces:
+            shift += 1.25 * (np.ptp(x[:, 0]) + 1.0)
+        x = x + np.array([shift, 0.0, 0.0])
+        surfaces.append((x[tris], x[tris][:, :, 2].mean(axis=1)))
+    plot.render(path, surfaces, label="height (mm)", cmap="viridis", elev=30, azim=-100,
+                title="un-forming: the designed preform carried from the formed stack to the flat "
+                      f"({', '.join(f'{f * pmax:.3g}' for f in fractions)} MPa)")
 
 
 def _pull_back(plate, fmap, points, tris, a_d, net, offset) -> dict:
@@ -218,6 +241,7 @@ def _pull_back(plate, fmap, points, tris, a_d, net, offset) -> dict:
     eta_v, s_v, _ = plate.inverse(points[:, 0], points[:, 1])
     lifted = points + offset * plate.normal(eta_v, s_v)
     pb = fmap.pull_back(lifted)
+    pb.fibre = None  # (the vertices' pull-back: their partner points on the stack, for the sequence)
     flat = pb.flat.copy()
     flat[:, 2] = 0.0
     F = unforming.deformation_gradients(flat, lifted, tris)  # flat -> designed
@@ -246,6 +270,7 @@ def _pull_back(plate, fmap, points, tris, a_d, net, offset) -> dict:
     strain = stretch - 1.0
     return {
         "flat": flat, "triangles": tris, "a0": a0, "stretch": stretch, "shear": shear, "net_flat": net_flat,
+        "pulled": pb,
         "outline": unforming.boundary_loop(flat, tris), "cells": len(tris), "nodes": len(flat),
         "design_to_stack_mm": {"max": float(pb.distance.max()), "max_on_part": float(pb.distance[on_part].max()),
                                "mean_on_part": float(pb.distance[on_part].mean())},
