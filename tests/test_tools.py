@@ -894,7 +894,8 @@ def test_mesh_tool_from_any_meshio_format(tmp_path_factory, comm):
     pts = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [0, 1, 0], [1, 1, 0], [2, 1, 0]], dtype=float)
     if comm.rank == 0:
         meshio.write(f"{folder}/sq.stl", meshio.Mesh(pts, [("triangle", np.array([[0, 1, 4], [0, 4, 3],
-                                                                                      [1, 2, 5], [1, 5, 4]]))]))
+                                                                                      [1, 2, 5], [1, 5, 4]]))]),
+                     binary=True)
         meshio.write(f"{folder}/sq.vtu", meshio.Mesh(pts, [("quad", np.array([[0, 1, 4, 3], [1, 2, 5, 4]]))]))
         meshio.write(f"{folder}/line.vtu", meshio.Mesh(pts, [("line", np.array([[0, 1]]))]))
     comm.Barrier()
