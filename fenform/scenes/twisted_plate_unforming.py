@@ -65,8 +65,8 @@ def _forming_run(folder: str) -> dict:
                           f"(status '{s.get('status')}'): it has no formed state to un-form")
     header = Path(folder) / "diaphragm_history.json"
     try:
-        check_history(header)
-        read_history_mesh(header)
+        if not check_history(header).get("mesh"):  # (check_history reads the mesh when there is one)
+            raise HistoryError(f"history '{header}' stores no reference mesh")
         frames = read_history_frames(header)
     except HistoryError as err:
         raise ConfigError(f"parameter 'forming': {err}") from err
