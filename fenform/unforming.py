@@ -24,11 +24,15 @@ needs and what the translation assumption costs.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
+from . import compat
 from .tools import MeshTool
+
+log = logging.getLogger("fenform")
 
 
 @dataclass
@@ -291,3 +295,238 @@ def rigid_fit(a, b):
     R = Vt.T @ D @ U.T
     t = cb - R @ ca
     return R, t, float(np.linalg.norm(a @ R.T + t - b, axis=1).max()) if len(a) else 0.0
+
+
+# ------------------------------------------------------------------------------ the paper's method
+def vertex_normals(points, triangles) -> np.ndarray:
+    """Unit vertex normals (n, 3) of a triangulated surface: the sum of its triangles' area
+    vectors (x1 - x0) x (x2 - x0) at each vertex, normalised (area-weighted; a vertex of no
+    triangle gets e_z)."""
+    P, T = np.asarray(points, dtype=float), np.asarray(triangles, dtype=np.int64)
+    a = np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]])
+    n = np.zeros_like(P)
+    for k in range(3):
+        np.add.at(n, T[:, k], a)
+    norm = np.linalg.norm(n, axis=1)
+    n[norm == 0] = (0.0, 0.0, 1.0)
+    return n / np.where(norm == 0, 1.0, norm)[:, None]
+
+
+@dataclass
+class UnformingStep:
+    """A converged step of ``DirichletUnforming``: s (frames un-done from the formed one), the
+    history frame position K - s, Newton iterations, cut-backs before it, the nodes sliding
+    (fraction of the friction's history nodes whose step slid) and the largest accumulated slip (mm)."""
+
+    s: float
+    frame: float
+    newton_iterations: int
+    cutbacks: int
+    sliding_fraction: float
+    slip_max_mm: float
+
+
+class DirichletUnforming:
+    """Un-forming as Sun et al. (2021) do it: the designed preform carried to flat between
+    diaphragms that follow the forming history backwards as Dirichlet data (docs/design.md,
+    section 12).
+
+    The preform is a sheet of its own (``kinematics.Sheet``, P1) whose reference is the designed
+    preform's mid-surface ``mesh`` (a surface mesh in 3D), stress-free there, with the designed
+    fibres ``fibre`` (a UFL 3-vector or DG0 Function tangent to the mesh) and the membrane energy
+    W of ``material`` (``materials.FibreMembrane``: Pi_m = int W dA). The diaphragms are not
+    unknowns: the stack of the forming map ``fmap`` (reference X_s, triangles) takes the frames
+    U_k (``frames[k]``, (n, >= 3), k = 0 the flat start, K the formed state) backwards, linear in
+    between: the load parameter s in [0, K] puts the stack at U(K - s). Every preform node i
+    (reference X_i) has a partner point on the stack, found once by closest-point projection
+    onto the formed frame and kept in the stack's reference coordinates (triangle, barycentric
+    weights w_i: ``FormedMap.pull_back``), so that its position at s is p_i = sum_j w_ij
+    (X_s + U(K - s))_j. With r = X + u - p, the partner normal n (the stack's area-weighted vertex
+    normals interpolated by w and normalised) and r_0 = X - p at s = 0:
+
+        normal:   k_n (r.n - r_0.n_0) (v.n)        a bilateral penalty (the preform is held
+                                                   between both diaphragms), ``penalty`` MPa/mm
+        tangent:  ``contact.CoulombFriction``      slip r, normal n, pressure 2 p_c (the
+                                                   compaction ``pressure`` on both faces),
+                                                   friction ``mu``, slip length ``slip_length``
+
+    both node-wise (vertex rule). The equilibria dPi_m(u; v) + normal + friction = 0 are found
+    in steps of at most ``max_frames`` frames (``run``: cut back on failure), the friction's
+    history committed after each: every step reported is an equilibrium. Tied
+    limit (mu -> infinity, l -> 0): the preform follows its partners, the ``pullback`` answer. The
+    friction ``mu``, ``pressure`` and ``slip_length`` must be positive (mu = 0 leaves the preform
+    floating in its plane), ``penalty`` positive; ValueError otherwise, and for frames that do not
+    match the map.
+
+    Attributes after ``run``: ``sheet`` (its ``u`` the flat preform's displacement), ``friction``,
+    ``steps`` (``UnformingStep`` list), ``pulled`` (the partners' ``PullBack``: ``distance`` the
+    preform's distance to the formed stack)."""
+
+    def __init__(self, mesh, fibre, material, fmap: FormedMap, frames, mu: float = 0.52, pressure: float = 0.1,
+                 slip_length: float = 0.05, penalty: float = 100.0, max_frames: float = 1.0, options=None):
+        import dolfinx.fem
+        import ufl
+
+        from .contact import CoulombFriction
+        from .kinematics import Sheet, vertex_dx
+        from .solvers import NonlinearProblem
+
+        for name, value in (("mu", mu), ("pressure", pressure), ("slip_length", slip_length),
+                            ("penalty", penalty), ("max_frames", max_frames)):
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"DirichletUnforming: {name} must be a positive number, got {value!r}")
+        frames = [np.asarray(f, dtype=float) for f in frames]
+        if len(frames) < 2 or any(f.ndim != 2 or f.shape[0] != len(fmap.reference) or f.shape[1] < 3
+                                  for f in frames):
+            raise ValueError(f"DirichletUnforming: the frames must be two or more ({len(fmap.reference)}, >= 3) "
+                             f"arrays, one per stored step of the stack")
+        self.fmap, self.frames, self.K = fmap, [f[:, :3] for f in frames], len(frames) - 1
+        self.max_frames = float(max_frames)
+        self.sheet = sheet = Sheet(mesh, degree=1, fibre=fibre)
+        V = sheet.V
+        self.X = V.tabulate_dof_coordinates()[:, :3].copy()  # the local (owned and ghost) nodes
+        self.pulled = fmap.pull_back(self.X)
+        self.d = dolfinx.fem.Function(V, name="partner_displacement")  # p - X
+        self.n = dolfinx.fem.Function(V, name="partner_normal")
+        self.gap0 = dolfinx.fem.Function(compat.function_space(mesh, "Lagrange", 1), name="gap0")
+        self.set_load(0.0)
+        r0 = -self.d.x.array.reshape(-1, 3)
+        self.gap0.x.array[:] = np.sum(r0 * self.n.x.array.reshape(-1, 3), axis=1)
+        u, v = sheet.u, ufl.TestFunction(V)
+        dxv = vertex_dx(mesh)
+        r = u - self.d
+        self._kn = dolfinx.fem.Constant(mesh, float(penalty))
+        self.friction = CoulombFriction(r, self.n, 2.0 * float(pressure), mu, slip_length, dx=dxv, mesh=mesh,
+                                        degree=1, u=u)
+        # the vertex rule for the membrane too: exact for P1 (F constant per cell), and FFCx 0.5
+        # defines the manifold's Jacobian twice in a kernel of two quadrature rules
+        self.energy = material.energy(sheet) * dxv
+        F = ufl.derivative(self.energy, u, v) + self._kn * (ufl.dot(r, self.n) - self.gap0) * ufl.dot(self.n, v) * dxv \
+            + self.friction.residual(v)
+        self.problem = NonlinearProblem(F, u, prefix="unforming_", options=options)
+        self.steps: list[UnformingStep] = []
+        # the preform node of every friction history dof (cell vertices: DG1 and P1 alike)
+        self._history_node = np.empty(len(self.friction.slip_n.x.array) // 3, dtype=np.int64)
+        self._history_node[compat.dofmap_array(self.friction.H3).ravel()] = compat.dofmap_array(V).ravel()
+
+    def set_load(self, s: float):
+        """Put the partners at s frames un-done from the formed one (the stack at frame K - s,
+        linear between frames): their displacement from the preform's nodes and their normals;
+        keeps the partner triangles' deformation gradients and normals for ``_convect``."""
+        k = min(max(self.K - float(s), 0.0), float(self.K))
+        lo = int(np.floor(k))
+        hi, theta = min(lo + 1, self.K), k - lo
+        U = (1.0 - theta) * self.frames[lo] + theta * self.frames[hi] if theta > 0 else self.frames[lo]
+        x = self.fmap.reference + U
+        p = self.fmap.carry(self.pulled, U)
+        T = self.fmap.triangles[self.pulled.triangle]
+        N = vertex_normals(x, self.fmap.triangles)[T]
+        n = np.einsum("ki,kij->kj", self.pulled.weights, N)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        self.d.x.array[:] = (p - self.X).ravel()
+        self.n.x.array[:] = n.ravel()
+        F = deformation_gradients(self.fmap.reference, x, T.reshape(-1, 3))
+        nt = np.cross(F[:, :, 0], F[:, :, 1])
+        self._frame = (F, nt / np.linalg.norm(nt, axis=1, keepdims=True))
+
+    def _convect(self, old, new):
+        """Carry the friction's history (slip and traction, 3-vectors per cell vertex) with the
+        stack from one load to the next: by M = F' F^+ + n' n per node (F, n: the partner
+        triangle's deformation gradient and normal at the old load, F', n' at the new), so that
+        a preform that sticks to its partner, the normal offset included, slips by nothing
+        however far the stack turns (the twisted plate's edges turn by tens of degrees on
+        un-forming; measured in a fixed frame, the turning read as slip). Returns M (per node)."""
+        (F0, n0), (F1, n1) = old, new
+        M = np.einsum("kij,kjl->kil", F1, np.linalg.pinv(F0)) + np.einsum("ki,kj->kij", n1, n0)
+        node = self._history_node
+        for f in (self.friction.slip_n, self.friction.traction_n):
+            a = f.x.array.reshape(-1, 3)
+            a[:] = np.einsum("kij,kj->ki", M[node], a)
+        return M
+
+    def run(self, on_step=None):
+        """Un-form from the formed frame to the flat start; ``on_step(step)`` after each converged
+        step (an ``UnformingStep``). Newton starts every step from the last equilibrium moved
+        with its partners (u + d(s_new) - d(s): the tied guess; the friction's trial is then
+        stick), steps grow from ``max_frames``/4 to ``max_frames`` frames after easy solves and
+        halve after failed ones (``stepping.StepController``). Returns the steps. Raises
+        ``solvers.SolverError`` naming the frame where the stepping failed (the steps before it
+        are kept in ``steps``, the state is the last equilibrium)."""
+        from mpi4py import MPI
+
+        from .solvers import SolverError
+        from .stepping import StepController
+
+        comm = self.sheet.mesh.comm
+        fr, u = self.friction, self.sheet.u
+        describe = lambda s: f"frame {self.K - s:.4g} of the history ({s:.4g} frames un-done)"
+        steps = StepController(0.0, float(self.K), self.max_frames, self.max_frames, 1e-3 * self.max_frames,
+                               growth=2.0, easy_iterations=6)
+        cutbacks = 0
+        while not steps.done:
+            s, s_new = steps.t, steps.next_time()
+            u_n, d_n, frame_n = u.x.array.copy(), self.d.x.array.copy(), self._frame
+            history = [f.x.array.copy() for f in (fr.slip_n, fr.traction_n)]
+            self.set_load(s_new)
+            M = self._convect(frame_n, self._frame)
+            # Newton's start: the preform stuck to its partners, x' - p' = M (x - p)
+            r_n = (u_n - d_n).reshape(-1, 3)
+            u.x.array[:] = self.d.x.array + np.einsum("kij,kj->ki", M, r_n).ravel()
+            try:
+                its = self.problem.solve()
+            except SolverError as err:
+                cutbacks += 1
+                u.x.array[:] = u_n
+                self.set_load(s)
+                for f, a in zip((fr.slip_n, fr.traction_n), history):
+                    f.x.array[:] = a
+                log.info("  un-forming step to %s failed (%s); cutting back", describe(s_new), err)
+                if not steps.cut_back(s_new - s):
+                    raise SolverError(f"un-forming failed at {describe(s_new)} (last equilibrium: {describe(s)}, "
+                                      f"the step below {steps.dt_min:g} frames): {err}") from err
+                continue
+            before = fr.accumulated_slip.x.array.copy()
+            fr.commit()
+            slid = fr.accumulated_slip.x.array - before
+            moved = comm.allreduce(int(np.sum(slid > 1e-6 * fr.slip_length)), op=MPI.SUM)
+            total = comm.allreduce(len(slid), op=MPI.SUM)
+            smax = comm.allreduce(float(fr.accumulated_slip.x.array.max(initial=0.0)), op=MPI.MAX)
+            step = UnformingStep(s=float(s_new), frame=float(self.K - s_new), newton_iterations=int(its),
+                                 cutbacks=cutbacks, sliding_fraction=moved / max(total, 1), slip_max_mm=smax)
+            self.steps.append(step)
+            log.info("un-forming step %d: %s, %d Newton iterations, %.0f %% of the nodes sliding", len(self.steps),
+                     describe(s_new), its, 100 * step.sliding_fraction)
+            if on_step is not None:
+                on_step(step)
+            steps.accept(s_new, its, cutbacks)
+            cutbacks = 0
+        return self.steps
+
+    # -- the flat preform ------------------------------------------------------------------
+    def flat_fields(self) -> dict:
+        """DG0 Functions of the preform at its current state (the flat one after ``run``):
+        ``fibre_direction`` (F a0 / |F a0|), ``fibre_strain`` (|F a0| - 1: the fibre's length
+        change from the design), ``in_plane_shear_deg`` (90 deg minus the angle between F a0 and
+        F b0: the residual shear of the flat preform), and the P1 ``slip`` (accumulated sliding on
+        the diaphragms, mm)."""
+        import ufl
+
+        from . import post
+
+        sh = self.sheet
+        Fa, Fb = sh.F() * sh.a0, sh.F() * sh.b0
+        la, lb = ufl.sqrt(ufl.dot(Fa, Fa)), ufl.sqrt(ufl.dot(Fb, Fb))
+        cos = ufl.dot(Fa, Fb) / (la * lb)
+        shear = 90.0 - 180.0 / np.pi * ufl.acos(ufl.max_value(ufl.min_value(cos, 1.0), -1.0))
+        slip, _ = self.friction.output_fields()
+        return {"fibre_direction": post.cellwise(Fa / la, sh.mesh, "fibre_direction"),
+                "fibre_strain": post.cellwise(la - 1.0, sh.mesh, "fibre_strain"),
+                "in_plane_shear_deg": post.cellwise(shear, sh.mesh, "in_plane_shear_deg"),
+                "slip": slip}
+
+    def residual_norm(self) -> float:
+        """|R| (N) of the current state at the current partners."""
+        return self.problem.residual_norm()
+
+    def destroy(self):
+        self.problem.destroy()
