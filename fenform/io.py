@@ -135,6 +135,34 @@ class RunOutput:
             for fn in functions:
                 f.write_function(fn, float(t))
 
+    def write_displaced(self, name: str, u, functions) -> Path:
+        """``name``.xdmf (with its .h5): the mesh of the P1 displacement u moved to X + u, and the
+        Functions (DG0 or P1 on that mesh) on it, for ParaView (collective; the mesh's geometry
+        is restored afterwards). Raises ValueError for a u that is not P1 on a P1 geometry."""
+        from dolfinx.io import XDMFFile
+
+        from . import compat
+
+        mesh = u.function_space.mesh
+        x = mesh.geometry.x
+        g, vd = compat.geometry_dofmap(mesh), compat.dofmap_array(u.function_space)
+        if g.shape != vd.shape:
+            raise ValueError(f"write_displaced: u must be P1 on a P1 mesh (cells of {vd.shape[1]} dofs, "
+                             f"{g.shape[1]} geometry nodes)")
+        node = np.empty(len(x), dtype=np.int64)
+        node[g.ravel()] = vd.ravel()
+        path = self.path(f"{name}.xdmf")
+        saved = x.copy()
+        try:
+            x[:, :3] += u.x.array.reshape(-1, 3)[node]
+            with XDMFFile(self.comm, str(path), "w") as f:
+                f.write_mesh(mesh)
+                for fn in functions:
+                    f.write_function(fn)
+        finally:
+            x[:] = saved
+        return path
+
     def write_surface(self, stem: str, points, triangles, cell_data: dict | None = None,
                       formats=("vtu", "stl")) -> list[Path]:
         """A triangulated surface (rank 0's arrays, e.g. from ``post.gather_surface``) as

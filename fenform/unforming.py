@@ -344,8 +344,12 @@ class DirichletUnforming:
     (X_s + U(K - s))_j. With r = X + u - p, the partner normal n (the stack's area-weighted vertex
     normals interpolated by w and normalised) and r_0 = X - p at s = 0:
 
-        normal:   k_n (r.n - r_0.n_0) (v.n)        a bilateral penalty (the preform is held
-                                                   between both diaphragms), ``penalty`` MPa/mm
+        normal:   k_n (r.n - (1 - s/K) r_0.n_0) (v.n)   a bilateral penalty (the preform is held
+                                                   between both diaphragms), ``penalty`` MPa/mm;
+                                                   the designed preform's offset from the formed
+                                                   stack (its distance to it, the surrogate's
+                                                   error) fades, so that the flat preform lies on
+                                                   the flat stack
         tangent:  ``contact.CoulombFriction``      slip r, normal n, pressure 2 p_c (the
                                                    compaction ``pressure`` on both faces),
                                                    friction ``mu``, slip length ``slip_length``
@@ -396,12 +400,13 @@ class DirichletUnforming:
         dxv = vertex_dx(mesh)
         r = u - self.d
         self._kn = dolfinx.fem.Constant(mesh, float(penalty))
+        self._fade = dolfinx.fem.Constant(mesh, 1.0)  # 1 - s/K: the designed offset, faded to flat
         self.friction = CoulombFriction(r, self.n, 2.0 * float(pressure), mu, slip_length, dx=dxv, mesh=mesh,
                                         degree=1, u=u)
         # the vertex rule for the membrane too: exact for P1 (F constant per cell), and FFCx 0.5
         # defines the manifold's Jacobian twice in a kernel of two quadrature rules
         self.energy = material.energy(sheet) * dxv
-        F = ufl.derivative(self.energy, u, v) + self._kn * (ufl.dot(r, self.n) - self.gap0) * ufl.dot(self.n, v) * dxv \
+        F = ufl.derivative(self.energy, u, v) + self._kn * (ufl.dot(r, self.n) - self._fade * self.gap0) * ufl.dot(self.n, v) * dxv \
             + self.friction.residual(v)
         self.problem = NonlinearProblem(F, u, prefix="unforming_", options=options)
         self.steps: list[UnformingStep] = []
@@ -414,6 +419,7 @@ class DirichletUnforming:
         linear between frames): their displacement from the preform's nodes and their normals;
         keeps the partner triangles' deformation gradients and normals for ``_convect``."""
         k = min(max(self.K - float(s), 0.0), float(self.K))
+        k_undone = self.K - k
         lo = int(np.floor(k))
         hi, theta = min(lo + 1, self.K), k - lo
         U = (1.0 - theta) * self.frames[lo] + theta * self.frames[hi] if theta > 0 else self.frames[lo]
@@ -425,6 +431,8 @@ class DirichletUnforming:
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         self.d.x.array[:] = (p - self.X).ravel()
         self.n.x.array[:] = n.ravel()
+        if hasattr(self, "_fade"):
+            self._fade.value = 1.0 - k_undone / self.K
         F = deformation_gradients(self.fmap.reference, x, T.reshape(-1, 3))
         nt = np.cross(F[:, :, 0], F[:, :, 1])
         self._frame = (F, nt / np.linalg.norm(nt, axis=1, keepdims=True))
@@ -504,25 +512,11 @@ class DirichletUnforming:
 
     # -- the flat preform ------------------------------------------------------------------
     def flat_fields(self) -> dict:
-        """DG0 Functions of the preform at its current state (the flat one after ``run``):
-        ``fibre_direction`` (F a0 / |F a0|), ``fibre_strain`` (|F a0| - 1: the fibre's length
-        change from the design), ``in_plane_shear_deg`` (90 deg minus the angle between F a0 and
-        F b0: the residual shear of the flat preform), and the P1 ``slip`` (accumulated sliding on
-        the diaphragms, mm)."""
-        import ufl
-
-        from . import post
-
-        sh = self.sheet
-        Fa, Fb = sh.F() * sh.a0, sh.F() * sh.b0
-        la, lb = ufl.sqrt(ufl.dot(Fa, Fa)), ufl.sqrt(ufl.dot(Fb, Fb))
-        cos = ufl.dot(Fa, Fb) / (la * lb)
-        shear = 90.0 - 180.0 / np.pi * ufl.acos(ufl.max_value(ufl.min_value(cos, 1.0), -1.0))
-        slip, _ = self.friction.output_fields()
-        return {"fibre_direction": post.cellwise(Fa / la, sh.mesh, "fibre_direction"),
-                "fibre_strain": post.cellwise(la - 1.0, sh.mesh, "fibre_strain"),
-                "in_plane_shear_deg": post.cellwise(shear, sh.mesh, "in_plane_shear_deg"),
-                "slip": slip}
+        """``flat_preform_fields`` of the preform's current state (the flat one after ``run``),
+        with the P1 ``slip`` (the accumulated sliding on the diaphragms, mm)."""
+        fields = flat_preform_fields(self.sheet)
+        fields["slip"] = self.friction.output_fields()[0]
+        return fields
 
     def residual_norm(self) -> float:
         """|R| (N) of the current state at the current partners."""
@@ -530,3 +524,36 @@ class DirichletUnforming:
 
     def destroy(self):
         self.problem.destroy()
+
+
+def flat_preform_fields(sheet, u=None) -> dict:
+    """DG0 Functions of a preform sheet (curved reference: the design) at the displacement u
+    (default its own) that carries it flat: ``fibre_direction`` F a0 / |F a0|, ``fibre_strain``
+    |F a0| - 1 (the fibre's length change from the design), ``in_plane_shear_deg`` 90 deg minus
+    the angle between F a0 and F b0 (the residual in-plane shear of the flat preform)."""
+    import ufl
+
+    from . import post
+
+    F = sheet.F(u)
+    Fa, Fb = F * sheet.a0, F * sheet.b0
+    la, lb = ufl.sqrt(ufl.dot(Fa, Fa)), ufl.sqrt(ufl.dot(Fb, Fb))
+    cos = ufl.dot(Fa, Fb) / (la * lb)
+    shear = 90.0 - 180.0 / np.pi * ufl.acos(ufl.max_value(ufl.min_value(cos, 1.0), -1.0))
+    return {"fibre_direction": post.cellwise(Fa / la, sheet.mesh, "fibre_direction"),
+            "fibre_strain": post.cellwise(la - 1.0, sheet.mesh, "fibre_strain"),
+            "in_plane_shear_deg": post.cellwise(shear, sheet.mesh, "in_plane_shear_deg")}
+
+
+def pullback_displacement(fmap: FormedMap, V, name: str = "u_pullback"):
+    """The ``pullback`` un-forming as a displacement on a P1 vector space V of the designed
+    preform (its nodes: the designed points): u = X(P) - P, X(P) the flat reference point of P's
+    closest point on the formed stack (``FormedMap.pull_back``), computed on every rank for its
+    own nodes. Returns (the Function, the nodes' ``PullBack``)."""
+    import dolfinx.fem
+
+    P = V.tabulate_dof_coordinates()[:, :3]
+    pb = fmap.pull_back(P)
+    u = dolfinx.fem.Function(V, name=name)
+    u.x.array[:] = (pb.flat - P).ravel()
+    return u, pb

@@ -1,5 +1,6 @@
-"""The scene ``twisted-plate-unforming`` (pull-back) from a coarse forming run: what it writes,
-figures that must agree with each other, and bad input refused before any work."""
+"""The scene ``twisted-plate-unforming`` from a coarse forming run, by both methods: what it
+writes, figures that must agree with each other (the two methods, the fibre strain and the
+strips' lengths, the kinematic un-drape), and bad input refused before any work."""
 
 from __future__ import annotations
 
@@ -22,6 +23,14 @@ def unformed(formed_16mm, tmp_path_factory, comm):
     return out, run("twisted-plate-unforming", out, comm=comm, forming=folder, design_h=8.0)
 
 
+@pytest.fixture(scope="module")
+def pulled_back(formed_16mm, tmp_path_factory, comm):
+    folder, _ = formed_16mm
+    out = comm.bcast(str(tmp_path_factory.mktemp("pulled")) if comm.rank == 0 else None, root=0)
+    return out, run("twisted-plate-unforming", out, comm=comm, forming=folder, design_h=8.0, method="pullback",
+                    pictures=False)
+
+
 @pytest.mark.slow
 def test_unforming_writes_the_flat_preform_and_the_cts_path(unformed, comm):
     """The flat preform (VTU with its fibres, STL), the mid-chord trajectory, the outline as CSV
@@ -29,14 +38,17 @@ def test_unforming_writes_the_flat_preform_and_the_cts_path(unformed, comm):
     outline is closed and encloses the flat preform's area (shoelace); the trajectory runs root
     to tip along y."""
     out, s = unformed
-    assert s["status"] == "completed" and s["method"] == "pullback"
+    assert s["status"] == "completed" and s["method"] == "dirichlet"
     if comm.rank != 0:
         return
     out = Path(out)
     flat = meshio.read(out / "flat_preform.vtu")
     assert np.allclose(flat.points[:, 2], 0.0)
     a0 = flat.cell_data["fibre_direction"][0]
-    assert np.allclose(np.linalg.norm(a0, axis=1), 1.0) and np.allclose(a0[:, 2], 0.0)
+    assert np.allclose(np.linalg.norm(a0, axis=1), 1.0) and np.abs(a0[:, 2]).max() < 1e-2
+    assert {"fibre_strain", "in_plane_shear_deg", "slip"} <= set(flat.cell_data)
+    xdmf = (out / "flat_preform.xdmf").read_text()
+    assert (out / "flat_preform.h5").exists() and all(f'Name="{n}"' in xdmf for n in ("fibre_strain", "slip"))
     assert meshio.read(out / "flat_preform.stl").cells[0].data.shape == flat.cells[0].data.shape
     path = np.loadtxt(out / "fibre_path.csv", delimiter=",", skiprows=1)
     assert len(path) > 10 and np.all(np.diff(path[:, 1]) > 0)
@@ -54,17 +66,28 @@ def test_unforming_writes_the_flat_preform_and_the_cts_path(unformed, comm):
 
 
 @pytest.mark.slow
-def test_unforming_figures_agree_with_each_other(unformed, comm):
-    """Each strip's flat length over its designed length lies within the range of the cells'
-    fibre stretch on the part (a strip's ratio is an average of its cells'); the design lies on
-    the formed stack within the stack's own distance to the part plus the h = 16 mm chord error;
-    the pull-back and the kinematic un-drape (an independent, inextensible flat preform) place
-    the mid-chord trajectory within 5 mm of each other; the CTS fibre field is the flat preform's
-    within 10 deg at the 95th percentile."""
+def test_unforming_figures_agree_with_each_other(unformed, pulled_back, comm):
+    """Both methods: each strip's flat length over its designed length lies within the range of
+    the cells' fibre strain on the part (a strip's ratio is an average of its cells'); the design
+    lies on the formed stack within the stack's own distance to the part plus the h = 16 mm chord
+    error. The dirichlet run, every step an equilibrium, is the tied limit where nothing slides
+    (after a tied forming, slip only in edge zones): its mid-chord trajectory within 0.1 mm of the
+    pull-back's (computed in it and run alone), its fibres within 1 deg of them on average. The
+    kinematic un-drape (an independent, inextensible flat preform) places the trajectory within
+    5 mm; the CTS fibre field is the flat preform's within 10 deg at the 95th percentile."""
     _, s = unformed
+    _, p = pulled_back
+    for f in (s["flat"], s["pullback"], p["flat"]):
+        r, st = f["strip_length_ratio"], f["fibre_strain"]
+        assert 1 + st["min_on_part"] - 1e-9 <= r["min"] <= r["max"] <= 1 + st["max_on_part"] + 1e-9
+    assert p["method"] == "pullback" and "dirichlet" not in p and "pullback" not in p
+    assert s["pullback"]["strip_length_ratio"] == p["flat"]["strip_length_ratio"]
+    d = s["dirichlet"]
+    assert d["steps"] >= d["frames"] and d["residual_N"] < 1e-6
+    cmp = s["dirichlet_vs_pullback"]
+    assert cmp["trajectory_distance_max_mm"] < 0.1 and cmp["fibre_angle_difference_deg"]["mean"] < 1.0
     f = s["flat"]
-    r, st = f["strip_length_ratio"], f["fibre_stretch"]
-    assert st["min_on_part"] - 1e-9 <= r["min"] <= r["max"] <= st["max_on_part"] + 1e-9
+    assert f["slip_mm"]["mean_on_part"] < 0.05 and f["flatness_mm"] < 1.0
     assert f["design_to_stack_mm"]["max_on_part"] < 1.0
     assert s["kinematic_undrape"]["trajectory_distance_max_mm"] < 5.0
     assert s["cts"]["fibre_error_deg"]["p95"] < 10.0
@@ -83,7 +106,10 @@ def test_unforming_refuses_a_missing_or_failed_forming(tmp_path):
     with pytest.raises(ConfigError, match="not of twisted-plate-forming"):
         load("twisted-plate-unforming", [f"forming={tmp_path}"])
     with pytest.raises(ConfigError, match="method"):
-        load("twisted-plate-unforming", ["method=dirichlet"])
+        load("twisted-plate-unforming", ["method=kinematic"])
+    for bad in ("mu=0", "compaction_pressure=-0.1", "slip_length=0", "penalty=0", "compression_factor=2"):
+        with pytest.raises(ConfigError, match=bad.split("=")[0]):
+            load("twisted-plate-unforming", [bad])
 
 
 @pytest.mark.slow

@@ -36,12 +36,14 @@ import json
 import logging
 from pathlib import Path
 
+import dolfinx.fem
 import numpy as np
 
 from .. import compat, drape, fibres, plot, post, unforming
 from ..config import ConfigError, Param
 from ..io import HistoryError, check_history, on_rank0, read_history, read_history_frames, read_history_mesh
 from ..kinematics import Sheet
+from ..materials import FibreMembrane
 from ..mould import TwistedPlate
 
 log = logging.getLogger("fenform")
@@ -85,10 +87,26 @@ class TwistedPlateUnforming:
         Param("forming", "", "", "output folder of a twisted-plate-forming run (empty: run it first, at h, "
               "into forming/)", kind="str"),
         Param("h", 8.0, "mm", "element size of the forming run made when 'forming' is empty", min=1.0, max=20.0),
-        Param("method", "pullback", "", "un-forming method: pullback (the tied limit: closest-point "
-              "projection onto the formed stack and its reference position)", kind="str", choices=("pullback",)),
+        Param("method", "dirichlet", "", "un-forming method: dirichlet (the paper's: the designed preform carried "
+              "flat between diaphragms that follow the forming history backwards, with friction) or pullback "
+              "(the tied limit: closest-point projection onto the formed stack and its reference position); "
+              "the pull-back and the kinematic un-drape are always computed too, for comparison", kind="str",
+              choices=("dirichlet", "pullback")),
         Param("design_h", 4.0, "mm", "element size of the as-designed preform's mesh", min=0.5, max=20.0),
         Param("strip_width", 4.0, "mm", "true 3D width of a fibre strip (the tow width)", min=0.5, max=50.0),
+        Param("mu", 0.52, "", "dirichlet: diaphragm-preform friction coefficient", min=0.0, min_inclusive=False,
+              max=5.0),
+        Param("compaction_pressure", 0.1, "MPa", "dirichlet: the compaction on each face of the preform (the "
+              "friction's normal pressure)", min=0.0, min_inclusive=False, max=1.0),
+        Param("slip_length", 0.05, "mm", "dirichlet: the friction's regularisation, the slip to full sliding",
+              min=0.0, min_inclusive=False, max=1.0),
+        Param("compression_factor", 0.02, "", "dirichlet: the designed preform's stiffness ratio in compression "
+              "(materials.FibreMembrane); below G12/E1 (0.034 for the forming's preform) a compressed fibre "
+              "membrane keeps a stable equilibrium, above it loses ellipticity (a kink band) where the "
+              "contracting diaphragms compress the fibres by more than G12/E1", min=0.0, min_inclusive=False,
+              max=1.0),
+        Param("penalty", 100.0, "MPa/mm", "dirichlet: the normal penalty holding the preform between the "
+              "diaphragms", min=0.0, min_inclusive=False),
         Param("cts_margin", 10.0, "mm", "the CTS preform's extent beyond the flat preform, along and across "
               "the span", min=0.0),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
@@ -103,8 +121,8 @@ class TwistedPlateUnforming:
     def run(v: dict, out):
         comm = out.comm
         plate = TwistedPlate()
-        w = v["strip_width"]
-        out.summary.update(scene=TwistedPlateUnforming.name, parameters=v, method=v["method"])
+        w, method = v["strip_width"], v["method"]
+        out.summary.update(scene=TwistedPlateUnforming.name, parameters=v, method=method)
 
         folder = v["forming"]
         if not folder:  # the surrogate forming first
@@ -128,68 +146,88 @@ class TwistedPlateUnforming:
                                   "driver": fp["driver"],
                                   "fibre_angle_mean_deg": forming["formed"]["fibre_angle_deg"]["mean"]}
 
-        with out.stage("history"):
-            header = Path(folder) / "diaphragm_history.json"
-
-            def formed_map():
-                ref_points, ref_tris = read_history_mesh(header)
-                times, frames = read_history(header)
-                last = frames[-1]
-                u_formed = last[:, :3] + (last[:, 3:6] if last.shape[1] >= 6 else 0.0)  # stack (+ slip)
-                try:
-                    fmap = unforming.FormedMap(ref_points, ref_points + u_formed, ref_tris)
-                except ValueError as err:
-                    raise HistoryError(f"history '{header}': {err}") from err
-                info = {"frames": int(len(times)), "nodes": int(len(ref_points)), "cells": int(len(ref_tris))}
-                return fmap, frames, read_history_frames(header), info
-            fmap, frames, records, info = on_rank0(comm, formed_map) or (None, None, None, None)
-        out.summary["history"] = comm.bcast(info, root=0)
+        with out.stage("history"):  # (every rank reads it: each un-forms its own nodes)
+            fmap, frames, records, info = _forming_map(Path(folder) / "diaphragm_history.json")
+        out.summary["history"] = info
         out.summary["history"]["read_time_s"] = out.summary["wall_time_s"]["history"]
 
         with out.stage("design"):
             # the designed preform: the part and the forming's preform margin (the heat method's
-            # boundary error stays at the margin's edge)
+            # boundary error stays at the margin's edge), then lifted to its mid-surface
             design = fibres.design_preform(plate, h=v["design_h"], width=w, extend=margin, comm=comm)
-            sheet = Sheet(design.mesh)
-            a_d = post.cellwise(fibres.fibre_direction(sheet, design.d), design.mesh, "fibre")
-            points, tris, data = post.gather_surface(None, None, [a_d])
+            a_d = post.cellwise(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh, "fibre")
+            points, tris, _ = post.gather_surface(None, None, [a_d])  # (on the part, rank 0)
+            _lift(plate, design.mesh, offset)
+            sheet = Sheet(design.mesh, fibre=a_d)
         net, lines = design.net, design.net_lines
         j0 = int(np.argmin(np.abs(lines)))
+        args = (plate, points, tris, net, offset)
 
-        with out.stage("unform"):
-            result = on_rank0(comm, _pull_back, plate, fmap, points, tris, data["fibre"] if data else None, net,
-                              offset)
-        result = comm.bcast(result, root=0)
+        results, sequence = {}, None
+        with out.stage("pullback"):
+            u_pb, pulled = unforming.pullback_displacement(fmap, sheet.V)
+            results["pullback"] = _flat_preform(sheet, u_pb, unforming.flat_preform_fields(sheet, u_pb), *args)
+        distance = dolfinx.fem.Function(compat.function_space(design.mesh, "Lagrange", 1), name="distance")
+        distance.x.array[:] = pulled.distance
+        distance = post.gather_vertex_values(distance)
+        if method == "dirichlet":
+            with out.stage("dirichlet"):
+                un, sequence = _dirichlet(v, fp, design.mesh, a_d, fmap, frames, records)
+                results["dirichlet"] = _flat_preform(un.sheet, un.sheet.u, un.flat_fields(), *args)
+                out.summary["dirichlet"] = {
+                    "steps": len(un.steps), "frames": un.K,
+                    "newton_iterations": int(sum(s.newton_iterations for s in un.steps)),
+                    "cutbacks": int(sum(s.cutbacks for s in un.steps)),
+                    "residual_N": un.residual_norm(),
+                    "sliding_fraction_last_step": un.steps[-1].sliding_fraction if un.steps else 0.0,
+                    "dofs": compat.num_global_dofs(un.sheet.V)}
+        chosen = results[method]
 
         with out.stage("kinematic"):
             mask = np.all(np.isfinite(net), axis=2)
             kin = drape.undrape(np.nan_to_num(net), mask, seed_index=(len(design.eta) // 2, j0),
                                 generators="develop", normals=np.nan_to_num(design.net_normals))
-        comparison = _compare_with_kinematic(result["net_flat"], kin, mask, j0)
+        comparison = comm.bcast(on_rank0(comm, _compare_with_kinematic, chosen["net_flat"], kin, mask, j0), root=0)
         fit = comparison.pop("_fit")
 
         with out.stage("cts"):
-            cts = _cts(result, j0, w, v["cts_margin"])
+            cts = _cts(chosen, j0, w, v["cts_margin"])
 
-        flat_lines = result["net_flat"]
+        flat_lines = chosen["net_flat"]
         trajectory = flat_lines[:, j0][np.all(np.isfinite(flat_lines[:, j0]), axis=1)]
         out.summary["design"] = {"h_mm": v["design_h"], "strip_width_mm": w, "strips": int(len(lines) - 1),
-                                 "cells": int(result["cells"]), "nodes": int(result["nodes"]),
-                                 "dofs": compat.num_global_dofs(design.d.function_space)}
-        out.summary["flat"] = {k: result[k] for k in ("design_to_stack_mm", "fibre_stretch", "shear_deg",
-                                                      "strip_length_ratio", "area_mm2", "area_3d_mm2")}
+                                 "cells": int(chosen["cells"]), "nodes": int(chosen["nodes"]),
+                                 "dofs": compat.num_global_dofs(sheet.V)}
+        keys = ("fibre_strain", "shear_deg", "strip_length_ratio", "slip_mm", "flatness_mm", "area_mm2",
+                "area_3d_mm2")
+        for name, r in results.items():
+            out.summary[name if name != method else "flat"] = {k: r[k] for k in keys if k in r}
+        if comm.rank == 0:
+            on_part = _on_part(plate, points)
+            out.summary["flat"]["design_to_stack_mm"] = {
+                "max": float(distance.max()), "max_on_part": float(distance[on_part].max()),
+                "mean_on_part": float(distance[on_part].mean())}
+        out.summary["flat"] = comm.bcast(out.summary["flat"], root=0)
         out.summary["kinematic_undrape"] = comparison
+        if "dirichlet" in results:
+            out.summary["dirichlet_vs_pullback"] = _compare_methods(results["dirichlet"], results["pullback"], j0)
         out.summary["cts"] = cts["summary"]
         out.write_summary()
 
         with out.stage("output"):
-            out.write_surface("flat_preform", result["flat"], result["triangles"],
-                              {"fibre_direction": result["a0"], "fibre_stretch": result["stretch"],
-                               "in_plane_shear_deg": result["shear"]})
+            fields = {"fibre_direction": chosen["a0"], "fibre_strain": chosen["stretch"] - 1.0,
+                      "in_plane_shear_deg": chosen["shear"]}
+            if "slip" in chosen:
+                fields["slip"] = chosen["slip"]
+            out.write_surface("flat_preform", chosen["flat"], chosen["triangles"], fields)
+            u_flat = un.sheet.u if method == "dirichlet" else u_pb
+            xdmf = [f for f in (un.flat_fields() if method == "dirichlet" else
+                                unforming.flat_preform_fields(sheet, u_pb)).values()]
+            out.write_displaced("flat_preform", u_flat, xdmf)
             out.write_surface("cts_preform", cts["points"], cts["triangles"], {"fibre_direction": cts["fibres"]},
                               formats=("vtu",))
             out.write_csv("fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in trajectory])
-            outline = result["outline"]
+            outline = chosen["outline"]
             out.write_csv("outline.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in outline])
             strips = [flat_lines[:, j][np.all(np.isfinite(flat_lines[:, j]), axis=1)]
                       for j in range(flat_lines.shape[1])]
@@ -202,91 +240,177 @@ class TwistedPlateUnforming:
                 step = max(1, len(strips) // 24)
                 plot.flat_lines(out.path("flat_preform.png"), strips[::step], outline=outline,
                                 highlight=trajectory, comm=comm,
-                                title=f"flat preform by pull-back: {len(strips)} fibre lines, w = {w:g} mm")
+                                title=f"flat preform ({method}): {len(strips)} fibre lines, w = {w:g} mm")
                 R, t = fit
                 kin_mid = kin[:, j0][mask[:, j0]] @ R.T + t
-                plot.curves(out.path("trajectories.png"),
-                            {"pull-back": (trajectory[:, 1], trajectory[:, 0]),
-                             "kinematic un-drape (fitted)": (kin_mid[:, 1], kin_mid[:, 0])},
-                            "y (mm)", "x (mm)", title="flat mid-chord trajectory", comm=comm)
+                curves = {}
+                for name, r in results.items():
+                    line = r["net_flat"][:, j0][np.all(np.isfinite(r["net_flat"][:, j0]), axis=1)]
+                    curves[name] = (line[:, 1], line[:, 0])
+                curves[f"kinematic un-drape (fitted to {method})"] = (kin_mid[:, 1], kin_mid[:, 0])
+                plot.curves(out.path("trajectories.png"), curves, "y (mm)", "x (mm)",
+                            title="flat mid-chord trajectory by three methods", comm=comm)
+                if sequence is None and comm.rank == 0:  # the tied limit: the stack carries the design
+                    sequence = _tied_sequence(fmap, frames, records, chosen["lifted"], chosen["triangles"])
                 if comm.rank == 0:
-                    _sequence_picture(out.path("unforming_sequence.png"), fmap, frames, records, result)
+                    _sequence_picture(out.path("unforming_sequence.png"), sequence, chosen["triangles"], method)
                 comm.Barrier()
         return out.summary
 
 
-def _sequence_picture(path, fmap, frames, records, result, fractions=(1.0, 0.5, 0.25, 0.0)):
-    """The un-forming sequence of the tied limit (rank 0): the designed preform carried by the
-    stack through the history's frames nearest to these fractions of the forming pressure, from
-    the formed state to the flat one, side by side along x, coloured by height."""
-    pressure = np.array([r.get("net_pressure_MPa", r["t"]) for r in records])
+def _forming_map(header: Path):
+    """The forming map of a history (its last frame: the stack, plus the slip with the coulomb
+    interface), all frames, their records and a summary; HistoryError naming the file."""
+    ref_points, ref_tris = read_history_mesh(header)
+    times, frames = read_history(header)
+    last = frames[-1]
+    u_formed = last[:, :3] + (last[:, 3:6] if last.shape[1] >= 6 else 0.0)  # stack (+ slip)
+    try:
+        fmap = unforming.FormedMap(ref_points, ref_points + u_formed, ref_tris)
+    except ValueError as err:
+        raise HistoryError(f"history '{header}': {err}") from err
+    info = {"frames": int(len(times)), "nodes": int(len(ref_points)), "cells": int(len(ref_tris))}
+    return fmap, frames, read_history_frames(header), info
+
+
+def _lift(plate, mesh, offset: float):
+    """Move a mesh of the part (vertices on it) to the designed preform's mid-surface, ``offset``
+    mm along the part's upward normal."""
+    x = mesh.geometry.x
+    eta, s, _ = plate.inverse(x[:, 0], x[:, 1])
+    x[:, :3] += offset * plate.normal(eta, s)
+
+
+def _on_part(plate, points, tol: float = 1e-9):
+    """Which of the points (on the part's surface and its continuation) are on the part."""
+    eta, s, _ = plate.inverse(points[:, 0], points[:, 1])
+    return (eta >= -tol) & (eta <= 1 + tol) & (np.abs(s) <= plate.chord(np.clip(eta, 0, 1)) / 2 + tol)
+
+
+def _pressures(records):
+    return np.array([r.get("net_pressure_MPa", r["t"]) for r in records])
+
+
+def _dirichlet(v, fp, mesh, a_d, fmap, frames, records, fractions=(0.5, 0.25, 0.0)):
+    """The ``dirichlet`` un-forming of the designed preform (``unforming.DirichletUnforming``, the
+    forming's preform material) and snapshots of it (rank 0: lists of points) at the formed state
+    and the first steps at or below these fractions of the forming pressure."""
+    material = FibreMembrane(E1=fp["E1"], E2=fp["E2"], G12=fp["G12"], nu12=fp["nu12"],
+                             thickness=fp["preform_thickness"], compression_factor=v["compression_factor"])
+    un = unforming.DirichletUnforming(mesh, a_d, material, fmap, frames, mu=v["mu"],
+                                      pressure=v["compaction_pressure"], slip_length=v["slip_length"],
+                                      penalty=v["penalty"])
+    pressure = _pressures(records)
     pmax = pressure.max() if len(pressure) else 1.0
-    tris, surfaces, shift = result["triangles"], [], 0.0
+    sequence, todo = [(pmax, post.gather_surface(un.sheet.u)[0])], list(fractions)
+
+    def snapshot(step):
+        p = float(np.interp(step.frame, np.arange(len(pressure)), pressure))
+        if todo and p <= todo[0] * pmax + 1e-12:
+            while todo and p <= todo[0] * pmax + 1e-12:
+                todo.pop(0)
+            sequence.append((p, post.gather_surface(un.sheet.u)[0]))
+
+    un.run(on_step=snapshot)
+    return un, sequence
+
+
+def _tied_sequence(fmap, frames, records, lifted, tris, fractions=(1.0, 0.5, 0.25, 0.0)):
+    """The un-forming sequence of the tied limit (rank 0): the designed preform carried by the
+    stack through the history's frames nearest to these fractions of the forming pressure."""
+    pressure = _pressures(records)
+    pmax = pressure.max() if len(pressure) else 1.0
+    pulled = fmap.pull_back(lifted)
+    out = []
     for f in fractions:
         k = int(np.argmin(np.abs(pressure - f * pmax)))
-        x = fmap.carry(result["pulled"], frames[k])
+        out.append((float(pressure[k]), fmap.carry(pulled, frames[k])))
+    return out
+
+
+def _sequence_picture(path, sequence, tris, method):
+    """Snapshots (pressure, points) of the un-forming, from the formed state to the flat one, side
+    by side along x, coloured by height (rank 0)."""
+    surfaces, shift = [], 0.0
+    for _, x in sequence:
         if surfaces:
             shift += 1.25 * (np.ptp(x[:, 0]) + 1.0)
         x = x + np.array([shift, 0.0, 0.0])
         surfaces.append((x[tris], x[tris][:, :, 2].mean(axis=1)))
     plot.render(path, surfaces, label="height (mm)", cmap="viridis", elev=30, azim=-100,
-                title="un-forming: the designed preform carried from the formed stack to the flat "
-                      f"({', '.join(f'{f * pmax:.3g}' for f in fractions)} MPa)")
+                title=f"un-forming ({method}): the designed preform from the formed stack to the flat "
+                      f"({', '.join(f'{p:.3g}' for p, _ in sequence)} MPa)")
 
 
-def _pull_back(plate, fmap, points, tris, a_d, net, offset) -> dict:
-    """The pull-back on rank 0: the designed preform's vertices and cells (points on the part and
-    its margin, lifted by ``offset`` along the normal) carried to the flat reference, with the
-    cells' fibres; the strip net likewise. Figures over all cells and over the part's."""
-    eta_v, s_v, _ = plate.inverse(points[:, 0], points[:, 1])
-    lifted = points + offset * plate.normal(eta_v, s_v)
-    pb = fmap.pull_back(lifted)
-    pb.fibre = None  # (the vertices' pull-back: their partner points on the stack, for the sequence)
-    flat = pb.flat.copy()
+def _flat_preform(sheet, u, fields, plate, points, tris, net, offset) -> dict:
+    """A method's flat preform (collective): the sheet carried flat by u, its fields
+    (``unforming.flat_preform_fields``, the P1 ``slip`` with friction) gathered to rank 0 and its
+    figures there (``_figures``), the same on every rank."""
+    slip = fields.pop("slip", None)
+    cell = list(fields.values()) + ([post.cellwise(slip, sheet.mesh, "slip")] if slip is not None else [])
+    flat, _, data = post.gather_surface(u, None, cell)
+    lifted, _, _ = post.gather_surface(None, None, cell[:1])
+    comm = sheet.mesh.comm
+    return comm.bcast(on_rank0(comm, _figures, plate, flat, lifted, tris, data, points, net, offset), root=0)
+
+
+def _figures(plate, flat, lifted, tris, data, points, net, offset) -> dict:
+    """The flat preform's figures (rank 0): over all cells and the part's, the fibre strain, the
+    residual shear, the slip; the strip net (points on the part, lifted by ``offset``) carried flat
+    by the preform's own piecewise-linear map (lifted design -> flat), each strip's flat length over
+    its 3D length; the outline; the flatness (the z range of the flat preform)."""
+    flatness = float(np.ptp(flat[:, 2]))
+    flat = flat.copy()
     flat[:, 2] = 0.0
-    F = unforming.deformation_gradients(flat, lifted, tris)  # flat -> designed
-    ce, cs, _ = plate.inverse(*(lifted[tris].mean(axis=1)[:, :2].T))
-    normals = plate.normal(ce, cs)
-    a_t = a_d - np.sum(a_d * normals, axis=1, keepdims=True) * normals
-    a0, stretch = unforming.pulled_back_fibres(F, a_t / np.linalg.norm(a_t, axis=1, keepdims=True))
-    shear = unforming.in_plane_shear_deg(F, a_t, normals)
-    tol = 1e-9
-    on_part = (eta_v >= -tol) & (eta_v <= 1 + tol) & (np.abs(s_v) <= plate.chord(np.clip(eta_v, 0, 1)) / 2 + tol)
+    on_part = _on_part(plate, points)
     cell_on_part = np.all(on_part[tris], axis=1)
-    # the strip net (points on the part) lifted and pulled back
+    stretch, shear = 1.0 + data["fibre_strain"], data["in_plane_shear_deg"]
+    a0 = data["fibre_direction"]
     ok = np.all(np.isfinite(net), axis=2)
     e_n, s_n, _ = plate.inverse(np.where(ok, net[..., 0], 0.0), np.where(ok, net[..., 1], 0.0))
     net_lifted = np.where(ok[..., None], net + offset * plate.normal(e_n, s_n), np.nan)
     net_flat = np.full(net.shape, np.nan)
-    net_flat[ok] = fmap.pull_back(net_lifted[ok]).flat
+    net_flat[ok] = unforming.FormedMap(flat, lifted, tris).pull_back(net_lifted[ok]).flat
     net_flat[..., 2] = np.where(ok, 0.0, np.nan)
     ratios = []
     for j in range(net.shape[1]):
         m = ok[:, j]
         if m.sum() > 1:
             ratios.append(unforming.polyline_length(net_flat[m, j]) / unforming.polyline_length(net_lifted[m, j]))
-    area = lambda P: 0.5 * np.linalg.norm(np.cross(P[tris[:, 1]] - P[tris[:, 0]], P[tris[:, 2]] - P[tris[:, 0]]),  # noqa: E731
+    area = lambda P: 0.5 * np.linalg.norm(np.cross(P[tris[:, 1]] - P[tris[:, 0]], P[tris[:, 2]] - P[tris[:, 0]]),
                                           axis=1).sum()
     strain = stretch - 1.0
-    return {
-        "flat": flat, "triangles": tris, "a0": a0, "stretch": stretch, "shear": shear, "net_flat": net_flat,
-        "pulled": pb,
-        "outline": unforming.boundary_loop(flat, tris), "cells": len(tris), "nodes": len(flat),
-        "design_to_stack_mm": {"max": float(pb.distance.max()), "max_on_part": float(pb.distance[on_part].max()),
-                               "mean_on_part": float(pb.distance[on_part].mean())},
-        "fibre_stretch": {"min": float(stretch.min()), "max": float(stretch.max()),
-                          "min_on_part": float(stretch[cell_on_part].min()),
-                          "max_on_part": float(stretch[cell_on_part].max()),
-                          "p5_on_part": float(np.percentile(stretch[cell_on_part], 5)),
-                          "p95_on_part": float(np.percentile(stretch[cell_on_part], 95)),
-                          "fibre_strain_max_abs_on_part": float(np.abs(strain[cell_on_part]).max())},
-        "shear_deg": {"min": float(shear.min()), "max": float(shear.max()),
-                      "min_on_part": float(shear[cell_on_part].min()), "max_on_part": float(shear[cell_on_part].max()),
-                      "p5_on_part": float(np.percentile(shear[cell_on_part], 5)),
-                      "p95_on_part": float(np.percentile(shear[cell_on_part], 95))},
+
+    def stats(x, name):
+        return {"min": float(x.min()), "max": float(x.max()), "min_on_part": float(x[cell_on_part].min()),
+                "max_on_part": float(x[cell_on_part].max()), "p5_on_part": float(np.percentile(x[cell_on_part], 5)),
+                "p95_on_part": float(np.percentile(x[cell_on_part], 95)), **(
+                    {"max_abs_on_part": float(np.abs(x[cell_on_part]).max())} if name == "strain" else {})}
+
+    out = {
+        "flat": flat, "lifted": lifted, "triangles": tris, "a0": a0, "stretch": stretch, "shear": shear,
+        "net_flat": net_flat, "outline": unforming.boundary_loop(flat, tris), "cells": len(tris), "nodes": len(flat),
+        "fibre_strain": stats(strain, "strain"), "shear_deg": stats(shear, "shear"),
         "strip_length_ratio": {"min": float(min(ratios)), "max": float(max(ratios)), "strips": len(ratios)},
-        "area_mm2": float(area(flat)), "area_3d_mm2": float(area(lifted)),
+        "flatness_mm": flatness, "area_mm2": float(area(flat)), "area_3d_mm2": float(area(lifted)),
     }
+    if "slip" in data:
+        out["slip"] = data["slip"]
+        out["slip_mm"] = {"max": float(data["slip"].max()), "max_on_part": float(data["slip"][cell_on_part].max()),
+                          "mean_on_part": float(data["slip"][cell_on_part].mean())}
+    return out
+
+
+def _compare_methods(a: dict, b: dict, j0: int) -> dict:
+    """Two methods' flat preforms (in the same frame, the stack's reference): the largest distance
+    between their mid-chord trajectories and between all strip-net nodes (mm), and the angle
+    between their flat fibres per cell (deg, mean and max)."""
+    both = np.all(np.isfinite(a["net_flat"]), axis=2) & np.all(np.isfinite(b["net_flat"]), axis=2)
+    d = np.linalg.norm(a["net_flat"] - b["net_flat"], axis=2)
+    cos = np.abs(np.sum(a["a0"] * b["a0"], axis=1)) / (np.linalg.norm(a["a0"], axis=1) * np.linalg.norm(b["a0"], axis=1))
+    ang = np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+    return {"trajectory_distance_max_mm": float(d[both[:, j0], j0].max()), "net_distance_max_mm": float(d[both].max()),
+            "fibre_angle_difference_deg": {"mean": float(ang.mean()), "max": float(ang.max())}}
 
 
 def _compare_with_kinematic(net_flat, kin, mask, j0) -> dict:
