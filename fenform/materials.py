@@ -205,12 +205,22 @@ class FibreMembrane:
     #: E11 < 0 (likewise E22). 1: the symmetric SVK law; r << 1: fibres and matrix that buckle
     #: (micro-wrinkle) instead of carrying compression (docs/design.md, section 3.4).
     compression_factor: float = 1.0
+    #: the fibre stress s_c (MPa) at which fibres in compression yield, or None. With it the
+    #: fibres are stiff (Q11) in compression down to E11 = -e_c, e_c = s_c / Q11, and beyond it
+    #: their stress is -s_c + r Q11 (E11 + e_c), r = ``compression_factor`` (C1; without it r
+    #: applies from E11 = 0). A fibre stress under -G12 is Rosen's micro-buckling (kink band)
+    #: limit, where the tangent of a membrane without fibre bending loses ellipticity: s_c below
+    #: G12 and a small r keep a compressed fibre membrane elliptic (docs/design.md, section 12).
+    compression_limit: float | None = None
 
     def __post_init__(self):
         for name in ("E1", "E2", "G12", "thickness"):
             _positive(name, getattr(self, name))
         if not (math.isfinite(self.compression_factor) and 0 < self.compression_factor <= 1):
             raise ValueError(f"compression_factor must be in (0, 1], got {self.compression_factor!r}")
+        if self.compression_limit is not None:
+            _positive("compression_limit", self.compression_limit)
+
         if not (math.isfinite(self.nu12) and self.nu12**2 * self.E2 / self.E1 < 1.0):
             raise ValueError(f"nu12 must satisfy nu12^2 E2/E1 < 1 (positive definite), got {self.nu12!r}")
 
@@ -227,11 +237,17 @@ class FibreMembrane:
         E22 = ufl.dot(b0, E * b0)
         E12 = ufl.dot(a0, E * b0)
         r = self.compression_factor
-        if r == 1.0:
+        if r == 1.0 and self.compression_limit is None:
             return 0.5 * t * (Q11 * E11**2 + 2 * Q12 * E11 * E22 + Q22 * E22**2 + 4 * Q66 * E12**2)
-        s11 = ufl.conditional(ufl.lt(E11, 0.0), r, 1.0)
         s22 = ufl.conditional(ufl.lt(E22, 0.0), r, 1.0)
-        return 0.5 * t * (s11 * Q11 * E11**2 + 2 * Q12 * E11 * E22 + s22 * Q22 * E22**2 + 4 * Q66 * E12**2)
+        if self.compression_limit is None:
+            fibre = ufl.conditional(ufl.lt(E11, 0.0), r, 1.0) * Q11 * E11**2
+        else:  # Q11 down to -e_c, then the stress -s_c + r Q11 (E11 + e_c)
+            ec = self.compression_limit / Q11
+            d = E11 + ec
+            fibre = ufl.conditional(ufl.lt(d, 0.0), Q11 * ec**2 + 2 * self.compression_limit * (-d) + r * Q11 * d**2,
+                                    Q11 * E11**2)
+        return 0.5 * t * (fibre + 2 * Q12 * E11 * E22 + s22 * Q22 * E22**2 + 4 * Q66 * E12**2)
 
     def energy(self, sheet, u=None):
         """The energy density (per reference area) of ``sheet`` at its displacement (or ``u``)."""

@@ -248,6 +248,14 @@ class TwistedPlate:
         """Unit upward normal (n_z > 0) of the part/platform surface at (eta, s): dx/ds x dx/deta normalised."""
         return self._normal_from(self._surface(eta, s))
 
+    def lifted(self, points, offset: float):
+        """Points (n, 3) on the part/platform surface moved ``offset`` mm along its upward normal
+        there (the surface point below each, ``inverse`` of its x, y): the parallel surface, e.g.
+        the designed preform's mid-surface above the part."""
+        P = np.asarray(points, dtype=float)
+        eta, s, _ = self.inverse(P[..., 0], P[..., 1])
+        return P + offset * self.normal(eta, s)
+
     def inverse(self, x, y, tol: float = 1e-12, maxit: int = 30):
         """(eta, s, valid) of the part/platform surface above (x, y): eta = y/S, s solving x(eta, s) = x.
 

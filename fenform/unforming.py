@@ -496,8 +496,9 @@ class DirichletUnforming:
             before = fr.accumulated_slip.x.array.copy()
             fr.commit()
             slid = fr.accumulated_slip.x.array - before
-            moved = comm.allreduce(int(np.sum(slid > 1e-6 * fr.slip_length)), op=MPI.SUM)
-            total = comm.allreduce(len(slid), op=MPI.SUM)
+            owned = fr.H.dofmap.index_map.size_local  # (the owned cells' vertices: each counted once)
+            moved = comm.allreduce(int(np.sum(slid[:owned] > 1e-6 * fr.slip_length)), op=MPI.SUM)
+            total = comm.allreduce(owned, op=MPI.SUM)
             smax = comm.allreduce(float(fr.accumulated_slip.x.array.max(initial=0.0)), op=MPI.MAX)
             step = UnformingStep(s=float(s_new), frame=float(self.K - s_new), newton_iterations=int(its),
                                  cutbacks=cutbacks, sliding_fraction=moved / max(total, 1), slip_max_mm=smax)

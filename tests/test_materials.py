@@ -546,6 +546,34 @@ def test_fibre_compression_factor(unit_square):
         materials.FibreMembrane(compression_factor=0.0)
 
 
+def test_fibre_compression_limit(unit_square):
+    """compression_limit s_c: the fibre term is Q11 E11^2 / 2 down to E11 = -e_c = -s_c / Q11,
+    beyond it the stress is -s_c + r Q11 (E11 + e_c) (C1 at -e_c); tension is unchanged and the
+    transverse compression has the factor r."""
+    r, sc = 0.05, 2.0
+    mat = materials.FibreMembrane(compression_factor=r, compression_limit=sc)
+    e = Energy(unit_square, lambda s: mat.energy(s))
+    Q11, _, Q22, _ = mat.stiffness()
+    ec, t = sc / Q11, mat.thickness
+
+    def fibre(E11):
+        d = E11 + ec
+        return 0.5 * t * (Q11 * E11**2 if d >= 0 else Q11 * ec**2 - 2 * sc * d + r * Q11 * d**2)
+
+    for l1 in (0.999, np.sqrt(1 - 2 * ec) + 1e-9, np.sqrt(1 - 2 * ec) - 1e-9, 0.97, 0.9, 1.01):
+        E11 = 0.5 * (l1**2 - 1)
+        assert e.at(l1, 1.0).W() == pytest.approx(fibre(E11), rel=1e-12), l1
+    # the stress beyond the limit: dW/dE11 = t (-s_c + r Q11 (E11 + e_c)) (central difference)
+    for E11 in (-0.05, -0.2):
+        h = 1e-6
+        dW = (e.at(np.sqrt(1 + 2 * (E11 + h)), 1.0).W() - e.at(np.sqrt(1 + 2 * (E11 - h)), 1.0).W()) / (2 * h)
+        assert dW == pytest.approx(t * (-sc + r * Q11 * (E11 + ec)), rel=1e-6)
+    E22 = 0.5 * (0.97**2 - 1)
+    assert e.at(1.0, 0.97).W() == pytest.approx(0.5 * t * r * Q22 * E22**2, rel=1e-12)
+    with pytest.raises(ValueError, match="compression_limit"):
+        materials.FibreMembrane(compression_limit=0.0)
+
+
 # -------------------------------------------------------------------------------------
 # 7. parameter validation
 # -------------------------------------------------------------------------------------

@@ -12,19 +12,23 @@ the designed preform back to the flat preform a tow-steering machine must lay do
   parallels of the mid-chord curve, width ``strip_width``), on a mesh of the part continued by the
   forming's ``preform_margin``, lifted to the designed preform's mid-surface (the part offset by
   the lower diaphragm and half the preform).
-* **method** ``pullback`` (the tied limit; docs/design.md section 12): every designed point is
-  projected onto the formed stack, its flat position is the stack's reference position there,
-  and the fibres are pulled back by the deformation gradient, a0 = F^+ a_d / |F^+ a_d|. The
-  interface of the surrogate forming must be tied for this to be exact; with a coulomb forming
-  the preform's own map (stack + slip) is used. The kinematic un-drape of the strip net
-  (pin-jointed net) is computed too, as the independent check.
+* **method** ``dirichlet`` (the paper's, the default; docs/design.md section 12): the designed
+  preform, a fibre membrane of its own, is carried flat between diaphragms that follow the
+  history backwards, held by a normal penalty and carried by Coulomb friction at the compaction
+  pressure on both faces (``unforming.DirichletUnforming``; with a coulomb forming the
+  diaphragms' own displacement). ``pullback`` (the tied limit, always computed): every designed
+  point is projected onto the formed stack, its flat position is the stack's reference position
+  there, and the fibres are pulled back by the deformation gradient, a0 = F^+ a_d / |F^+ a_d|
+  (with a coulomb forming through the preform's own map, stack + slip). The kinematic un-drape
+  of the strip net (pin-jointed net) is the third, independent answer; the summary compares
+  the three.
 * **CTS preform**: the flat mid-chord trajectory translated across the chord by multiples of
   the strip width (``unforming.cts_strips``), its fibre the trajectory's tangent; reported: the
   smallest steering radius, the lateral shift, and the angle between the CTS fibre field and the
   un-formed one (the error of the translation assumption).
 
-Writes ``flat_preform.vtu`` / ``.stl`` (the flat preform, per cell its fibre, the flat length of
-a unit designed fibre, the residual in-plane shear), ``fibre_path.csv`` (the flat mid-chord
+Writes ``flat_preform.vtu`` / ``.stl`` / ``.xdmf`` (the flat preform of the chosen method, per
+cell its fibre, the fibre strain from the design, the residual in-plane shear, the slip), ``fibre_path.csv`` (the flat mid-chord
 trajectory, mm), ``outline.csv`` and ``outline.dxf`` (outline, strips and trajectory for a
 cutting table or a path planner), ``cts_preform.vtu``, the pictures ``flat_preform.png``,
 ``trajectories.png`` and ``unforming_sequence.png``, and ``summary.json``.
@@ -100,11 +104,11 @@ class TwistedPlateUnforming:
               "friction's normal pressure)", min=0.0, min_inclusive=False, max=1.0),
         Param("slip_length", 0.05, "mm", "dirichlet: the friction's regularisation, the slip to full sliding",
               min=0.0, min_inclusive=False, max=1.0),
-        Param("compression_factor", 0.02, "", "dirichlet: the designed preform's stiffness ratio in compression "
-              "(materials.FibreMembrane); below G12/E1 (0.034 for the forming's preform) a compressed fibre "
-              "membrane keeps a stable equilibrium, above it loses ellipticity (a kink band) where the "
-              "contracting diaphragms compress the fibres by more than G12/E1", min=0.0, min_inclusive=False,
-              max=1.0),
+        Param("fibre_yield", 0.5, "", "dirichlet: the fibre stress, as a fraction of G12, at which the designed "
+              "preform's fibres yield in compression (materials.FibreMembrane compression_limit; under -G12 a "
+              "fibre membrane loses ellipticity, Rosen's kink band)", min=0.0, min_inclusive=False, max=0.95),
+        Param("compression_factor", 0.02, "", "dirichlet: the preform's stiffness ratio across the fibres in "
+              "compression and along them beyond the yield", min=0.0, min_inclusive=False, max=1.0),
         Param("penalty", 100.0, "MPa/mm", "dirichlet: the normal penalty holding the preform between the "
               "diaphragms", min=0.0, min_inclusive=False),
         Param("cts_margin", 10.0, "mm", "the CTS preform's extent beyond the flat preform, along and across "
@@ -147,7 +151,7 @@ class TwistedPlateUnforming:
                                   "fibre_angle_mean_deg": forming["formed"]["fibre_angle_deg"]["mean"]}
 
         with out.stage("history"):  # (every rank reads it: each un-forms its own nodes)
-            fmap, frames, records, info = _forming_map(Path(folder) / "diaphragm_history.json")
+            fmap, diaphragms, frames, records, info = _forming_map(Path(folder) / "diaphragm_history.json")
         out.summary["history"] = info
         out.summary["history"]["read_time_s"] = out.summary["wall_time_s"]["history"]
 
@@ -157,7 +161,8 @@ class TwistedPlateUnforming:
             design = fibres.design_preform(plate, h=v["design_h"], width=w, extend=margin, comm=comm)
             a_d = post.cellwise(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh, "fibre")
             points, tris, _ = post.gather_surface(None, None, [a_d])  # (on the part, rank 0)
-            _lift(plate, design.mesh, offset)
+            x = design.mesh.geometry.x
+            x[:, :3] = plate.lifted(x[:, :3], offset)
             sheet = Sheet(design.mesh, fibre=a_d)
         net, lines = design.net, design.net_lines
         j0 = int(np.argmin(np.abs(lines)))
@@ -172,7 +177,7 @@ class TwistedPlateUnforming:
         distance = post.gather_vertex_values(distance)
         if method == "dirichlet":
             with out.stage("dirichlet"):
-                un, sequence = _dirichlet(v, fp, design.mesh, a_d, fmap, frames, records)
+                un, sequence = _dirichlet(v, fp, design.mesh, a_d, diaphragms, frames, records)
                 results["dirichlet"] = _flat_preform(un.sheet, un.sheet.u, un.flat_fields(), *args)
                 out.summary["dirichlet"] = {
                     "steps": len(un.steps), "frames": un.K,
@@ -259,26 +264,21 @@ class TwistedPlateUnforming:
 
 
 def _forming_map(header: Path):
-    """The forming map of a history (its last frame: the stack, plus the slip with the coulomb
-    interface), all frames, their records and a summary; HistoryError naming the file."""
+    """The forming maps of a history (its last frame: the preform's, the stack plus the slip with
+    the coulomb interface; and the diaphragms', the stack's alone), all frames, their records and
+    a summary; HistoryError naming the file."""
     ref_points, ref_tris = read_history_mesh(header)
     times, frames = read_history(header)
     last = frames[-1]
-    u_formed = last[:, :3] + (last[:, 3:6] if last.shape[1] >= 6 else 0.0)  # stack (+ slip)
     try:
-        fmap = unforming.FormedMap(ref_points, ref_points + u_formed, ref_tris)
+        fmap = unforming.FormedMap(ref_points, ref_points + last[:, :3], ref_tris)
+        diaphragms = fmap
+        if last.shape[1] >= 6:  # coulomb: the preform slipped on the stack by w
+            fmap = unforming.FormedMap(ref_points, ref_points + last[:, :3] + last[:, 3:6], ref_tris)
     except ValueError as err:
         raise HistoryError(f"history '{header}': {err}") from err
     info = {"frames": int(len(times)), "nodes": int(len(ref_points)), "cells": int(len(ref_tris))}
-    return fmap, frames, read_history_frames(header), info
-
-
-def _lift(plate, mesh, offset: float):
-    """Move a mesh of the part (vertices on it) to the designed preform's mid-surface, ``offset``
-    mm along the part's upward normal."""
-    x = mesh.geometry.x
-    eta, s, _ = plate.inverse(x[:, 0], x[:, 1])
-    x[:, :3] += offset * plate.normal(eta, s)
+    return fmap, diaphragms, frames, read_history_frames(header), info
 
 
 def _on_part(plate, points, tol: float = 1e-9):
@@ -296,7 +296,8 @@ def _dirichlet(v, fp, mesh, a_d, fmap, frames, records, fractions=(0.5, 0.25, 0.
     forming's preform material) and snapshots of it (rank 0: lists of points) at the formed state
     and the first steps at or below these fractions of the forming pressure."""
     material = FibreMembrane(E1=fp["E1"], E2=fp["E2"], G12=fp["G12"], nu12=fp["nu12"],
-                             thickness=fp["preform_thickness"], compression_factor=v["compression_factor"])
+                             thickness=fp["preform_thickness"], compression_factor=v["compression_factor"],
+                             compression_limit=v["fibre_yield"] * fp["G12"])
     un = unforming.DirichletUnforming(mesh, a_d, material, fmap, frames, mu=v["mu"],
                                       pressure=v["compaction_pressure"], slip_length=v["slip_length"],
                                       penalty=v["penalty"])
@@ -367,8 +368,7 @@ def _figures(plate, flat, lifted, tris, data, points, net, offset) -> dict:
     stretch, shear = 1.0 + data["fibre_strain"], data["in_plane_shear_deg"]
     a0 = data["fibre_direction"]
     ok = np.all(np.isfinite(net), axis=2)
-    e_n, s_n, _ = plate.inverse(np.where(ok, net[..., 0], 0.0), np.where(ok, net[..., 1], 0.0))
-    net_lifted = np.where(ok[..., None], net + offset * plate.normal(e_n, s_n), np.nan)
+    net_lifted = np.where(ok[..., None], plate.lifted(np.where(ok[..., None], net, 0.0), offset), np.nan)
     net_flat = np.full(net.shape, np.nan)
     net_flat[ok] = unforming.FormedMap(flat, lifted, tris).pull_back(net_lifted[ok]).flat
     net_flat[..., 2] = np.where(ok, 0.0, np.nan)
