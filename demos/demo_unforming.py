@@ -21,7 +21,7 @@
 #
 # Input: the forming run of `demo_forming.py` (`results/demo-forming`); where there is none,
 # the forming scene runs first at `FENFORM_DEMO_H` (16 mm by default; the test suite sets 8 mm).
-# Measured on 2 cores: 20-25 s at a 8 mm forming, serially (90 history frames, 8241 unknowns).
+# Measured on 2 cores: about 10 s at a 8 mm forming, serially (90 history frames, 8241 unknowns).
 
 # %%
 import json
@@ -94,17 +94,15 @@ x[:, :3] = plate.lifted(x[:, :3], offset)
 # ## Un-forming by prescribed diaphragms
 #
 # `DirichletUnforming`: the designed preform is a fibre membrane of its own (the forming's
-# preform, E1 = 149 MPa, E2 = 10 MPa, G12 = 5 MPa, 0.25 mm; its fibres yield in compression at
-# half of G12, where a membrane without fibre bending would otherwise kink), stress-free on the
-# design. Each node is tied to its partner point on the formed stack (closest point, kept in
+# preform, E1 = 149 MPa, E2 = 10 MPa, G12 = 5 MPa, 0.25 mm; soft in compression, 0.02 of that,
+# where a membrane without fibre bending would otherwise kink), stress-free on the design. Each node is tied to its partner point on the formed stack (closest point, kept in
 # the stack's reference coordinates) by a normal penalty and Coulomb friction (mu = 0.52) at
 # the compaction pressure of 0.1 MPa on both faces. The stack then takes the frames backwards,
 # one Newton solve per frame.
 
 # %%
 material = FibreMembrane(E1=fp["E1"], E2=fp["E2"], G12=fp["G12"], nu12=fp["nu12"],
-                         thickness=fp["preform_thickness"], compression_factor=0.02,
-                         compression_limit=0.5 * fp["G12"])
+                         thickness=fp["preform_thickness"], compression_factor=0.02)
 t0 = time.perf_counter()
 un = unforming.DirichletUnforming(design.mesh, a_d, material, fmap, frames, mu=0.52, pressure=0.1)
 steps = un.run()

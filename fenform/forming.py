@@ -40,7 +40,7 @@ from .bending import OrthotropicBending
 from .contact import CoulombFriction, NodalContacts, PenaltyContact, PenetrationLimit, SelfContact, all_checks
 from .continuation import VolumeControl
 from .dynamics import Dynamic
-from .io import BinaryHistory
+from .io import BinaryHistory, on_rank0
 from .kinematics import LayeredSheet, Sheet, vertex_dx
 from .materials import FibreMembrane, Ogden
 from .mould import PART, PLATFORM, TwistedPlate
@@ -92,6 +92,115 @@ def fibre_angle_deg(plate: TwistedPlate, x, a):
     return np.degrees(np.arctan2(np.sum(np.cross(t, a) * nrm, axis=1), np.sum(t * a, axis=1)))
 
 
+@dataclass
+class FlatPreform:
+    """A flat preform to form (``build_stack``): its ``outline`` (n, 2, mm, closed and not
+    repeated, in the chamber's coordinates, counter-clockwise or not) and its fibres: along the
+    span (UD, ``trajectory`` None) or the tangent of a CTS ``trajectory`` (k, 2; y -> x(y), monotone
+    in y) at the point's y (``unforming.trajectory_tangent``: tows translated across the chord).
+    ``source``: where it came from (a folder), for messages and the summary."""
+
+    outline: np.ndarray
+    trajectory: np.ndarray | None = None
+    source: str = ""
+    #: the design it was made for (``design_h``, ``strip_width``, mm), when known
+    design: dict | None = None
+
+    def fibre_angle(self, x, y) -> np.ndarray:
+        """The fibre angle from the x axis (radians) at the flat points (x, y)."""
+        if self.trajectory is None:
+            return np.full(np.shape(x), math.pi / 2)
+        from .unforming import trajectory_tangent
+
+        t = trajectory_tangent(self.trajectory, np.asarray(y, dtype=float))
+        return np.arctan2(t[:, 1], t[:, 0])
+
+    @classmethod
+    def from_unforming(cls, folder) -> "FlatPreform":
+        """The CTS preform of a ``twisted-plate-unforming`` run: its ``outline.csv`` (the flat
+        preform's outline) and ``fibre_path.csv`` (the flat mid-chord trajectory). Raises ValueError
+        naming the folder or file that is missing or malformed."""
+        from pathlib import Path
+
+        folder = Path(folder)
+        arrays = {}
+        for name in ("outline.csv", "fibre_path.csv"):
+            path = folder / name
+            if not path.exists():
+                raise ValueError(f"'{folder}' holds no un-forming run's {name}")
+            try:
+                a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+            except ValueError as err:
+                raise ValueError(f"'{path}' is not a CSV table of x_mm, y_mm ({err})") from err
+            if a.ndim != 2 or a.shape[1] != 2 or len(a) < 3 or not np.all(np.isfinite(a)):
+                raise ValueError(f"'{path}' must hold three or more finite (x_mm, y_mm) rows, got {a.shape}")
+            arrays[name] = a
+        outline = arrays["outline.csv"]
+        if np.allclose(outline[0], outline[-1]):
+            outline = outline[:-1]
+        line = arrays["fibre_path.csv"]
+        if np.any(np.diff(line[:, 1]) <= 0):
+            raise ValueError(f"'{folder / 'fibre_path.csv'}': the trajectory must run monotonically along y")
+        design = None
+        summary = folder / "summary.json"
+        if summary.exists():
+            import json
+
+            p = json.loads(summary.read_text()).get("parameters", {})
+            if "design_h" in p and "strip_width" in p:
+                design = {"design_h": float(p["design_h"]), "strip_width": float(p["strip_width"])}
+        return cls(outline=outline, trajectory=line, source=str(folder), design=design)
+
+
+def tangent_angle_deg(a, b, normals) -> np.ndarray:
+    """The angle (deg, in [0, 90]) between the fibre directions a and b (n, 3) in the tangent plane
+    of the unit ``normals`` (n, 3): both projected onto it, the angle between the lines (a fibre
+    has no sign)."""
+    n = np.asarray(normals, dtype=float)
+    pa = np.asarray(a, dtype=float) - np.sum(a * n, axis=1, keepdims=True) * n
+    pb = np.asarray(b, dtype=float) - np.sum(b * n, axis=1, keepdims=True) * n
+    cos = np.abs(np.sum(pa * pb, axis=1)) / (np.linalg.norm(pa, axis=1) * np.linalg.norm(pb, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+def top_view_angle_deg(a, b) -> np.ndarray:
+    """The angle (deg, in [0, 90]) between the top views (x, y projections) of the fibre
+    directions a and b (n, 3): Sun et al.'s measure (photographs from above). On a plane tilted
+    by alpha, fibres theta apart in the plane (one along the tilt axis) appear theta_p apart,
+    tan theta_p = tan theta cos alpha."""
+    pa, pb = np.asarray(a, dtype=float)[:, :2], np.asarray(b, dtype=float)[:, :2]
+    cos = np.abs(np.sum(pa * pb, axis=1)) / (np.linalg.norm(pa, axis=1) * np.linalg.norm(pb, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
+def fibre_deviation(plate: TwistedPlate, points, triangles, fibres, design_points, design_triangles,
+                    design_fibres) -> dict:
+    """The formed fibres' deviation from the design over the part (numpy, one rank).
+
+    points, triangles, fibres: the formed preform (its cells' fibres, (m, 3)); design_*: the
+    designed preform on the part (vertices on it, its cells' fibres). Each formed cell over the
+    part (its midpoint's x, y on the part) is compared with the designed cell under it (the
+    closest to the part's point there): the angle between the fibres in the part's tangent plane
+    (``tangent_angle_deg``) and between their top views (``top_view_angle_deg``). Area-weighted
+    statistics (formed cell areas): mean, median, 95th percentile, max, the area fractions below
+    2 and 5 deg; the part area covered."""
+    P, T, a = np.asarray(points, dtype=float), np.asarray(triangles), np.asarray(fibres, dtype=float)
+    c = P[T].mean(axis=1)
+    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    _, label = plate.evaluate(c[:, 0], c[:, 1])
+    on = label == PART
+    eta, s, _ = plate.inverse(c[on, 0], c[on, 1])
+    X, n = plate.point(eta, s), plate.normal(eta, s)
+    tool = MeshTool(design_points, design_triangles, name="design", orientation=None)
+    _, tri, _, _ = tool.closest(X)
+    a_d = np.asarray(design_fibres, dtype=float)[tri]
+    w = area[on]
+    out = {"cells": int(on.sum()), "area_mm2": float(w.sum())}
+    for key, ang in (("tangent_deg", tangent_angle_deg(a[on], a_d, n)), ("top_view_deg", top_view_angle_deg(a[on], a_d))):
+        out[key] = post.weighted_stats(ang, w, below=(2.0, 5.0))
+    return out
+
+
 # ------------------------------------------------------------------------------ the stack
 @dataclass
 class Stack:
@@ -131,22 +240,29 @@ class Stack:
         return self.layered.u if self.coulomb else self.sheet.u
 
 
-def build_stack(plate: TwistedPlate, v: dict, comm) -> Stack:
+def build_stack(plate: TwistedPlate, v: dict, comm, preform: FlatPreform | None = None) -> Stack:
     """The chamber mesh (``meshing.chamber_sheet``: size h over the preform, gmsh on rank 0), the
     rim height (``rim_clearance`` above the mould's highest point), the tied stack's energy
-    (Ogden diaphragms of twice the thickness, the fibre membrane with UD fibres along the span on
-    the preform, its bending) and, with ``interface = coulomb``,
-    the preform's slip field."""
+    (Ogden diaphragms of twice the thickness, the fibre membrane on the preform, its bending)
+    and, with ``interface = coulomb``, the preform's slip field. The preform: ``preform`` (its
+    outline and fibres), or the UD surrogate (fibres along the span, the part's outline plus
+    ``preform_margin``)."""
     h = v["h"]
     t_d, t_p = v["diaphragm_thickness"], v["preform_thickness"]
-    outline = preform_outline(plate, v["preform_margin"])
+    outline = preform_outline(plate, v["preform_margin"]) if preform is None else preform.outline
     md = meshing.chamber_sheet(plate.chamber_bounds, outline, h, comm)
     xs, ys = np.meshgrid(np.linspace(*plate.chamber_bounds[:2], 401), np.linspace(*plate.chamber_bounds[2:], 401))
     top = float(plate.height(xs, ys).max())
     mesh = md.mesh
     preform_tag = md.names["inset"]
-    # UD along the span (y); bending's curvature needs a P2 displacement
-    sheet = Sheet(mesh, degree=v["degree"], fibre=math.pi / 2)
+    # UD along the span (y), or the steered preform's angle per cell; bending's curvature needs a
+    # P2 displacement
+    fibre = math.pi / 2
+    if preform is not None and preform.trajectory is not None:
+        fibre = dolfinx.fem.Function(compat.function_space(mesh, "DG", 0), name="fibre_angle0")
+        c = mesh.geometry.x[compat.geometry_dofmap(mesh)[:, :3]].mean(axis=1)
+        fibre.x.array[compat.dofmap_array(fibre.function_space)[:, 0]] = preform.fibre_angle(c[:, 0], c[:, 1])
+    sheet = Sheet(mesh, degree=v["degree"], fibre=fibre)
     # the preform's region as a cell indicator (one measure for every term: dolfinx 0.9 wants
     # all cell integrals of a form to share their subdomain data)
     in_preform = dolfinx.fem.Function(compat.function_space(mesh, "DG", 0), name="preform")
@@ -786,6 +902,25 @@ def export_formed(out, stack: Stack):
     formed_u = post.nodal(stack.u_preform, mesh, (3,)) if stack.coulomb else stack.sheet.u
     points, triangles, data = post.gather_surface(formed_u, stack.preform_cells, [angle, direction])
     return out.write_surface("formed_preform", points, triangles, data)
+
+
+def deviation_figures(stack: Stack, design_h: float, strip_width: float, margin: float) -> dict:
+    """The formed preform's fibre deviation from the design (``fibre_deviation``; collective, the
+    same on every rank): the designed strips (``fibres.design_preform`` at ``design_h``,
+    ``strip_width``, on the part continued by ``margin``) against the formed preform's cells."""
+    from . import fibres
+
+    comm = stack.mesh.comm
+    design = fibres.design_preform(stack.plate, h=design_h, width=strip_width, extend=margin, comm=comm)
+    a_d = post.cellwise(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh, "fibre")
+    dp, dt, dd = post.gather_surface(None, None, [a_d])
+    formed_u = post.nodal(stack.u_preform, stack.mesh, (3,)) if stack.coulomb else stack.sheet.u
+    direction = post.cellwise(stack.sheet.fibre(stack.u_preform), stack.mesh, "fibre_direction")
+    points, triangles, data = post.gather_surface(formed_u, stack.preform_cells, [direction])
+    result = on_rank0(comm, lambda: {
+        **fibre_deviation(stack.plate, points, triangles, data["fibre_direction"], dp, dt, dd["fibre"]),
+        "design_h_mm": design_h, "strip_width_mm": strip_width})
+    return comm.bcast(result, root=0)
 
 
 def formed_pictures(out, stack: Stack, when: str = ""):

@@ -191,3 +191,27 @@ def gather_surface(u: dolfinx.fem.Function | None, cells=None, cell_fields=()):
     order = np.lexsort(ids.T[::-1])
     return points, triangles.reshape(-1, 3)[order], {k: v[order] for k, v in data.items()}
 
+
+
+def weighted_percentile(values, weights, q: float) -> float:
+    """The q-th percentile (0-100) of ``values`` weighted by ``weights`` (e.g. areas): the value
+    below which a fraction q/100 of the total weight lies (the weighted empirical distribution,
+    each value at the middle of its weight)."""
+    v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
+    order = np.argsort(v)
+    v, w = v[order], w[order]
+    cum = np.cumsum(w) - 0.5 * w
+    return float(np.interp(q / 100.0 * w.sum(), cum, v))
+
+
+def weighted_stats(values, weights, below=()) -> dict:
+    """Area-weighted statistics of values (n,): mean, median, p95, max, and for each b of
+    ``below`` the weight fraction with value < b (``below_<b>``). Empty input: zeros."""
+    v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
+    if not len(v) or w.sum() <= 0:
+        return {"mean": 0.0, "median": 0.0, "p95": 0.0, "max": 0.0, **{f"below_{b:g}": 0.0 for b in below}}
+    out = {"mean": float(np.sum(v * w) / w.sum()), "median": weighted_percentile(v, w, 50.0),
+           "p95": weighted_percentile(v, w, 95.0), "max": float(v.max())}
+    for b in below:
+        out[f"below_{b:g}"] = float(w[v < b].sum() / w.sum())
+    return out

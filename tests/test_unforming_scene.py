@@ -94,6 +94,26 @@ def test_unforming_figures_agree_with_each_other(unformed, pulled_back, comm):
     assert 50.0 < s["cts"]["steering_radius_min_mm"] < np.inf and s["cts"]["lateral_shift_mm"] > 0
 
 
+@pytest.mark.slow
+def test_the_steered_preform_forms_closer_to_the_design(formed_16mm, unformed, tmp_path_factory, comm):
+    """The CTS preform of the un-forming, formed again at 16 mm: its fibres lie within 5 deg of
+    the design over at least 90 % of the part and its 95th percentile is under half the UD
+    surrogate's (measured 4.8 deg and 96 %; UD 14.9 deg and 9 %); both measures, tangent plane
+    and top view, agree within 1 deg on the mean; it covers the part."""
+    from fenform.scenes import run as run_scene
+
+    out, _ = unformed
+    folder = comm.bcast(str(tmp_path_factory.mktemp("steered")) if comm.rank == 0 else None, root=0)
+    s = run_scene("twisted-plate-forming", folder, comm=comm, h=16.0, preform=out, pictures=False, fields=False)
+    ud = formed_16mm[1]["formed"]["deviation"]["tangent_deg"]
+    d = s["formed"]["deviation"]
+    assert s["status"] == "completed" and s["preform"]["kind"] == "steered"
+    assert d["design_h_mm"] == 8.0  # the un-forming run's design
+    assert d["tangent_deg"]["below_5"] > 0.9 and d["tangent_deg"]["p95"] < 0.5 * ud["p95"], (d, ud)
+    assert abs(d["tangent_deg"]["mean"] - d["top_view_deg"]["mean"]) < 1.0
+    assert s["formed"]["part_coverage"] > 0.99
+
+
 def test_unforming_refuses_a_missing_or_failed_forming(tmp_path):
     """A folder without a forming run, a forming run that failed, and a truncated history are
     refused before any work, naming the folder or file."""

@@ -67,6 +67,13 @@ class TwistedPlateForming:
         Param("alpha", (3.0918, 0.81451), "", "diaphragm Ogden exponents alpha_i", kind="floats"),
         Param("preform_margin", 10.0, "mm", "preform extent beyond the part's edges (less than the platform)",
               min=0.0),
+        Param("preform", "", "", "the flat preform: empty for the UD surrogate (fibres along the span, the part "
+              "plus preform_margin), or the output folder of a twisted-plate-unforming run: its outline "
+              "(outline.csv) with the CTS fibres of its trajectory (fibre_path.csv), steered", kind="str"),
+        Param("design_h", 4.0, "mm", "the design the formed fibres are measured against: its mesh size (an "
+              "un-forming run's preform brings its own)", min=0.5, max=20.0),
+        Param("strip_width", 4.0, "mm", "the design's strip width (an un-forming run's preform brings its own)",
+              min=0.5, max=50.0),
         Param("E1", 149.0, "MPa", "preform fibre modulus", min=0.0, min_inclusive=False),
         Param("E2", 10.0, "MPa", "preform transverse modulus", min=0.0, min_inclusive=False),
         Param("G12", 5.0, "MPa", "preform in-plane shear modulus", min=0.0, min_inclusive=False),
@@ -165,8 +172,9 @@ class TwistedPlateForming:
         "mesh": ("h", "degree"),
         "chamber": ("rim_clearance", "preform_margin", "tool", "tool_table"),
         "diaphragms": ("diaphragm_thickness", "mu", "alpha", "wrinkling", "diaphragm_density"),
-        "preform": ("E1", "E2", "G12", "nu12", "preform_thickness", "compression_factor", "bending", "bending_E1",
-                    "bending_E2", "preform_density"),
+        "preform": ("preform", "E1", "E2", "G12", "nu12", "preform_thickness", "compression_factor", "bending",
+                    "bending_E1", "bending_E2", "preform_density"),
+        "design": ("design_h", "strip_width"),
         "loading": ("compaction_pressure", "forming_pressure"),
         "interface": ("interface", "friction", "slip_length", "interface_stiffness"),
         "contact": ("contact_stiffness", "contact_smoothing", "ramp_smoothing", "max_penetration",
@@ -229,6 +237,17 @@ class TwistedPlateForming:
         if not (outline[:, 0].min() > xmin and outline[:, 0].max() < xmax
                 and outline[:, 1].min() > ymin and outline[:, 1].max() < ymax):
             raise ConfigError("parameter 'preform_margin': the preform is larger than the diaphragms (chamber)")
+        if v["preform"]:
+            preform = _flat_preform(v)
+            o = preform.outline
+            if not (o[:, 0].min() > xmin and o[:, 0].max() < xmax and o[:, 1].min() > ymin and o[:, 1].max() < ymax):
+                raise ConfigError(f"parameter 'preform': the outline of '{v['preform']}' reaches beyond the "
+                                  "diaphragms (chamber)")
+
+    @staticmethod
+    def preform(v: dict):
+        """The flat preform of the parameters: None (the UD surrogate) or a ``forming.FlatPreform``."""
+        return _flat_preform(v) if v["preform"] else None
 
     # ------------------------------------------------------------------ the run
     @staticmethod
@@ -239,8 +258,9 @@ class TwistedPlateForming:
         pictures of its last converged step, marked as such, then raises the failure."""
         comm = out.comm
         plate = TwistedPlate()
+        preform = TwistedPlateForming.preform(v)
         with out.stage("mesh"):
-            stack = forming.build_stack(plate, v, comm)
+            stack = forming.build_stack(plate, v, comm, preform)
             tool = forming.build_tool(plate, stack, v, comm)
         contacts = forming.build_contacts(stack, tool, v)
         problem = forming.build_problem(stack, contacts, v)
@@ -276,6 +296,11 @@ class TwistedPlateForming:
                 out.summary["formed"]["state"] = (f"the last converged step (net pressure {last:.5g} MPa): "
                                                   "the run failed")
             forming.export_formed(out, stack)
+            design = preform.design if preform is not None and preform.design else \
+                {"design_h": v["design_h"], "strip_width": v["strip_width"]}
+            out.summary["formed"]["deviation"] = forming.deviation_figures(
+                stack, design["design_h"], design["strip_width"], v["preform_margin"])
+            out.summary["preform"] = {"kind": "steered" if preform is not None else "UD", "source": v["preform"]}
             start = time.perf_counter()
             if comm.rank == 0:
                 read_history(recorder.history.header)
@@ -291,3 +316,10 @@ class TwistedPlateForming:
         if failure is not None:
             raise failure
         return out.summary
+
+
+def _flat_preform(v: dict):
+    try:
+        return forming.FlatPreform.from_unforming(v["preform"])
+    except ValueError as err:
+        raise ConfigError(f"parameter 'preform': {err}") from err

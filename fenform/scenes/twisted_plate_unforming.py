@@ -104,11 +104,13 @@ class TwistedPlateUnforming:
               "friction's normal pressure)", min=0.0, min_inclusive=False, max=1.0),
         Param("slip_length", 0.05, "mm", "dirichlet: the friction's regularisation, the slip to full sliding",
               min=0.0, min_inclusive=False, max=1.0),
-        Param("fibre_yield", 0.5, "", "dirichlet: the fibre stress, as a fraction of G12, at which the designed "
-              "preform's fibres yield in compression (materials.FibreMembrane compression_limit; under -G12 a "
-              "fibre membrane loses ellipticity, Rosen's kink band)", min=0.0, min_inclusive=False, max=0.95),
-        Param("compression_factor", 0.02, "", "dirichlet: the preform's stiffness ratio across the fibres in "
-              "compression and along them beyond the yield", min=0.0, min_inclusive=False, max=1.0),
+        Param("fibre_yield", 0.0, "", "dirichlet: the compressive fibre stress, as a fraction of G12, down to which "
+              "the designed preform's fibres keep their full stiffness (materials.FibreMembrane compression_limit; "
+              "under -G12 a fibre membrane kinks); 0: compression_factor from zero (the robust choice: with a "
+              "yield of 0.5 the 16 mm un-forming stops at frame 6)", min=0.0, max=0.95),
+        Param("compression_factor", 0.02, "", "dirichlet: the preform's stiffness ratio in compression (along "
+              "the fibres beyond fibre_yield); below G12/E1 (0.034) a compressed fibre membrane stays elliptic",
+              min=0.0, min_inclusive=False, max=1.0),
         Param("penalty", 100.0, "MPa/mm", "dirichlet: the normal penalty holding the preform between the "
               "diaphragms", min=0.0, min_inclusive=False),
         Param("cts_margin", 10.0, "mm", "the CTS preform's extent beyond the flat preform, along and across "
@@ -297,7 +299,7 @@ def _dirichlet(v, fp, mesh, a_d, fmap, frames, records, fractions=(0.5, 0.25, 0.
     and the first steps at or below these fractions of the forming pressure."""
     material = FibreMembrane(E1=fp["E1"], E2=fp["E2"], G12=fp["G12"], nu12=fp["nu12"],
                              thickness=fp["preform_thickness"], compression_factor=v["compression_factor"],
-                             compression_limit=v["fibre_yield"] * fp["G12"])
+                             compression_limit=v["fibre_yield"] * fp["G12"] if v["fibre_yield"] > 0 else None)
     un = unforming.DirichletUnforming(mesh, a_d, material, fmap, frames, mu=v["mu"],
                                       pressure=v["compaction_pressure"], slip_length=v["slip_length"],
                                       penalty=v["penalty"])
