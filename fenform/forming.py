@@ -196,8 +196,12 @@ def fibre_deviation(plate: TwistedPlate, points, triangles, fibres, design_point
     a_d = np.asarray(design_fibres, dtype=float)[tri]
     w = area[on]
     out = {"cells": int(on.sum()), "area_mm2": float(w.sum())}
-    for key, ang in (("tangent_deg", tangent_angle_deg(a[on], a_d, n)), ("top_view_deg", top_view_angle_deg(a[on], a_d))):
+    tangent = tangent_angle_deg(a[on], a_d, n)
+    for key, ang in (("tangent_deg", tangent), ("top_view_deg", top_view_angle_deg(a[on], a_d))):
         out[key] = post.weighted_stats(ang, w, below=(2.0, 5.0))
+    cells = np.full(len(T), np.nan)
+    cells[on] = tangent
+    out["_cells"] = cells  # (per formed cell, NaN off the part: for a picture, not for the summary)
     return out
 
 
@@ -907,7 +911,9 @@ def export_formed(out, stack: Stack):
 def deviation_figures(stack: Stack, design_h: float, strip_width: float, margin: float) -> dict:
     """The formed preform's fibre deviation from the design (``fibre_deviation``; collective, the
     same on every rank): the designed strips (``fibres.design_preform`` at ``design_h``,
-    ``strip_width``, on the part continued by ``margin``) against the formed preform's cells."""
+    ``strip_width``, on the part continued by ``margin``) against the formed preform's cells.
+    Returns (the figures, (points, triangles, per-cell deviation) of the formed preform on rank 0,
+    None elsewhere: for ``deviation_picture``)."""
     from . import fibres
 
     comm = stack.mesh.comm
@@ -920,7 +926,30 @@ def deviation_figures(stack: Stack, design_h: float, strip_width: float, margin:
     result = on_rank0(comm, lambda: {
         **fibre_deviation(stack.plate, points, triangles, data["fibre_direction"], dp, dt, dd["fibre"]),
         "design_h_mm": design_h, "strip_width_mm": strip_width})
-    return comm.bcast(result, root=0)
+    cells = result.pop("_cells") if result is not None else None
+    return comm.bcast(result, root=0), (points, triangles, cells)
+
+
+def formed_fibre_path(problem: FormingProblem, trajectory) -> np.ndarray:
+    """The formed image (k, 3, mm) of a flat polyline (k, 2) in the chamber's coordinates (the
+    steered preform's mid-chord trajectory): x = (X, Y, 0) + u(X, Y), u the preform's
+    displacement (the stack's, plus the slip with the coulomb interface); the same on every
+    rank (``post.point_values``). Collective."""
+    stack = problem.stack
+    u = post.nodal(stack.u_preform, stack.mesh, (3,)) if stack.coulomb else stack.sheet.u
+    P = np.asarray(trajectory, dtype=float)[:, :2]
+    return np.column_stack([P, np.zeros(len(P))]) + post.point_values(u, P)
+
+
+def deviation_picture(path, surface, title: str = "", vmax: float = 15.0, comm=MPI.COMM_WORLD):
+    """``deviation.png``: the formed preform over the part from above, each cell coloured by its
+    fibres' deviation from the design (deg, tangent plane; 0 to ``vmax``: the same scale for UD
+    and steered runs), with the 2 and 5 deg contours and the part's outline. ``surface``: the
+    second value of ``deviation_figures`` (rank 0's arrays). Collective."""
+    points, triangles, cells = surface
+    outline = TwistedPlate().outline("part") if comm.rank == 0 else None
+    plot.top_view_map(path, points, triangles, cells, "fibre deviation from the design (deg)", title=title,
+                      vmax=vmax, outline=outline, comm=comm)
 
 
 def formed_pictures(out, stack: Stack, when: str = ""):

@@ -137,3 +137,41 @@ def flat_lines(path, lines, outline=None, highlight=None, title: str = "", comm=
         fig.savefig(path, dpi=130)
         plt.close(fig)
     comm.Barrier()
+
+
+def top_view_map(path, points, triangles, values, label: str, title: str = "", vmax: float | None = None,
+                 levels=(2.0, 5.0), outline=None, comm=MPI.COMM_WORLD):
+    """A top view (x, y) of triangles coloured by per-cell ``values`` (NaN cells left out), on the
+    colour scale 0 to ``vmax`` (e.g. the same for two runs to compare), with the contours of the
+    cell values at ``levels`` (from the vertex averages) and an optional closed ``outline``
+    (rank 0; mm, equal axes)."""
+    if comm.rank == 0:
+        import matplotlib.tri as mtri
+
+        P, T, v = np.asarray(points), np.asarray(triangles), np.asarray(values, dtype=float)
+        ok = np.isfinite(v)
+        fig, ax = plt.subplots(figsize=(7, 8))
+        tri = mtri.Triangulation(P[:, 0], P[:, 1], T[ok])
+        pc = ax.tripcolor(tri, facecolors=v[ok], cmap="magma_r", vmin=0.0, vmax=vmax or float(np.nanmax(v)))
+        fig.colorbar(pc, ax=ax, label=label, shrink=0.8)
+        node = np.zeros(len(P))
+        count = np.zeros(len(P))
+        for k in range(3):
+            np.add.at(node, T[ok, k], v[ok])
+            np.add.at(count, T[ok, k], 1.0)
+        used = count > 0
+        node[used] /= count[used]
+        node[~used] = np.nan
+        cs = ax.tricontour(tri, np.nan_to_num(node), levels=list(levels), colors=["tab:cyan", "tab:blue"],
+                           linewidths=1.0)
+        ax.clabel(cs, fmt="%g°", fontsize=8)
+        if outline is not None:
+            o = np.asarray(outline)
+            ax.plot(np.r_[o[:, 0], o[:1, 0]], np.r_[o[:, 1], o[:1, 1]], color="k", lw=0.8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(title, fontsize=9)
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+        plt.close(fig)
+    comm.Barrier()

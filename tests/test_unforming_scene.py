@@ -104,7 +104,7 @@ def test_the_steered_preform_forms_closer_to_the_design(formed_16mm, unformed, t
 
     out, _ = unformed
     folder = comm.bcast(str(tmp_path_factory.mktemp("steered")) if comm.rank == 0 else None, root=0)
-    s = run_scene("twisted-plate-forming", folder, comm=comm, h=16.0, preform=out, pictures=False, fields=False)
+    s = run_scene("twisted-plate-forming", folder, comm=comm, h=16.0, preform=out, fields=False)
     ud = formed_16mm[1]["formed"]["deviation"]["tangent_deg"]
     d = s["formed"]["deviation"]
     assert s["status"] == "completed" and s["preform"]["kind"] == "steered"
@@ -112,6 +112,16 @@ def test_the_steered_preform_forms_closer_to_the_design(formed_16mm, unformed, t
     assert d["tangent_deg"]["below_5"] > 0.9 and d["tangent_deg"]["p95"] < 0.5 * ud["p95"], (d, ud)
     assert abs(d["tangent_deg"]["mean"] - d["top_view_deg"]["mean"]) < 1.0
     assert s["formed"]["part_coverage"] > 0.99
+    if comm.rank == 0:  # the trajectory's formed image lies on the part, the layers below it off it
+        from fenform.mould import TwistedPlate
+
+        path = np.loadtxt(Path(folder) / "formed_fibre_path.csv", delimiter=",", skiprows=1)
+        plate = TwistedPlate()
+        eta, s_, _ = plate.inverse(path[:, 0], path[:, 1])
+        on = (eta > 0.02) & (eta < 0.98)
+        gap = np.sum((path[on] - plate.point(eta[on], s_[on])) * plate.normal(eta[on], s_[on]), axis=1)
+        assert on.sum() > 10 and np.all(np.abs(gap - 1.125) < 0.5), gap
+        assert (Path(folder) / "deviation.png").stat().st_size > 10_000
 
 
 def test_unforming_refuses_a_missing_or_failed_forming(tmp_path):

@@ -298,8 +298,13 @@ class TwistedPlateForming:
             forming.export_formed(out, stack)
             design = preform.design if preform is not None and preform.design else \
                 {"design_h": v["design_h"], "strip_width": v["strip_width"]}
-            out.summary["formed"]["deviation"] = forming.deviation_figures(
+            out.summary["formed"]["deviation"], deviation = forming.deviation_figures(
                 stack, design["design_h"], design["strip_width"], v["preform_margin"])
+            if preform is not None and preform.trajectory is not None:
+                # the flat mid-chord trajectory's formed image: where the CTS tows' centre line lies
+                fibre_path = forming.formed_fibre_path(problem, preform.trajectory)
+                out.write_csv("formed_fibre_path.csv", ["x_mm", "y_mm", "z_mm"],
+                              [tuple(float(c) for c in p) for p in fibre_path])
             out.summary["preform"] = {"kind": "steered" if preform is not None else "UD", "source": v["preform"]}
             start = time.perf_counter()
             if comm.rank == 0:
@@ -312,6 +317,12 @@ class TwistedPlateForming:
                 when = "" if failure is None else f" (failed: last converged step, {last:.4g} MPa)" if steps \
                     else " (failed before the first step)"
                 forming.formed_pictures(out, stack, when)
+                d = out.summary["formed"]["deviation"]["tangent_deg"]
+                kind = "steered" if preform is not None else "UD"
+                forming.deviation_picture(out.path("deviation.png"), deviation, comm=comm,
+                                          title=f"{kind} preform formed at h = {v['h']:g} mm{when}: deviation from "
+                                                f"the design, mean {d['mean']:.2f}, p95 {d['p95']:.2f} deg, "
+                                                f"{100 * d['below_5']:.0f} % of the part under 5 deg")
         drivers.destroy()
         if failure is not None:
             raise failure
