@@ -17,12 +17,14 @@ PYTEST_ARGS ?=
 setup:
 	@bash tools/setup.sh
 
-# the main job: double-diaphragm forming of the twisted plate at the scene's defaults (h = 8 mm,
-# dynamic driver: well under a minute on one core), then un-forming the designed strips through it
-# to the flat steered preform and its CTS path (a second); demo-inflation: the inflation scene
+# the main job: double-diaphragm forming of the UD surrogate onto the twisted plate at the scene's
+# defaults (h = 8 mm, dynamic driver), un-forming the designed strips through it to the flat steered
+# preform and its CTS path, and forming that preform again, its fibres measured against the design
+# (about a minute on one core: 18, 15 and 28 s); demo-inflation: the inflation scene
 demo: setup
 	$(VENV)/bin/fenform run twisted-plate-forming --out results/demo/forming
 	$(VENV)/bin/fenform run twisted-plate-unforming --set forming=results/demo/forming --out results/demo/unforming
+	$(VENV)/bin/fenform run twisted-plate-forming --set preform=results/demo/unforming --out results/demo/steered
 
 demo-inflation: setup
 	$(VENV)/bin/fenform run inflation --out results/demo-inflation
