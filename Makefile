@@ -17,14 +17,12 @@ PYTEST_ARGS ?=
 setup:
 	@bash tools/setup.sh
 
-# the main job: double-diaphragm forming of the UD surrogate onto the twisted plate at the scene's
-# defaults (h = 8 mm, dynamic driver), un-forming the designed strips through it to the flat steered
-# preform and its CTS path, and forming that preform again, its fibres measured against the design
-# (about a minute on one core: 18, 15 and 28 s); demo-inflation: the inflation scene
+# the main job: the design loop at its defaults (h = 8 mm): the UD surrogate formed onto the twisted
+# plate, the designed strips un-formed through it to the flat steered preform and its CTS path, that
+# preform formed again and measured against the design, and corrected (a few minutes on one core);
+# demo-inflation: the inflation scene
 demo: setup
-	$(VENV)/bin/fenform run twisted-plate-forming --out results/demo/forming
-	$(VENV)/bin/fenform run twisted-plate-unforming --set forming=results/demo/forming --out results/demo/unforming
-	$(VENV)/bin/fenform run twisted-plate-forming --set preform=results/demo/unforming --out results/demo/steered
+	$(VENV)/bin/fenform run twisted-plate-pipeline --out results/demo
 
 demo-inflation: setup
 	$(VENV)/bin/fenform run inflation --out results/demo-inflation

@@ -248,6 +248,60 @@ def cts_strips(line, width: float, x_range, y_range, dy: float | None = None):
     return points, triangles, np.hstack([d, np.zeros((len(d), 1))])
 
 
+def cts_slopes(points, fibres, weights, y_edges) -> tuple[np.ndarray, np.ndarray]:
+    """The CTS projection of a flat fibre field: per row y_edges[i] <= y < y_edges[i + 1], the
+    slope dx/dy of the one trajectory whose translates fit the fibres (k, 3) at the flat points
+    (k, 2 or 3) best, weighted (e.g. by area): the weighted mean of a_x / a_y over the row (a
+    fibre's sign does not count). Returns (the rows' mid-heights, the slopes) of the rows that hold
+    points; ValueError for fibres across the span (a_y = 0)."""
+    P, a, w = np.asarray(points, dtype=float), np.asarray(fibres, dtype=float), np.asarray(weights, dtype=float)
+    if np.any(np.abs(a[:, 1]) < 1e-12):
+        raise ValueError("cts_slopes: fibres across the span (a_y = 0) have no slope dx/dy")
+    slope = a[:, 0] / a[:, 1]
+    row = np.digitize(P[:, 1], y_edges) - 1
+    mids, out = [], []
+    for i in range(len(y_edges) - 1):
+        m = row == i
+        if m.any() and w[m].sum() > 0:
+            mids.append(0.5 * (y_edges[i] + y_edges[i + 1]))
+            out.append(float(np.sum(w[m] * slope[m]) / w[m].sum()))
+    return np.asarray(mids), np.asarray(out)
+
+
+def relaxed_trajectory(line, y_target, slope_target, relaxation: float = 1.0) -> np.ndarray:
+    """One step of the correction loop on a CTS trajectory y -> x(y) (k, 2, monotone in y): its
+    slope s = dx/dy at its own heights moves towards the target slopes (``cts_slopes``,
+    interpolated, held constant beyond their ends) by s + omega (s_target - s), omega =
+    ``relaxation`` in (0, 1], and the new trajectory is the integral of the new slope, through
+    the old one's point at mid-span (the tows' lateral position is the preform's placement, not
+    the loop's unknown). Converges as (1 - omega)^k where the target does not depend on the
+    trajectory."""
+    if not 0 < relaxation <= 1:
+        raise ValueError(f"relaxation must be in (0, 1], got {relaxation!r}")
+    p = _monotone_in_y(line)
+    y = p[:, 1]
+    s_old = np.diff(p[:, 0]) / np.diff(y)  # per segment
+    y_seg = 0.5 * (y[1:] + y[:-1])
+    s_new = s_old + relaxation * (np.interp(y_seg, y_target, slope_target) - s_old)
+    x = np.concatenate([[0.0], np.cumsum(s_new * np.diff(y))])
+    k = len(y) // 2
+    return np.column_stack([x - x[k] + p[k, 0], y])
+
+
+def cts_correction(line, points, triangles, fibres, weights, width: float, relaxation: float = 1.0) -> np.ndarray:
+    """The correction loop's step on a CTS trajectory ``line`` (k, 2): the target flat fibres
+    (per cell of the flat triangulation ``points``, ``triangles``: the design pulled back through
+    the steered preform's own forming map) projected onto what CTS lays (``cts_slopes`` over rows
+    of ``width``, weighted per cell by ``weights``, e.g. the cells' areas on the part and 0 off it),
+    and the trajectory relaxed towards it (``relaxed_trajectory``)."""
+    P, T = np.asarray(points, dtype=float), np.asarray(triangles)
+    c = P[T].mean(axis=1)
+    y0, y1 = c[:, 1].min(), c[:, 1].max()
+    edges = np.arange(y0, y1 + width, width)
+    y_mid, target = cts_slopes(c, fibres, weights, edges)
+    return relaxed_trajectory(line, y_mid, target, relaxation)
+
+
 def boundary_loop(points, triangles) -> np.ndarray:
     """The outer boundary of a triangulated surface as a closed polyline (k + 1, 3): its boundary
     edges (those of one triangle) directed as their triangles run, followed from edge to edge

@@ -164,3 +164,42 @@ def test_steering_radius_boundary_loop_and_rigid_fit():
     rot = np.array([[np.cos(0.3), -np.sin(0.3)], [np.sin(0.3), np.cos(0.3)]])
     R_fit, t_fit, worst = unforming.rigid_fit(a, a @ rot.T + [2.0, -1.0])
     assert np.allclose(R_fit, rot) and np.allclose(t_fit, [2.0, -1.0]) and worst < 1e-12
+
+
+def test_the_correction_loop_converges_at_its_relaxation_rate():
+    """A synthetic forming: the flat plane mapped affinely onto a tilted, sheared plane (x = A X),
+    the design the image of a CTS field of slope s*(y) = 0.2 sin(y / 40). Pulling the design back
+    through the map gives that field exactly (per row of the CTS projection: its mean), so the loop
+    from a straight trajectory converges to it as (1 - omega)^k: the error halves each iteration
+    at omega = 0.5, and one step of omega = 1 lands on it."""
+    A = np.array([[0.9, 0.2], [0.1, 1.1], [0.3, -0.2]])  # 3 x 2: flat -> formed
+    X, Y = np.meshgrid(np.linspace(-30, 30, 31), np.linspace(0, 200, 201), indexing="ij")
+    flat = np.column_stack([X.ravel(), Y.ravel()])
+    s_star = lambda y: 0.2 * np.sin(y / 40.0)  # noqa: E731
+    a_star = np.column_stack([s_star(flat[:, 1]), np.ones(len(flat))])
+    design = a_star @ A.T  # the design's fibres on the formed plane (un-normalised)
+    # the pull-back through the map: F^+ a_d, F = A everywhere
+    F = np.broadcast_to(A, (len(flat), 3, 2))
+    a0, _ = unforming.pulled_back_fibres(F, design / np.linalg.norm(design, axis=1, keepdims=True))
+    edges = np.linspace(0, 200, 41)
+    y_mid, target = unforming.cts_slopes(flat, a0, np.ones(len(flat)), edges)
+    assert np.max(np.abs(target - s_star(flat[:, 1]).reshape(X.shape)[0, :-1].reshape(-1, 5).mean(axis=1))) < 1e-9
+    y = np.linspace(0, 200, 101)
+    line = np.column_stack([np.zeros_like(y), y])
+    err = []
+    for _ in range(4):
+        line = unforming.relaxed_trajectory(line, y_mid, target, relaxation=0.5)
+        slope = np.diff(line[:, 0]) / np.diff(line[:, 1])
+        y_seg = 0.5 * (y[1:] + y[:-1])
+        inner = (y_seg > y_mid[0]) & (y_seg < y_mid[-1])
+        err.append(np.max(np.abs(slope - np.interp(y_seg, y_mid, target))[inner]))
+    assert np.allclose(np.array(err[1:]) / np.array(err[:-1]), 0.5, rtol=1e-9), err
+    once = unforming.relaxed_trajectory(np.column_stack([np.zeros_like(y), y]), y_mid, target, relaxation=1.0)
+    slope = np.diff(once[:, 0]) / np.diff(once[:, 1])
+    assert np.max(np.abs(slope - np.interp(y_seg, y_mid, target))) < 1e-12
+    # the rows' targets are s* to the rows' discretisation: the grid's 5 points a row sit 0.5 mm
+    # below its mid-height (0.5 mm x max|s*'| = 2.5e-3) and s* is curved (max|s*''| 25/24 mm^2)
+    assert np.max(np.abs(target - s_star(y_mid))) < 2.5e-3 + 0.2 / 1600 * 25 / 24 + 1e-9
+    assert once[50, 0] == 0.0  # through the old trajectory at mid-span
+    with pytest.raises(ValueError, match="relaxation"):
+        unforming.relaxed_trajectory(line, y_mid, target, relaxation=0.0)

@@ -6,9 +6,11 @@ from ..config import ConfigError, Param, check_sections, read_scene_file, resolv
 from .inflation import Inflation
 from .twisted_plate_design import TwistedPlateDesign
 from .twisted_plate_forming import TwistedPlateForming
+from .twisted_plate_pipeline import TwistedPlatePipeline
 from .twisted_plate_unforming import TwistedPlateUnforming
 
-SCENES = {cls.name: cls for cls in (Inflation, TwistedPlateDesign, TwistedPlateForming, TwistedPlateUnforming)}
+SCENES = {cls.name: cls for cls in (Inflation, TwistedPlateDesign, TwistedPlateForming, TwistedPlateUnforming,
+                                    TwistedPlatePipeline)}
 
 
 def get(name: str):

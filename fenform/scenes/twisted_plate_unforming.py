@@ -223,7 +223,7 @@ class TwistedPlateUnforming:
 
         with out.stage("output"):
             fields = {"fibre_direction": chosen["a0"], "fibre_strain": chosen["stretch"] - 1.0,
-                      "in_plane_shear_deg": chosen["shear"]}
+                      "in_plane_shear_deg": chosen["shear"], "on_part": chosen["on_part"]}
             if "slip" in chosen:
                 fields["slip"] = chosen["slip"]
             out.write_surface("flat_preform", chosen["flat"], chosen["triangles"], fields)
@@ -391,6 +391,7 @@ def _figures(plate, flat, lifted, tris, data, points, net, offset) -> dict:
 
     out = {
         "flat": flat, "lifted": lifted, "triangles": tris, "a0": a0, "stretch": stretch, "shear": shear,
+        "on_part": cell_on_part.astype(float),
         "net_flat": net_flat, "outline": unforming.boundary_loop(flat, tris), "cells": len(tris), "nodes": len(flat),
         "fibre_strain": stats(strain, "strain"), "shear_deg": stats(shear, "shear"),
         "strip_length_ratio": {"min": float(min(ratios)), "max": float(max(ratios)), "strips": len(ratios)},

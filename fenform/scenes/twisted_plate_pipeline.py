@@ -1,0 +1,167 @@
+"""Scene ``twisted-plate-pipeline``: design -> surrogate forming -> un-forming -> CTS -> steered
+forming -> deviation -> correction, each stage a scene run of its own in a sub-folder.
+
+* ``surrogate/``: ``twisted-plate-forming`` of the UD surrogate at ``h`` (its deviation from the
+  design is the contrast).
+* ``unforming/``: ``twisted-plate-unforming`` through it (``method``): the flat preform and its
+  CTS trajectory.
+* ``pass0/``: ``twisted-plate-forming`` of that CTS preform (``preform=unforming/``): the first
+  pass, measured against the design.
+* the correction loop, for k = 1 .. ``max_iterations``: ``correction<k>/`` pulls the design
+  back through the last pass's own forming map (``twisted-plate-unforming``, ``pullback``); its
+  flat fibres over the part, projected onto what CTS lays, move the trajectory by
+  ``relaxation`` of the way (``unforming.cts_correction``); ``preform<k>/`` holds the new
+  preform (the design's pulled-back outline and the corrected trajectory) and ``pass<k>/`` its
+  forming. The loop stops when the 95th percentile of the deviation improves by less than
+  ``tolerance`` (or grows), or after ``max_iterations``; the best pass is reported.
+
+``summary.json``: every stage's folder, time and status; per pass the deviation (tangent plane
+and top view: mean, median, p95, max, the area fractions under 2 and 5 deg), the formed fibre
+angle, coverage, dofs and solve time; the best pass. ``convergence.png``: the p95 and the
+area under 5 deg per pass, the surrogate's for contrast.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from .. import plot, unforming
+from ..config import Param, resolve
+from ..io import RunOutput, on_rank0
+
+log = logging.getLogger("fenform")
+
+
+class TwistedPlatePipeline:
+    name = "twisted-plate-pipeline"
+    description = "the whole design loop: surrogate forming, un-forming, steered forming, deviation, correction"
+    params = [
+        Param("h", 8.0, "mm", "element size of every forming run", min=1.0, max=20.0),
+        Param("design_h", 4.0, "mm", "element size of the as-designed preform's mesh", min=0.5, max=20.0),
+        Param("strip_width", 4.0, "mm", "true 3D width of a fibre strip (the tow width), and the rows of the "
+              "CTS projection", min=0.5, max=50.0),
+        Param("method", "dirichlet", "", "un-forming method of the first pass", kind="str",
+              choices=("dirichlet", "pullback")),
+        Param("max_iterations", 2, "", "correction iterations after the first pass (0: the first pass only)",
+              kind="int", min=0, max=20),
+        Param("relaxation", 1.0, "", "the correction's step: the fraction of the way to the CTS projection of "
+              "the pulled-back design", min=0.0, min_inclusive=False, max=1.0),
+        Param("tolerance", 0.1, "deg", "stop when the deviation's 95th percentile improves by less than this",
+              min=0.0),
+        Param("pictures", True, "", "write PNG pictures in every stage", kind="bool"),
+    ]
+
+    @staticmethod
+    def check(v: dict):
+        pass
+
+    @staticmethod
+    def run(v: dict, out):
+        from . import execute
+        from .twisted_plate_forming import TwistedPlateForming
+        from .twisted_plate_unforming import TwistedPlateUnforming
+
+        comm = out.comm
+        out.summary.update(scene=TwistedPlatePipeline.name, parameters=v, stages={}, passes=[])
+        pictures = "true" if v["pictures"] else "false"
+
+        def stage(name, cls, overrides):
+            with out.stage(name):
+                values = resolve(cls.params, None, overrides)
+                cls.check(values)
+                sub = RunOutput(out.path(name), comm)
+                s = execute(cls, values, sub)
+            out.summary["stages"][name] = {"folder": name, "status": s["status"],
+                                           "time_s": out.summary["wall_time_s"][name]}
+            out.write_summary()
+            return s
+
+        def forming(name, preform=""):
+            s = stage(name, TwistedPlateForming, [f"h={v['h']}", "fields=false", f"pictures={pictures}",
+                                                  f"design_h={v['design_h']}", f"strip_width={v['strip_width']}",
+                                                  *([f"preform={out.path(preform)}"] if preform else [])])
+            record = {"stage": name, "preform": preform or "UD", **_pass_figures(s)}
+            return s, record
+
+        _, surrogate = forming("surrogate")
+        out.summary["surrogate"] = surrogate
+        stage("unforming", TwistedPlateUnforming,
+              [f"forming={out.path('surrogate')}", f"method={v['method']}", f"design_h={v['design_h']}",
+               f"strip_width={v['strip_width']}", f"pictures={pictures}"])
+        _, first = forming("pass0", "unforming")
+        out.summary["passes"].append(first)
+        best, preform = first, "unforming"
+        for k in range(1, v["max_iterations"] + 1):
+            last = out.summary["passes"][-1]
+            stage(f"correction{k}", TwistedPlateUnforming,
+                  [f"forming={out.path(last['stage'])}", "method=pullback", f"design_h={v['design_h']}",
+                   f"strip_width={v['strip_width']}", "pictures=false"])
+            on_rank0(comm, _corrected_preform, out.path(f"correction{k}"), out.path(preform),
+                     out.path(f"preform{k}"), v)
+            comm.Barrier()
+            preform = f"preform{k}"
+            _, record = forming(f"pass{k}", preform)
+            record["iteration"] = k
+            out.summary["passes"].append(record)
+            gain = last["p95_deg"] - record["p95_deg"]
+            if record["p95_deg"] < best["p95_deg"]:
+                best = record
+            log.info("correction %d: deviation p95 %.3f deg (%+.3f deg)", k, record["p95_deg"], -gain)
+            if gain < v["tolerance"]:
+                break
+        out.summary["best"] = {"stage": best["stage"], "p95_deg": best["p95_deg"], "below_5": best["below_5"]}
+        out.write_summary()
+        if v["pictures"]:
+            with out.stage("pictures"):
+                p = out.summary["passes"]
+                plot.curves(out.path("convergence.png"),
+                            {"steered, p95 (deg)": (np.arange(len(p)), [r["p95_deg"] for r in p]),
+                             "steered, mean (deg)": (np.arange(len(p)), [r["mean_deg"] for r in p]),
+                             "UD surrogate, p95 (deg)": (np.arange(len(p)), [surrogate["p95_deg"]] * len(p))},
+                            "pass (0: the first, then corrections)", "fibre deviation from the design (deg)",
+                            title="the design loop: deviation over the part per pass", comm=comm)
+        return out.summary
+
+
+def _pass_figures(s: dict) -> dict:
+    """A forming run's figures for the loop's record."""
+    d = s["formed"]["deviation"]
+    t, top = d["tangent_deg"], d["top_view_deg"]
+    return {"mean_deg": t["mean"], "median_deg": t["median"], "p95_deg": t["p95"], "max_deg": t["max"],
+            "below_2": t["below_2"], "below_5": t["below_5"], "top_view_p95_deg": top["p95"],
+            "top_view_below_5": top["below_5"], "fibre_angle_mean_deg": s["formed"]["fibre_angle_deg"]["mean"],
+            "part_coverage": s["formed"]["part_coverage"], "dofs": s["dofs"], "solve_time_s": s["solve_time_s"],
+            "load_steps": s["load_steps"]}
+
+
+def _corrected_preform(correction: Path, previous: Path, target: Path, v: dict):
+    """The corrected preform (rank 0): the previous trajectory (``previous/fibre_path.csv``)
+    relaxed towards the CTS projection of the design pulled back through the last pass
+    (``correction/flat_preform.vtu``: its fibres on the part, weighted by the cells' flat areas);
+    its outline the pulled-back design's (``correction/outline.csv``). Written to ``target`` as
+    an un-forming run's preform files (``forming.FlatPreform.from_unforming``)."""
+    import shutil
+
+    import meshio
+
+    flat = meshio.read(correction / "flat_preform.vtu")
+    P, T = flat.points, flat.cells[0].data
+    a0 = flat.cell_data["fibre_direction"][0]
+    on = flat.cell_data["on_part"][0] > 0.5
+    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
+    new = unforming.cts_correction(line, P, T, a0, area * on, v["strip_width"], v["relaxation"])
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copy(correction / "outline.csv", target / "outline.csv")
+    with open(target / "fibre_path.csv", "w") as f:
+        f.write("x_mm,y_mm\n")
+        f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in new)
+    shift = float(np.max(np.abs(new[:, 0] - line[:, 0])))
+    (target / "summary.json").write_text(json.dumps({
+        "scene": "correction", "parameters": {"design_h": v["design_h"], "strip_width": v["strip_width"],
+                                              "relaxation": v["relaxation"]},
+        "trajectory_change_max_mm": shift}, indent=2) + "\n")
