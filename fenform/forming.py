@@ -274,13 +274,13 @@ def build_stack(plate: TwistedPlate, v: dict, comm, preform: FlatPreform | None 
     in_preform.x.scatter_forward()
     # both diaphragms, tied: one sheet of twice the thickness
     diaphragms = Ogden(mu=v["mu"], alpha=v["alpha"], thickness=2 * t_d, relaxed=v["wrinkling"] == "relaxed")
-    preform = FibreMembrane(E1=v["E1"], E2=v["E2"], G12=v["G12"], nu12=v["nu12"], thickness=t_p,
-                            compression_factor=v["compression_factor"])
+    membrane = FibreMembrane(E1=v["E1"], E2=v["E2"], G12=v["G12"], nu12=v["nu12"], thickness=t_p,
+                             compression_factor=v["compression_factor"])
     # coulomb: the preform slips on the stack by w, one unknown U = (u, w) (``LayeredSheet``);
     # tied: the preform moves with the stack
     layered = LayeredSheet(sheet) if v["interface"] == "coulomb" else None
     u_preform = layered.layer_displacement() if layered is not None else None
-    energy = (diaphragms.energy(sheet) + in_preform * preform.energy(sheet, u=u_preform)) * sheet.dx
+    energy = (diaphragms.energy(sheet) + in_preform * membrane.energy(sheet, u=u_preform)) * sheet.dx
     bending = None
     if v["bending"]:  # on the preform's cells and its interior facets (its edge is free)
         bending = OrthotropicBending.from_plies(E1=v["bending_E1"], E2=v["bending_E2"], thickness=t_p) \
@@ -908,12 +908,12 @@ def export_formed(out, stack: Stack):
     return out.write_surface("formed_preform", points, triangles, data)
 
 
-def deviation_figures(stack: Stack, design_h: float, strip_width: float, margin: float) -> dict:
+def deviation_figures(stack: Stack, design_h: float, strip_width: float, margin: float) -> tuple:
     """The formed preform's fibre deviation from the design (``fibre_deviation``; collective, the
     same on every rank): the designed strips (``fibres.design_preform`` at ``design_h``,
     ``strip_width``, on the part continued by ``margin``) against the formed preform's cells.
-    Returns (the figures, (points, triangles, per-cell deviation) of the formed preform on rank 0,
-    None elsewhere: for ``deviation_picture``)."""
+    Returns (the figures, (points, triangles, per-cell deviation) of the formed preform: arrays on
+    rank 0, Nones elsewhere; for ``deviation_picture``)."""
     from . import fibres
 
     comm = stack.mesh.comm

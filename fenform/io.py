@@ -146,9 +146,9 @@ class RunOutput:
         mesh = u.function_space.mesh
         x = mesh.geometry.x
         g, vd = compat.geometry_dofmap(mesh), compat.dofmap_array(u.function_space)
-        if g.shape != vd.shape:
-            raise ValueError(f"write_displaced: u must be P1 on a P1 mesh (cells of {vd.shape[1]} dofs, "
-                             f"{g.shape[1]} geometry nodes)")
+        if g.shape != vd.shape or u.function_space.dofmap.index_map_bs != 3 or g.shape[1] != 3:
+            raise ValueError(f"write_displaced: u must be a P1 3-vector on a P1 triangle mesh (cells of "
+                             f"{vd.shape[1]} dofs of {u.function_space.dofmap.index_map_bs}, {g.shape[1]} nodes)")
         node = np.empty(len(x), dtype=np.int64)
         node[g.ravel()] = vd.ravel()
         path = self.path(f"{name}.xdmf")

@@ -150,6 +150,10 @@ def top_view_map(path, points, triangles, values, label: str, title: str = "", v
 
         P, T, v = np.asarray(points), np.asarray(triangles), np.asarray(values, dtype=float)
         ok = np.isfinite(v)
+        if not ok.any():
+            log.warning("%s: no cell has a value; no picture", path)
+            comm.Barrier()
+            return
         fig, ax = plt.subplots(figsize=(7, 8))
         tri = mtri.Triangulation(P[:, 0], P[:, 1], T[ok])
         pc = ax.tripcolor(tri, facecolors=v[ok], cmap="magma_r", vmin=0.0, vmax=vmax or float(np.nanmax(v)))

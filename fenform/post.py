@@ -194,22 +194,32 @@ def gather_surface(u: dolfinx.fem.Function | None, cells=None, cell_fields=()):
 
 
 def weighted_percentile(values, weights, q: float) -> float:
-    """The q-th percentile (0-100) of ``values`` weighted by ``weights`` (e.g. areas): the value
-    below which a fraction q/100 of the total weight lies (the weighted empirical distribution,
-    each value at the middle of its weight)."""
+    """The q-th percentile (0-100) of ``values`` weighted by ``weights`` (e.g. areas): the smallest
+    value at which the cumulative weight reaches q/100 of the total (the inverse of the weighted
+    distribution function; values of zero weight do not count). NaN without positive weight."""
     v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
+    keep = w > 0
+    v, w = v[keep], w[keep]
+    if not len(v):
+        return float("nan")
     order = np.argsort(v)
-    v, w = v[order], w[order]
-    cum = np.cumsum(w) - 0.5 * w
-    return float(np.interp(q / 100.0 * w.sum(), cum, v))
+    v, cum = v[order], np.cumsum(w[order])
+    return float(v[min(int(np.searchsorted(cum, q / 100.0 * cum[-1])), len(v) - 1)])
 
 
 def weighted_stats(values, weights, below=()) -> dict:
-    """Area-weighted statistics of values (n,): mean, median, p95, max, and for each b of
-    ``below`` the weight fraction with value < b (``below_<b>``). Empty input: zeros."""
+    """Area-weighted statistics of values (n,): mean, median, p95 (``weighted_percentile``), max,
+    and for each b of ``below`` the weight fraction with value < b (``below_<b>``); values of zero
+    weight do not count. NaN for all of them without positive weight; ValueError for non-finite
+    values or negative weights."""
     v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
-    if not len(v) or w.sum() <= 0:
-        return {"mean": 0.0, "median": 0.0, "p95": 0.0, "max": 0.0, **{f"below_{b:g}": 0.0 for b in below}}
+    if v.shape != w.shape or not np.all(np.isfinite(v)) or np.any(~np.isfinite(w) | (w < 0)):
+        raise ValueError("weighted_stats: values and weights must be finite arrays of one shape, weights >= 0")
+    keep = w > 0
+    v, w = v[keep], w[keep]
+    if not len(v):
+        nan = float("nan")
+        return {"mean": nan, "median": nan, "p95": nan, "max": nan, **{f"below_{b:g}": nan for b in below}}
     out = {"mean": float(np.sum(v * w) / w.sum()), "median": weighted_percentile(v, w, 50.0),
            "p95": weighted_percentile(v, w, 95.0), "max": float(v.max())}
     for b in below:

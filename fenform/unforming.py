@@ -255,8 +255,10 @@ def cts_slopes(points, fibres, weights, y_edges) -> tuple[np.ndarray, np.ndarray
     fibre's sign does not count). Returns (the rows' mid-heights, the slopes) of the rows that hold
     points; ValueError for fibres across the span (a_y = 0)."""
     P, a, w = np.asarray(points, dtype=float), np.asarray(fibres, dtype=float), np.asarray(weights, dtype=float)
-    if np.any(np.abs(a[:, 1]) < 1e-12):
-        raise ValueError("cts_slopes: fibres across the span (a_y = 0) have no slope dx/dy")
+    keep = w > 0  # (cells of no weight do not count, whatever their fibre)
+    P, a, w = P[keep], a[keep], w[keep]
+    if not np.all(np.isfinite(a)) or np.any(np.abs(a[:, 1]) < 1e-12 * np.linalg.norm(a, axis=1)):
+        raise ValueError("cts_slopes: fibres across the span (a_y = 0) or not finite have no slope dx/dy")
     slope = a[:, 0] / a[:, 1]
     row = np.digitize(P[:, 1], y_edges) - 1
     mids, out = [], []
@@ -298,7 +300,10 @@ def cts_correction(line, points, triangles, fibres, weights, width: float, relax
     c = P[T].mean(axis=1)
     y0, y1 = c[:, 1].min(), c[:, 1].max()
     edges = np.arange(y0, y1 + width, width)
+    edges[-1] = max(edges[-1], np.nextafter(y1, np.inf))  # (the last centroid inside the last row)
     y_mid, target = cts_slopes(c, fibres, weights, edges)
+    if not len(y_mid):
+        raise ValueError("cts_correction: no cell of positive weight (none on the part?)")
     return relaxed_trajectory(line, y_mid, target, relaxation)
 
 
@@ -429,9 +434,11 @@ class DirichletUnforming:
         from .kinematics import Sheet, vertex_dx
         from .solvers import NonlinearProblem
 
+        import numbers
+
         for name, value in (("mu", mu), ("pressure", pressure), ("slip_length", slip_length),
                             ("penalty", penalty), ("max_frames", max_frames)):
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+            if isinstance(value, bool) or not (isinstance(value, numbers.Real) and np.isfinite(value) and value > 0):
                 raise ValueError(f"DirichletUnforming: {name} must be a positive number, got {value!r}")
         frames = [np.asarray(f, dtype=float) for f in frames]
         if len(frames) < 2 or any(f.ndim != 2 or f.shape[0] != len(fmap.reference) or f.shape[1] < 3
@@ -497,21 +504,24 @@ class DirichletUnforming:
         triangle's deformation gradient and normal at the old load, F', n' at the new), so that
         a preform that sticks to its partner, the normal offset included, slips by nothing
         however far the stack turns (the twisted plate's edges turn by tens of degrees on
-        un-forming; measured in a fixed frame, the turning read as slip). Returns M (per node)."""
+        un-forming; measured in a fixed frame, the turning read as slip); the traction by the
+        rotation of M (its polar factor). Returns M (per node)."""
         (F0, n0), (F1, n1) = old, new
         M = np.einsum("kij,kjl->kil", F1, np.linalg.pinv(F0)) + np.einsum("ki,kj->kij", n1, n0)
+        U, _, Vt = np.linalg.svd(M)
+        R = np.einsum("kij,kjl->kil", U, Vt)  # the rotation of M (polar): a traction turns, not stretches
         node = self._history_node
-        for f in (self.friction.slip_n, self.friction.traction_n):
+        for f, Q in ((self.friction.slip_n, M), (self.friction.traction_n, R)):
             a = f.x.array.reshape(-1, 3)
-            a[:] = np.einsum("kij,kj->ki", M[node], a)
+            a[:] = np.einsum("kij,kj->ki", Q[node], a)
         return M
 
     def run(self, on_step=None):
         """Un-form from the formed frame to the flat start; ``on_step(step)`` after each converged
         step (an ``UnformingStep``). Newton starts every step from the last equilibrium moved
-        with its partners (u + d(s_new) - d(s): the tied guess; the friction's trial is then
-        stick), steps grow from ``max_frames``/4 to ``max_frames`` frames after easy solves and
-        halve after failed ones (``stepping.StepController``). Returns the steps. Raises
+        with its partners (x' - p' = M (x - p), ``_convect``: the tied guess; the friction's trial
+        is then stick); steps of ``max_frames`` frames (the last may take up to 1.2 of one), halved
+        after a failed solve and grown back after easy ones (``stepping.StepController``). Returns the steps. Raises
         ``solvers.SolverError`` naming the frame where the stepping failed (the steps before it
         are kept in ``steps``, the state is the last equilibrium)."""
         from mpi4py import MPI

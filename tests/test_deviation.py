@@ -46,15 +46,19 @@ def test_top_view_on_a_tilted_plane(alpha):
 
 def test_weighted_statistics():
     """Two values with weights 3 and 1: the mean, the fractions below, the median and p95 of the
-    weighted distribution (each value at the middle of its weight)."""
+    weighted distribution (the smallest value whose cumulative weight reaches the fraction); a
+    value of no weight does not count, however large; a large sample's p95 is NumPy's."""
     s = post.weighted_stats([1.0, 5.0], [3.0, 1.0], below=(2.0, 5.0))
     assert s["mean"] == pytest.approx(2.0) and s["max"] == 5.0
     assert s["below_2"] == pytest.approx(0.75) and s["below_5"] == pytest.approx(0.75)
-    # cumulative midpoints at 1.5 (value 1) and 3.5 (value 5) of 4: the median (2.0) interpolates
-    assert s["median"] == pytest.approx(1.0 + 4.0 * (2.0 - 1.5) / 2.0)
-    assert s["p95"] == pytest.approx(5.0)
+    assert s["median"] == 1.0 and s["p95"] == 5.0
+    assert post.weighted_percentile([0.0, 1.0, 100.0], [1.0, 1.0, 0.0], 95.0) == 1.0
+    assert post.weighted_percentile([0.0, 10.0], [0.9, 0.1], 50.0) == 0.0
     v = np.random.default_rng(1).normal(size=20001)
     assert post.weighted_percentile(v, np.ones_like(v), 95.0) == pytest.approx(np.percentile(v, 95.0), abs=1e-3)
+    assert np.isnan(post.weighted_stats([1.0], [0.0])["p95"])
+    with pytest.raises(ValueError, match="finite"):
+        post.weighted_stats([np.nan], [1.0])
 
 
 def test_a_steered_preform_needs_an_unforming_run(tmp_path):

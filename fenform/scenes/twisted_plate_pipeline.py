@@ -18,7 +18,7 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
 ``summary.json``: every stage's folder, time and status; per pass the deviation (tangent plane
 and top view: mean, median, p95, max, the area fractions under 2 and 5 deg), the formed fibre
 angle, coverage, dofs and solve time; the best pass. ``convergence.png``: the p95 and the
-area under 5 deg per pass, the surrogate's for contrast.
+mean per pass, the surrogate's p95 for contrast.
 """
 
 from __future__ import annotations
