@@ -16,7 +16,7 @@ def test_pipeline_first_pass_and_correction(tmp_path_factory, comm):
     of the part with a p95 under half the surrogate's; the correction, a least-squares CTS
     projection of the design pulled back through the first pass, lowers the mean deviation
     (measured 2.25 -> 1.39 deg); the loop stops when the p95 does not improve by the tolerance
-    (measured 4.77 -> 5.07 deg: what CTS cannot lay across the chord stays) or after
+    (measured 4.79 -> 5.08 deg: what CTS cannot lay across the chord stays) or after
     max_iterations; every stage completed, in its own folder."""
     out = comm.bcast(str(tmp_path_factory.mktemp("pipeline")) if comm.rank == 0 else None, root=0)
     s = run("twisted-plate-pipeline", out, comm=comm, h=16.0, design_h=8.0, max_iterations=2, pictures=False)
