@@ -159,8 +159,7 @@ def tangent_angle_deg(a, b, normals) -> np.ndarray:
     n = np.asarray(normals, dtype=float)
     pa = np.asarray(a, dtype=float) - np.sum(a * n, axis=1, keepdims=True) * n
     pb = np.asarray(b, dtype=float) - np.sum(b * n, axis=1, keepdims=True) * n
-    cos = np.abs(np.sum(pa * pb, axis=1)) / (np.linalg.norm(pa, axis=1) * np.linalg.norm(pb, axis=1))
-    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+    return post.line_angle_deg(pa, pb)
 
 
 def top_view_angle_deg(a, b) -> np.ndarray:
@@ -168,9 +167,7 @@ def top_view_angle_deg(a, b) -> np.ndarray:
     directions a and b (n, 3): Sun et al.'s measure (photographs from above). On a plane tilted
     by alpha, fibres theta apart in the plane (one along the tilt axis) appear theta_p apart,
     tan theta_p = tan theta cos alpha."""
-    pa, pb = np.asarray(a, dtype=float)[:, :2], np.asarray(b, dtype=float)[:, :2]
-    cos = np.abs(np.sum(pa * pb, axis=1)) / (np.linalg.norm(pa, axis=1) * np.linalg.norm(pb, axis=1))
-    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+    return post.line_angle_deg(np.asarray(a, dtype=float)[:, :2], np.asarray(b, dtype=float)[:, :2])
 
 
 def fibre_deviation(plate: TwistedPlate, points, triangles, fibres, design_points, design_triangles,

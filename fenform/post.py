@@ -193,6 +193,14 @@ def gather_surface(u: dolfinx.fem.Function | None, cells=None, cell_fields=()):
 
 
 
+def line_angle_deg(a, b) -> np.ndarray:
+    """The angle (deg, in [0, 90]) between the lines of the row vectors a and b (n, k): a fibre
+    has no sign."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    cos = np.abs(np.sum(a * b, axis=1)) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
 def weighted_percentile(values, weights, q: float) -> float:
     """The q-th percentile (0-100) of ``values`` weighted by ``weights`` (e.g. areas): the smallest
     value at which the cumulative weight reaches q/100 of the total (the inverse of the weighted

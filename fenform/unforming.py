@@ -203,10 +203,10 @@ def trajectory_tangent(line, y):
 def cts_fibre_error(line, points, fibres) -> np.ndarray:
     """The angle (deg, in [0, 90]) between flat fibres (k, 3) at flat points (k, 2 or 3) and the
     CTS fibre there: the trajectory's tangent at the point's y (``trajectory_tangent``)."""
+    from .post import line_angle_deg
+
     t = trajectory_tangent(line, np.asarray(points)[:, 1])
-    a = np.asarray(fibres, dtype=float)[:, :2]
-    cos = np.abs(np.sum(t[:, :2] * a, axis=1)) / np.linalg.norm(a, axis=1)
-    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+    return line_angle_deg(t[:, :2], np.asarray(fibres, dtype=float)[:, :2])
 
 
 def cts_strips(line, width: float, x_range, y_range, dy: float | None = None):
@@ -454,6 +454,7 @@ class DirichletUnforming:
         self.d = dolfinx.fem.Function(V, name="partner_displacement")  # p - X
         self.n = dolfinx.fem.Function(V, name="partner_normal")
         self.gap0 = dolfinx.fem.Function(compat.function_space(mesh, "Lagrange", 1), name="gap0")
+        self._fade = dolfinx.fem.Constant(mesh, 1.0)  # 1 - s/K: the designed offset, faded to flat
         self.set_load(0.0)
         r0 = -self.d.x.array.reshape(-1, 3)
         self.gap0.x.array[:] = np.sum(r0 * self.n.x.array.reshape(-1, 3), axis=1)
@@ -461,7 +462,6 @@ class DirichletUnforming:
         dxv = vertex_dx(mesh)
         r = u - self.d
         self._kn = dolfinx.fem.Constant(mesh, float(penalty))
-        self._fade = dolfinx.fem.Constant(mesh, 1.0)  # 1 - s/K: the designed offset, faded to flat
         self.friction = CoulombFriction(r, self.n, 2.0 * float(pressure), mu, slip_length, dx=dxv, mesh=mesh,
                                         degree=1, u=u)
         # the vertex rule for the membrane too: exact for P1 (F constant per cell), and FFCx 0.5
@@ -492,8 +492,7 @@ class DirichletUnforming:
         n /= np.linalg.norm(n, axis=1, keepdims=True)
         self.d.x.array[:] = (p - self.X).ravel()
         self.n.x.array[:] = n.ravel()
-        if hasattr(self, "_fade"):
-            self._fade.value = 1.0 - k_undone / self.K
+        self._fade.value = 1.0 - k_undone / self.K
         F = deformation_gradients(self.fmap.reference, x, T.reshape(-1, 3))
         nt = np.cross(F[:, :, 0], F[:, :, 1])
         self._frame = (F, nt / np.linalg.norm(nt, axis=1, keepdims=True))

@@ -173,14 +173,16 @@ class TwistedPlateUnforming:
         results, sequence = {}, None
         with out.stage("pullback"):
             u_pb, pulled = unforming.pullback_displacement(fmap, sheet.V)
-            results["pullback"] = _flat_preform(sheet, u_pb, unforming.flat_preform_fields(sheet, u_pb), *args)
+            fields = {"pullback": unforming.flat_preform_fields(sheet, u_pb)}
+            results["pullback"] = _flat_preform(sheet, u_pb, fields["pullback"], *args)
         distance = dolfinx.fem.Function(compat.function_space(design.mesh, "Lagrange", 1), name="distance")
         distance.x.array[:] = pulled.distance
         distance = post.gather_vertex_values(distance)
         if method == "dirichlet":
             with out.stage("dirichlet"):
                 un, sequence = _dirichlet(v, fp, design.mesh, a_d, diaphragms, frames, records)
-                results["dirichlet"] = _flat_preform(un.sheet, un.sheet.u, un.flat_fields(), *args)
+                fields["dirichlet"] = un.flat_fields()
+                results["dirichlet"] = _flat_preform(un.sheet, un.sheet.u, fields["dirichlet"], *args)
                 out.summary["dirichlet"] = {
                     "steps": len(un.steps), "frames": un.K,
                     "newton_iterations": int(sum(s.newton_iterations for s in un.steps)),
@@ -222,15 +224,13 @@ class TwistedPlateUnforming:
         out.write_summary()
 
         with out.stage("output"):
-            fields = {"fibre_direction": chosen["a0"], "fibre_strain": chosen["stretch"] - 1.0,
-                      "in_plane_shear_deg": chosen["shear"], "on_part": chosen["on_part"]}
+            cells = {"fibre_direction": chosen["a0"], "fibre_strain": chosen["stretch"] - 1.0,
+                     "in_plane_shear_deg": chosen["shear"], "on_part": chosen["on_part"]}
             if "slip" in chosen:
-                fields["slip"] = chosen["slip"]
-            out.write_surface("flat_preform", chosen["flat"], chosen["triangles"], fields)
+                cells["slip"] = chosen["slip"]
+            out.write_surface("flat_preform", chosen["flat"], chosen["triangles"], cells)
             u_flat = un.sheet.u if method == "dirichlet" else u_pb
-            xdmf = [f for f in (un.flat_fields() if method == "dirichlet" else
-                                unforming.flat_preform_fields(sheet, u_pb)).values()]
-            out.write_displaced("flat_preform", u_flat, xdmf)
+            out.write_displaced("flat_preform", u_flat, list(fields[method].values()))
             out.write_surface("cts_preform", cts["points"], cts["triangles"], {"fibre_direction": cts["fibres"]},
                               formats=("vtu",))
             out.write_csv("fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in trajectory])
@@ -349,8 +349,9 @@ def _flat_preform(sheet, u, fields, plate, points, tris, net, offset) -> dict:
     """A method's flat preform (collective): the sheet carried flat by u, its fields
     (``unforming.flat_preform_fields``, the P1 ``slip`` with friction) gathered to rank 0 and its
     figures there (``_figures``), the same on every rank."""
-    slip = fields.pop("slip", None)
-    cell = list(fields.values()) + ([post.cellwise(slip, sheet.mesh, "slip")] if slip is not None else [])
+    slip = fields.get("slip")
+    cell = [f for name, f in fields.items() if name != "slip"] + \
+        ([post.cellwise(slip, sheet.mesh, "slip")] if slip is not None else [])
     flat, _, data = post.gather_surface(u, None, cell)
     lifted, _, _ = post.gather_surface(None, None, cell[:1])
     comm = sheet.mesh.comm
@@ -410,8 +411,7 @@ def _compare_methods(a: dict, b: dict, j0: int) -> dict:
     between their flat fibres per cell (deg, mean and max)."""
     both = np.all(np.isfinite(a["net_flat"]), axis=2) & np.all(np.isfinite(b["net_flat"]), axis=2)
     d = np.linalg.norm(a["net_flat"] - b["net_flat"], axis=2)
-    cos = np.abs(np.sum(a["a0"] * b["a0"], axis=1)) / (np.linalg.norm(a["a0"], axis=1) * np.linalg.norm(b["a0"], axis=1))
-    ang = np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+    ang = post.line_angle_deg(a["a0"], b["a0"])
     return {"trajectory_distance_max_mm": float(d[both[:, j0], j0].max()), "net_distance_max_mm": float(d[both].max()),
             "fibre_angle_difference_deg": {"mean": float(ang.mean()), "max": float(ang.max())}}
 
