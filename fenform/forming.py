@@ -62,32 +62,24 @@ NARROWING = 4.0
 
 
 # ------------------------------------------------------------------------------ geometry
-def preform_outline(plate: TwistedPlate, margin: float, n: int = 48) -> np.ndarray:
-    """The flat preform's outline (closed, counter-clockwise, (4(n-1), 2)): the x-y projection of
-    the part continued ``margin`` mm beyond its edges in the surface parameters (span and chord)."""
-    S = plate.span
-    e = np.linspace(-margin / S, 1 + margin / S, n)
-    half = lambda eta: plate.chord(eta) / 2 + margin  # noqa: E731
-    pieces = [(np.full(n, e[0]), np.linspace(-1, 1, n) * half(e[0])),
-              (e, half(e)),
-              (np.full(n, e[-1]), np.linspace(1, -1, n) * half(e[-1])),
-              (e[::-1], -half(e[::-1]))]
-    return np.concatenate([plate.point(a, b)[:-1, :2] for a, b in pieces])
+def preform_outline(mould, margin: float) -> np.ndarray:
+    """The default flat preform's outline (closed, counter-clockwise, (n, 2), mm) on ``mould``: its
+    ``preform_outline(margin)`` (``TwistedPlate``: the part continued ``margin`` beyond its edges;
+    ``MeshedMould``: the part's convex hull grown by ``margin``)."""
+    return mould.preform_outline(margin)
 
 
-def fibre_angle_deg(plate: TwistedPlate, x, a):
-    """Formed fibre angle (deg) against the part's span direction, in the tangent plane.
+def fibre_angle_deg(mould, x, a):
+    """Formed fibre angle (deg) against the mould's reference direction, in the tangent plane.
 
-    x: (n, 3) points on (near) the part, a: (n, 3) fibre directions. The span
-    tangent t = dx/deta and the normal n are those of the part surface below x;
-    the angle is atan2((t x a) . n, t . a), positive anticlockwise about the upward
-    normal (towards -s, the chordwise direction s pointing the other way). The
-    as-designed surrogate is 0 everywhere.
+    x: (n, 3) points on (near) the part, a: (n, 3) fibre directions. The reference tangent t
+    and the normal n are those of the mould's surface below x (``mould.surface_frame``: the
+    twisted plate's span tangent dx/deta; a ``MeshedMould``'s reference direction); the angle
+    is atan2((t x a) . n, t . a), positive anticlockwise about the upward normal (on the twisted
+    plate towards -s, the chordwise direction s pointing the other way). The as-designed
+    surrogate is 0 everywhere.
     """
-    eta, s, _ = plate.inverse(x[:, 0], x[:, 1])
-    t, _ = plate.tangents(eta, s)
-    nrm = plate.normal(eta, s)
-    t = t / np.linalg.norm(t, axis=1, keepdims=True)
+    _, nrm, t = mould.surface_frame(x)
     a = a - np.sum(a * nrm, axis=1, keepdims=True) * nrm
     return np.degrees(np.arctan2(np.sum(np.cross(t, a) * nrm, axis=1), np.sum(t * a, axis=1)))
 
@@ -256,9 +248,10 @@ def build_stack(plate: TwistedPlate, v: dict, comm, preform: FlatPreform | None 
     top = float(plate.height(xs, ys).max())
     mesh = md.mesh
     preform_tag = md.names["inset"]
-    # UD along the span (y), or the steered preform's angle per cell; bending's curvature needs a
+    # UD at fibre_angle from x (the twisted plate's span: y), or the steered preform's angle per cell;
+    # bending's curvature needs a
     # P2 displacement
-    fibre = math.pi / 2
+    fibre = math.radians(v.get("fibre_angle", 90.0))
     if preform is not None and preform.trajectory is not None:
         fibre = dolfinx.fem.Function(compat.function_space(mesh, "DG", 0), name="fibre_angle0")
         c = mesh.geometry.x[compat.geometry_dofmap(mesh)[:, :3]].mean(axis=1)
@@ -338,15 +331,22 @@ def chamber_walls(plate: TwistedPlate) -> list:
             Plane((0, ymin, 0), (0, 1, 0), "wall y-"), Plane((0, ymax, 0), (0, -1, 0), "wall y+")]
 
 
-def build_tool(plate: TwistedPlate, stack: Stack, v: dict, comm):
-    """The tool the stack's mid-surface meets: the mould (``tool = analytic``: ``GraphTool`` on a
-    ``tool_table`` Hermite table, the true distance within ``EXACT_DISTANCE_WITHIN`` of the offset
-    surface; ``mesh``: its gmsh mesh, ``MeshTool``) grown by ``stack.offset``."""
-    if v["tool"] == "analytic":
-        base = GraphTool.from_mould(plate, name="twisted plate", distance_within=stack.offset + EXACT_DISTANCE_WITHIN,
-                                    table=v["tool_table"], comm=comm)
+def build_tool(mould, stack: Stack, v: dict, comm):
+    """The tool the stack's mid-surface meets, grown by ``stack.offset``: a ``GraphTool`` (the true
+    distance within ``EXACT_DISTANCE_WITHIN`` of the offset surface) on the mould's height table.
+    A ``MeshedMould``: its fitted table. The twisted plate: with ``tool = analytic`` its height
+    tabulated at ``tool_table``; with ``tool = mesh`` the fitted height of its gmsh mesh at
+    ``tool_mesh_h`` (``MeshedMould.from_twisted_plate``: the path of a user's mesh)."""
+    from .meshed_mould import MeshedMould
+
+    within = stack.offset + EXACT_DISTANCE_WITHIN
+    if not isinstance(mould, MeshedMould) and v.get("tool", "analytic") == "mesh":
+        mould = MeshedMould.from_twisted_plate(mould, v["tool_mesh_h"], table=v["tool_table"] or 0.5, comm=comm)
+    if isinstance(mould, MeshedMould):
+        base = GraphTool(mould.table, name=mould.name, distance_within=within)
     else:
-        base = MeshTool.from_meshdata(plate.build(comm, v["h"]))
+        base = GraphTool.from_mould(mould, name="twisted plate", distance_within=within, table=v["tool_table"],
+                                    comm=comm)
     return Offset(base, stack.offset, name="tool + lower diaphragm")
 
 
@@ -834,9 +834,7 @@ def conformity_figures(plate, sheet, contact, preform_cells, offset, u=None) -> 
     _, label = plate.evaluate(x[:, 0], x[:, 1])
     on = label == PART
     if on.any():
-        eta, s, _ = plate.inverse(x[on, 0], x[on, 1])
-        X = plate.point(eta, s)
-        nrm = plate.normal(eta, s)
+        X, nrm, _ = plate.surface_frame(x[on])
         d = np.sum((x[on] - X) * nrm, axis=1) - offset
         ang = fibre_angle_deg(plate, x[on], a[on])
     else:
@@ -955,7 +953,7 @@ def formed_pictures(out, stack: Stack, when: str = ""):
     to their titles (e.g. that the run failed). Collective."""
     sheet = stack.sheet
     angle = fibre_angle_cells(stack.plate, sheet, stack.preform_cells, u=stack.u_preform)
-    plot.surface(out.path("formed_fibre_angle.png"), sheet.u, angle, "fibre angle to the span (deg)",
+    plot.surface(out.path("formed_fibre_angle.png"), sheet.u, angle, "fibre angle (deg)",
                  title="formed stack, the preform coloured by its fibre angle" + when, cmap="coolwarm",
                  elev=35, azim=-125)
     stretch = post.cellwise(post.max_principal_stretch(sheet.C()), stack.mesh, "max_stretch")

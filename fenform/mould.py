@@ -256,6 +256,29 @@ class TwistedPlate:
         eta, s, _ = self.inverse(P[..., 0], P[..., 1])
         return P + offset * self.normal(eta, s)
 
+    def surface_frame(self, points):
+        """The part/platform surface below points (n, 3) (``inverse`` of their x, y): its point X,
+        upward unit normal n and unit span tangent t = dx/deta / |dx/deta|, each (n, 3): the formed
+        fibre angle is measured from t about n (``forming.fibre_angle_deg``), the distance to the
+        part along n. ``MeshedMould`` answers the same for a meshed mould."""
+        P = np.asarray(points, dtype=float)
+        eta, s, _ = self.inverse(P[:, 0], P[:, 1])
+        t, _ = self.tangents(eta, s)
+        return self.point(eta, s), self.normal(eta, s), t / np.linalg.norm(t, axis=1, keepdims=True)
+
+    def preform_outline(self, margin: float, n: int = 48) -> np.ndarray:
+        """The UD surrogate preform's flat outline (closed, counter-clockwise, (4(n-1), 2)): the x-y
+        projection of the part continued ``margin`` mm beyond its edges in the surface parameters
+        (span and chord)."""
+        S = self.span
+        e = np.linspace(-margin / S, 1 + margin / S, n)
+        half = lambda eta: self.chord(eta) / 2 + margin  # noqa: E731
+        pieces = [(np.full(n, e[0]), np.linspace(-1, 1, n) * half(e[0])),
+                  (e, half(e)),
+                  (np.full(n, e[-1]), np.linspace(1, -1, n) * half(e[-1])),
+                  (e[::-1], -half(e[::-1]))]
+        return np.concatenate([self.point(a, b)[:-1, :2] for a, b in pieces])
+
     def inverse(self, x, y, tol: float = 1e-12, maxit: int = 30):
         """(eta, s, valid) of the part/platform surface above (x, y): eta = y/S, s solving x(eta, s) = x.
 

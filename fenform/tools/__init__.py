@@ -39,7 +39,7 @@ The other modules import ``base`` and nothing else of the package; nothing here 
 from .analytic import Cylinder, Plane, Sphere
 from .base import RigidTool, ToolQuery
 from .compose import Offset, ToolUnion
-from .height_field import GraphTool, HeightField, HermiteTable
+from .height_field import FittedHeight, GraphTool, HeightField, HermiteTable
 from .mesh_tool import MeshTool, closest_point_on_triangles, icosphere
 
 # the private helpers, importable from the package too
@@ -49,6 +49,6 @@ from .mesh_tool import _angle, _edges, _gmsh_running, _gmsh_triangles, _orient, 
 
 __all__ = [
     "RigidTool", "ToolQuery", "Plane", "Sphere", "Cylinder", "HeightField", "MeshTool", "ToolUnion",
-    "GraphTool", "HermiteTable", "Offset",
+    "GraphTool", "HermiteTable", "FittedHeight", "Offset",
     "closest_point_on_triangles", "icosphere",
 ]

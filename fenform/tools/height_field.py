@@ -301,7 +301,7 @@ class HermiteTable:
     #: the largest table (nodes; 4 numbers each, on every rank): 20 M nodes are 640 MB
     MAX_NODES = 20_000_000
 
-    def __init__(self, evaluate: Callable, bounds, spacing: float, comm=None):
+    def __init__(self, evaluate: Callable, bounds, spacing: float, comm=None, gradient: str = "evaluate"):
         s = float(spacing)
         if not (np.isfinite(s) and s > 0):
             raise ValueError(f"HermiteTable: spacing must be a positive length (mm), got {spacing!r}")
@@ -314,9 +314,15 @@ class HermiteTable:
         if nx * ny > self.MAX_NODES:
             raise ValueError(f"HermiteTable: spacing {s:g} mm over {xmax - xmin:g} x {ymax - ymin:g} mm needs "
                              f"{nx * ny:.3g} nodes, more than {self.MAX_NODES:.3g}: choose a larger spacing")
+        if gradient not in ("evaluate", "differences"):
+            raise ValueError(f"HermiteTable: gradient must be 'evaluate' or 'differences', got {gradient!r}")
         self.shape = (nx, ny)
         self.bounds = (xmin, xmin + (nx - 1) * s, ymin, ymin + (ny - 1) * s)
-        xs, ys = xmin + s * np.arange(nx), ymin + s * np.arange(ny)
+        # "differences": the heights on the grid and two more nodes on every side, the gradient by
+        # fourth-order central differences of them
+        ghost = 2 if gradient == "differences" else 0
+        xs, ys = xmin + s * np.arange(-ghost, nx + ghost), ymin + s * np.arange(-ghost, ny + ghost)
+        nx, ny = nx + 2 * ghost, ny + 2 * ghost
         # blocks of whole rows, evaluated alike whatever the number of ranks (the mould's own
         # iterations stop by batch: the same batches give the same round-off serially and in parallel)
         rank, size = (0, 1) if comm is None else (comm.rank, comm.size)
@@ -333,6 +339,14 @@ class HermiteTable:
                 mine.update(part)
         local = np.concatenate([mine[b] for b in range(len(blocks))])
         v = local.reshape(nx, ny, 3)
+        if ghost:
+            F = v[..., 0]
+            v = np.empty((nx - 4, ny - 4, 3))
+            v[..., 0] = F[2:-2, 2:-2]
+            v[..., 1] = (F[:-4, 2:-2] - 8 * F[1:-3, 2:-2] + 8 * F[3:-1, 2:-2] - F[4:, 2:-2]) / (12 * s)
+            v[..., 2] = (F[2:-2, :-4] - 8 * F[2:-2, 1:-3] + 8 * F[2:-2, 3:-1] - F[2:-2, 4:]) / (12 * s)
+            nx, ny = nx - 4, ny - 4
+            xs, ys = xs[2:-2], ys[2:-2]
         if not np.all(np.isfinite(v)):
             bad = np.argwhere(~np.all(np.isfinite(v), axis=-1))[0]
             raise ValueError(f"HermiteTable: evaluate gave a non-finite height or gradient at the grid node "
@@ -583,3 +597,81 @@ class GraphTool(RigidTool):
                 x[near], start=(closest[near, 0], closest[near, 1]))
             distance[near] = True
         return gap, n, closest, distance
+
+
+class FittedHeight:
+    """A height z = f(x, y) fitted to points on a surface that is a graph over (x, y): the
+    moving least-squares quadratic, ``fit(x, y) -> (f, grad f)``. For a triangulated mould, the
+    points are its vertices (and points sampled on its large facets: ``meshed_mould``).
+
+    At (x, y) the points within the support radius r in the x-y plane are weighted by the
+    Wendland function w = (1 - d/r)^4 (4 d/r + 1) of their distance d (C2, zero with its first
+    two derivatives at d = r), and the quadratic q(X, Y) = c0 + c1 X + c2 Y + c3 X^2 + c4 X Y +
+    c5 Y^2 in the offsets (X, Y) = ((x_i, y_i) - (x, y)) / r minimises sum w_i (q - z_i)^2;
+    f = c0 and the fit's slope (c1, c2) / r. With a fixed r, f is C2 in (x, y); where fewer than
+    ``min_points`` points lie within r, r grows locally to just beyond the ``min_points``-th (f
+    is only C0 in r there), and at most ``max_points`` (the nearest) count. Errors for points on
+    a smooth graph: O(r^3) in f, O(r^2) in its slope (the fit reproduces quadratics); within r of
+    a seam where the curvature jumps by [kappa], O([kappa] r^2) and O([kappa] r).
+
+    The slope (c1, c2) / r is not exactly the derivative of f: tabulate f alone and difference
+    it (``HermiteTable(gradient="differences")``) for a surface whose gradient is that of its
+    height. ``residual()``: the fit at every point less the point's own height: on a smooth graph
+    O(r^3); where the points do not lie on one graph (an overhang, an undercut, a vertical wall)
+    of the order of the wall's height. Raises ValueError for fewer than ``min_points`` points,
+    non-finite ones, or a non-positive radius.
+    """
+
+    #: points fitted per block (memory: max_points x 6 coefficients per point)
+    CHUNK = 20_000
+
+    def __init__(self, points, radius: float, min_points: int = 10, max_points: int = 32):
+        from scipy.spatial import cKDTree
+
+        P = np.asarray(points, dtype=float)
+        if P.ndim != 2 or P.shape[1] != 3 or not np.all(np.isfinite(P)):
+            raise ValueError(f"FittedHeight: points must be a finite (n, 3) array, got shape {P.shape}")
+        r = float(radius)
+        if not (np.isfinite(r) and r > 0):
+            raise ValueError(f"FittedHeight: radius = {radius!r} must be a positive length (mm)")
+        k, kmax = int(min_points), int(max_points)
+        if k < 7 or kmax < k:
+            raise ValueError(f"FittedHeight: min_points = {min_points!r} (at least 7: a quadratic, one of weight 0) "
+                             f"and max_points = {max_points!r} (at least min_points)")
+        if len(P) < k:
+            raise ValueError(f"FittedHeight: {len(P)} points, fewer than the {k} of one fit")
+        self.points, self.radius, self.min_points = P, r, k
+        self.max_points = min(kmax, len(P))
+        self._tree = cKDTree(P[:, :2])
+
+    def __call__(self, x, y):
+        x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
+        shape = x.shape
+        q = np.column_stack([x.ravel(), y.ravel()])
+        f, g = np.empty(len(q)), np.empty((len(q), 2))
+        for a in range(0, len(q), self.CHUNK):
+            b = min(a + self.CHUNK, len(q))
+            f[a:b], g[a:b] = self._fit(q[a:b])
+        return f.reshape(shape), g.reshape(shape + (2,))
+
+    def _fit(self, q):
+        d, idx = self._tree.query(q, k=self.max_points)
+        r = np.maximum(self.radius, d[:, self.min_points - 1] * (1.0 + 1e-6))[:, None]
+        P = self.points[idx]  # (m, k, 3)
+        X, Y = (P[..., 0] - q[:, :1]) / r, (P[..., 1] - q[:, 1:]) / r
+        t = np.minimum(d / r, 1.0)
+        w = (1.0 - t) ** 4 * (4.0 * t + 1.0)
+        A = np.stack([np.ones_like(X), X, Y, X * X, X * Y, Y * Y], axis=-1)  # (m, k, 6)
+        Aw = A * w[..., None]
+        N = np.einsum("mki,mkj->mij", Aw, A)
+        rhs = np.einsum("mki,mk->mi", Aw, P[..., 2])
+        # a whisker of Tikhonov on the curvature terms: points on a line (a mesh edge) leave the
+        # cross-line quadratic undetermined
+        N[:, 3:, 3:] += 1e-12 * np.trace(N, axis1=1, axis2=2)[:, None, None] * np.eye(3)
+        c = np.linalg.solve(N, rhs[..., None])[..., 0]
+        return c[:, 0], c[:, 1:3] / r
+
+    def residual(self) -> np.ndarray:
+        """The fit at every point less its height (n,), mm."""
+        f, _ = self(self.points[:, 0], self.points[:, 1])
+        return f - self.points[:, 2]
