@@ -98,12 +98,18 @@ class MeshedMould:
     faces are used); part: a bool mask over the triangles, or a second surface (points,
     triangles) lying on the mould. chamber_margin: the chamber is the mould's x-y bounding box
     grown by this (mm). floor: the floor's height beyond the mould (default its lowest point).
-    table: the height table's spacing (mm). fit_spacing: triangles with an edge longer than the fit's radius
-    (``FIT_RADIUS`` spacings) are sampled at this spacing (default the median edge; the fit's radius is ``FIT_RADIUS`` spacings). max_residual: the largest distance of a
-    vertex from the fitted height (default 0.1 mm + a quarter of the median edge: a coarse mesh of a crease is smoothed). reference: the
-    direction in the x-y plane the fibre angle is measured from (``surface_frame``; the twisted
-    plate's span is y). name: for messages (the file). comm: the table is built over its ranks;
-    every rank holds the whole mould.
+    table: the height table's spacing (mm). fit_spacing: s, the fit's radius is ``FIT_RADIUS`` s,
+    and triangles with an edge longer than that radius are sampled at spacing s (default: the
+    median edge). max_residual: the largest distance of a vertex from the fitted height (default
+    0.1 mm + a quarter of the median edge: a coarse mesh of a crease is rounded by the fit; not
+    checked within the fit's radius of the floor beyond the mould, where a mould standing above
+    the floor has a wall). reference: the direction in the x-y plane the fibre angle is measured
+    from (``surface_frame``; the twisted plate's span is y). name: for messages (the file). comm:
+    the table is built over its ranks; every rank holds the whole mould.
+
+    Attributes: ``table`` (the ``HermiteTable`` a ``GraphTool`` takes), ``fit``, ``chamber_bounds``,
+    ``floor``, ``fit_residual_max`` (mm), ``vertices``, ``triangles``, ``part_points``,
+    ``part_triangles``, ``median_edge``.
     """
 
     def __init__(self, points, triangles, part, name: str = "mould", chamber_margin: float = 0.0,
