@@ -9,17 +9,18 @@
 # scene `forming` takes it as a file, with the part as a named surface (STEP, `.msh`) or as a
 # second file (STL, OBJ); the chamber, the rim and the preform are derived from them. Here the
 # "CAD" is a ridge written as STL by numpy, a bump z = A exp(-(x/w)^2) running along y (for
-# |y| < 70 mm, then falling smoothly to the floor by |y| = 110 mm), its crest the part; the flat UD preform (fibres along y, the part's hull plus 10 mm) is formed
-# onto it by the double diaphragm at 0.02 MPa. On the command line the same run is
+# |y| < 70 mm, then falling smoothly to the floor by |y| = 110 mm), its crest the part; the
+# flat UD preform (fibres along y, the part's hull plus 10 mm) is formed onto it by the double
+# diaphragm at 0.02 MPa. On the command line the same run is
 #
 #     fenform run forming --set mould=ridge.stl --set part=crest.stl
 #
-# Over the part the ridge is developable (a cylinder over x): fibres along its generators (y) drape onto it
-# unsheared, so the formed fibre angle to y is small, and the preform lies on the ridge (the
-# lower diaphragm and half the preform below it, 1.125 mm).
+# Over the part the ridge is developable (a cylinder over x): fibres along its generators (y)
+# drape onto it unsheared, so the formed fibre angle to y is small, and the preform lies on the
+# ridge (the lower diaphragm and half the preform below it, 1.125 mm).
 #
 # Size: `FENFORM_DEMO_H` sets the stack's element size (16 mm by default; the tests take 8 mm):
-# about 10 s serially.
+# about 7 s serially.
 
 # %%
 import json
@@ -95,6 +96,6 @@ if comm.rank == 0:
     print(f"over the crest the preform's mid-surface lies {lift.min():.3f} to {lift.max():.3f} mm from the ridge "
           "(the layers below it: 1.125 mm)")
     assert summary["status"] == "completed" and formed["part_coverage"] == 1.0
-    # measured 0.020 to 0.036 mm closer at h = 8 and 16 mm: the penalty contact's penetration p / k = 0.02 mm
+    # measured 0.020 to 0.036 mm closer at h = 8 and 16 mm: the penalty's penetration p / k = 0.02 mm
     assert np.all(np.abs(lift - 1.125) < 0.1)
     assert formed["fibre_angle_deg"]["mean_abs"] < 1.0
