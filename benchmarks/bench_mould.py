@@ -6,8 +6,9 @@ forming through it (docs/performance.md, "Forming onto a meshed mould").
    region, and the contact update of a 4 mm stack (the query and linearisation of ``build_tool``'s
    offset tool at the nodes of a formed stack), analytic table against fitted, medians of 5.
 2. ``forming``: the forming run at ``--h`` with the analytic tool, ``tool = mesh`` at each tool mesh
-   size, and the ``forming`` scene on the 1 mm mesh exported as STL: wall time, steps, Newton
-   iterations and the formed figures; medians of ``--repeats`` wall times.
+   size, and the ``forming`` scene on the 1 mm mesh exported as STL (the same preform outline): wall
+   time (with the STL's reading and fit), steps, Newton iterations and the formed figures, the fibre
+   angle to the span for all; medians of ``--repeats`` wall times.
 
     python benchmarks/bench_mould.py tool
     python benchmarks/bench_mould.py forming --h 16 8 --repeats 3
@@ -94,7 +95,22 @@ def bench_tool(tool_h):
         "contact update, 40 k nodes (ms)": ("update_ms", "{:.0f}")})
 
 
-def bench_forming(hs, tool_h, ranks, repeats):
+def span_angle(vtu) -> dict:
+    """The mean and largest formed fibre angle to the twisted plate's span over its part, from a
+    formed preform's cells (``forming.fibre_angle_deg``, as ``twisted-plate-forming`` reports it)."""
+    import meshio
+
+    from fenform.forming import fibre_angle_deg
+    from fenform.mould import PART, TwistedPlate
+
+    plate, m = TwistedPlate(), meshio.read(vtu)
+    c = m.points[m.cells_dict["triangle"]].mean(axis=1)
+    on = plate.evaluate(c[:, 0], c[:, 1])[1] == PART
+    a = fibre_angle_deg(plate, c[on], m.cell_data["fibre_direction"][0][on])
+    return {"mean": float(a.mean()), "max": float(a.max())}
+
+
+def bench_forming(hs, tool_h, ranks, repeats, kinds_wanted=None):
     import meshio
 
     from fenform import compat
@@ -116,13 +132,17 @@ def bench_forming(hs, tool_h, ranks, repeats):
         kinds += [(f"mesh {t:g} mm", "twisted-plate-forming", ["tool=mesh", f"tool_mesh_h={t}"]) for t in tool_h]
         kinds += [("STL 1 mm (forming scene)", "forming",
                    [f"mould={d}/mould.stl", f"part={d}/part.stl", f"preform_outline={d}/outline.csv"])]
+        if kinds_wanted:
+            kinds = [k for k in kinds if k[0].split()[0].lower() in kinds_wanted]
         for h in hs:
             for kind, scene, sets in kinds:
                 walls, s = [], None
                 for _ in range(repeats):
                     try:
-                        s = run_scene(scene, [f"h={h}", "pictures=false", "fields=false", *sets], ranks)
-                        walls.append(s["wall_time_s"]["total"])
+                        s = run_scene(scene, [f"h={h}", "pictures=false", "fields=false", *sets], ranks,
+                                      out=f"{d}/run")
+                        # the forming scene reads and fits its mould before the run: its time counts
+                        walls.append(s["wall_time_s"]["total"] + s.get("mould", {}).get("read_time_s", 0.0))
                     except RuntimeError as err:
                         print(f"{kind} at h = {h}: failed: {str(err).splitlines()[-1]}", flush=True)
                         s = None
@@ -135,6 +155,8 @@ def bench_forming(hs, tool_h, ranks, repeats):
                                  "coverage": float("nan")})
                     continue
                 f = s["formed"]
+                if scene == "forming":  # its angle is to y: the twisted plate's, to the span, from its cells
+                    f["fibre_angle_deg"] = span_angle(f"{d}/run/formed_preform.vtu")
                 rows.append({"tool": kind, "h_mm": h, "ranks": ranks, "status": s["status"],
                              "wall_s": statistics.median(walls), "steps": len(s["steps"]),
                              "newton": s["newton_iterations"], "distance_mean_mm": f["distance_to_part_mean_mm"],
@@ -144,7 +166,7 @@ def bench_forming(hs, tool_h, ranks, repeats):
                              "angle_max_deg": f["fibre_angle_deg"]["max"],
                              "coverage": f["part_coverage"]})
                 print(rows[-1], flush=True)
-    tag = "-".join(f"{h:g}" for h in hs) + f"-n{ranks}"
+    tag = "-".join(f"{h:g}" for h in hs) + f"-n{ranks}" + ("-" + "-".join(kinds_wanted) if kinds_wanted else "")
     write_csv(OUT / f"forming-{tag}.csv", rows)
     write_markdown(OUT / f"forming-{tag}.md", rows, {
         "tool": ("tool", "{}"), "h (mm)": ("h_mm", "{:g}"), "ranks": ("ranks", "{}"),
@@ -162,12 +184,13 @@ def main():
     ap.add_argument("--h", type=float, nargs="+", default=[16.0, 8.0])
     ap.add_argument("--ranks", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--kinds", nargs="+", choices=("analytic", "mesh", "stl"), help="forming: only these tools")
     a = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     if a.what == "tool":
         bench_tool(a.tool_h)
     else:
-        bench_forming(a.h, [t for t in a.tool_h if t <= 2.0], a.ranks, a.repeats)
+        bench_forming(a.h, [t for t in a.tool_h if t <= 2.0], a.ranks, a.repeats, a.kinds)
 
 
 if __name__ == "__main__":

@@ -12,9 +12,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_scene(scene: str, sets: list[str], ranks: int = 1) -> dict:
-    """`fenform run SCENE --set ...` in a fresh process (on `ranks` MPI ranks); its summary."""
-    with tempfile.TemporaryDirectory() as d:
+def run_scene(scene: str, sets: list[str], ranks: int = 1, out: str | None = None) -> dict:
+    """`fenform run SCENE --set ...` in a fresh process (on `ranks` MPI ranks); its summary. The
+    output goes to a temporary folder, or to ``out`` (kept)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        d = out or tmp
         cmd = [sys.executable, "-m", "fenform", "-q", "run", scene, *[x for s in sets for x in ("--set", s)],
                "--out", d]
         if ranks > 1:

@@ -314,41 +314,65 @@ class Forming:
     params = in_sections(params, sections({"mould": ("mould", "part", "mould_h", "chamber_margin"),
                                            "preform": ("fibre_angle", "preform_outline")}))
 
+    #: the last mould read (``mould``): ``check`` reads it, so a bad file is refused before the
+    #: run starts, and the run takes it from here
+    _cache: dict = {}
+
     @staticmethod
     def mould(v: dict, comm=MPI.COMM_WORLD):
-        """The ``MeshedMould`` of the parameters (ConfigError naming the file and what is wrong)."""
+        """The ``MeshedMould`` of the parameters, read once per file, part and fit options
+        (ConfigError naming the file and what is wrong). Collective over ``comm``."""
         from ..meshed_mould import read_mould
 
         if not v["mould"]:
             raise ConfigError("parameter 'mould': give the mould's file (--set mould=FILE)")
+        path = Path(v["mould"])
+        if not path.is_file():
+            raise ConfigError(f"parameter 'mould': '{v['mould']}': no such file")
+        part = Path(v["part"])
+        key = (str(path.resolve()), path.stat().st_mtime, v["part"], part.stat().st_mtime if part.is_file() else 0,
+               v["mould_h"], v["chamber_margin"], v["tool_table"], v["fibre_angle"], comm.size)
+        cached = Forming._cache.get("mould")
+        if cached is not None and cached[0] == key:
+            return cached[1]
         a = math.radians(v["fibre_angle"])
+        start = time.perf_counter()
         try:
-            return read_mould(v["mould"], part=v["part"], h=v["mould_h"], comm=comm,
-                              chamber_margin=v["chamber_margin"], table=v["tool_table"] or 0.5,
-                              reference=(math.cos(a), math.sin(a)))
+            mould = read_mould(v["mould"], part=v["part"], h=v["mould_h"], comm=comm,
+                               chamber_margin=v["chamber_margin"], table=v["tool_table"] or 0.5,
+                               reference=(math.cos(a), math.sin(a)))
         except ValueError as err:
             raise ConfigError(f"parameter 'mould': {err}") from err
+        mould.read_time_s = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+        Forming._cache["mould"] = (key, mould)
+        return mould
+
+    @staticmethod
+    def preform(v: dict, mould):
+        """The flat preform: ``preform_outline``'s (UD) or None (the mould's default outline),
+        checked to lie inside the chamber (ConfigError)."""
+        if v["preform_outline"]:
+            preform = forming.FlatPreform(read_outline(v["preform_outline"]), source=v["preform_outline"])
+            check_outline(preform.outline, mould, f"parameter 'preform_outline' ('{v['preform_outline']}')")
+            return preform
+        check_outline(mould.preform_outline(v["preform_margin"]), mould, "parameter 'preform_margin'")
+        return None
 
     @staticmethod
     def check(v: dict):
+        """The shared checks, then the mould read and the preform placed on it (collective: reading
+        a mould fits it, a few seconds; the run reuses it)."""
         check_common(v)
-        if not v["mould"]:
-            raise ConfigError("parameter 'mould': give the mould's file (--set mould=FILE)")
-        if not Path(v["mould"]).is_file():
-            raise ConfigError(f"parameter 'mould': '{v['mould']}': no such file")
         if v["preform_outline"]:
             read_outline(v["preform_outline"])
+        Forming.preform(v, Forming.mould(v))
 
     @staticmethod
     def run(v: dict, out):
         mould = Forming.mould(v, out.comm)
-        if v["preform_outline"]:
-            preform = forming.FlatPreform(read_outline(v["preform_outline"]), source=v["preform_outline"])
-            check_outline(preform.outline, mould, f"parameter 'preform_outline' ('{v['preform_outline']}')")
-        else:
-            preform = None
-            check_outline(mould.preform_outline(v["preform_margin"]), mould, "parameter 'preform_margin'")
+        preform = Forming.preform(v, mould)
         out.summary["mould"] = {"file": v["mould"], "part": v["part"], "chamber_mm": list(mould.chamber_bounds),
                                 "floor_mm": mould.floor, "part_area_mm2": mould.part_area(),
-                                "triangles": int(len(mould.triangles)), "fit_residual_max_mm": mould.fit_residual_max}
+                                "triangles": int(len(mould.triangles)), "fit_residual_max_mm": mould.fit_residual_max,
+                                "read_time_s": mould.read_time_s}
         return form(v, out, mould, Forming.name, preform)
