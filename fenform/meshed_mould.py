@@ -43,6 +43,8 @@ REST = FLOOR
 MIN_PART_NZ = 0.01
 #: the fit's support radius, in sample spacings (about 14 points within it on a triangulation)
 FIT_RADIUS = 2.0
+#: the most floor samples a mould's fit takes (``fit_spacing`` against the chamber's size)
+MAX_SAMPLES = 4_000_000
 #: mm beyond the chamber covered by the height table (a sheet pressed past a wall)
 TABLE_MARGIN = 10.0
 
@@ -97,19 +99,22 @@ class MeshedMould:
     points (n, 3), triangles (m, 3): the mould's surface (any orientation; a closed solid's top
     faces are used); part: a bool mask over the triangles, or a second surface (points,
     triangles) lying on the mould. chamber_margin: the chamber is the mould's x-y bounding box
-    grown by this (mm). floor: the floor's height beyond the mould (default its lowest point).
-    table: the height table's spacing (mm). fit_spacing: s, the fit's radius is ``FIT_RADIUS`` s,
-    and triangles with an edge longer than that radius are sampled at spacing s (default: the
-    median edge). max_residual: the largest distance of a vertex from the fitted height (default
-    0.1 mm + a quarter of the median edge: a coarse mesh of a crease is rounded by the fit; not
-    checked within the fit's radius of the floor beyond the mould, where a mould standing above
-    the floor has a wall). reference: the direction in the x-y plane the fibre angle is measured
-    from (``surface_frame``; the twisted plate's span is y). name: for messages (the file). comm:
-    the table is built over its ranks; every rank holds the whole mould.
+    grown by this (mm). floor: the floor's height beyond the mould (default its lowest point), sampled
+    farther than the fit's radius from the mould (a mould standing above the floor gets a wall
+    at its edge, rounded outside it). table: the height table's spacing (mm). fit_spacing: s, the
+    fit's radius is ``FIT_RADIUS`` s, and triangles with an edge longer than that radius are
+    sampled at spacing s (default: the median edge of the upward faces, at most 5 % of the
+    mould's extent). max_residual: the largest distance of a vertex from the fitted height
+    (default 0.1 mm + s / 4: a coarse mesh of a crease is rounded by the fit). reference: the
+    direction in the x-y plane the fibre angle is measured from (``surface_frame``; the twisted
+    plate's span is y). name: for messages (the file). comm: the table is built over its ranks;
+    every rank holds the whole mould.
 
     Attributes: ``table`` (the ``HermiteTable`` a ``GraphTool`` takes), ``fit``, ``chamber_bounds``,
-    ``floor``, ``fit_residual_max`` (mm), ``vertices``, ``triangles``, ``part_points``,
-    ``part_triangles``, ``median_edge``.
+    ``floor``, ``fit_residual_max`` (mm: the largest distance of an upward vertex from the fit, a
+    check of the height field, not the tool's accuracy), ``edge_height`` (mm: the highest point of
+    the mould's edge above the floor, the wall the fit rounds outside it), ``fit_spacing`` (mm),
+    ``vertices``, ``triangles``, ``part_points``, ``part_triangles``, ``median_edge``.
     """
 
     def __init__(self, points, triangles, part, name: str = "mould", chamber_margin: float = 0.0,
@@ -117,21 +122,33 @@ class MeshedMould:
                  max_residual: float | None = None, reference=(0.0, 1.0), comm=None):
         comm = MPI.COMM_SELF if comm is None else comm
         self.name = name
-        P, T = _weld(np.asarray(points, dtype=float), np.asarray(triangles, dtype=np.int64), 1e-9)
+
+        def positive(value, what, zero=False):
+            v = float(value)
+            if not (math.isfinite(v) and (v >= 0 if zero else v > 0)):
+                raise ValueError(f"{name}: {what} = {value!r} must be a {'length >= 0' if zero else 'positive length'}"
+                                 " (mm)")
+            return v
+
+        P0 = np.asarray(points, dtype=float)
+        if P0.ndim != 2 or P0.shape[1] != 3 or not np.all(np.isfinite(P0)):
+            raise ValueError(f"{name}: the mould's points must be finite (n, 3) coordinates, got shape {P0.shape}"
+                             + ("" if P0.ndim != 2 or np.all(np.isfinite(P0)) else " with NaN or inf"))
+        P, T = _weld(P0, np.asarray(triangles, dtype=np.int64), 1e-9)
         if len(T) == 0:
             raise ValueError(f"{name}: the mould has no triangles")
-        (A, B, C), edge, normal, area = _triangle_geometry(P, T)
         T = _orient(P, T, _edges(T)[1], np.array([0.0, 0.0, 1.0]))
         (_, _, _), edge, normal, area = _triangle_geometry(P, T)
-        median = float(np.median(edge))
         top = normal[:, 2] > 1e-6  # the faces seen from above (an open surface is oriented up)
         if not np.any(top):
             raise ValueError(f"{name}: no triangle of the mould faces up")
         # the part: triangles of the mould, or a surface of its own
-        if isinstance(part, tuple):
+        if isinstance(part, (tuple, list)):
             Q, U = _weld(np.asarray(part[0], dtype=float), np.asarray(part[1], dtype=np.int64), 1e-9)
             if len(U) == 0:
                 raise ValueError(f"{name}: the part has no triangles")
+            if not np.all(np.isfinite(Q)):
+                raise ValueError(f"{name}: the part has NaN or inf coordinates")
             U = _orient(Q, U, _edges(U)[1], np.array([0.0, 0.0, 1.0]))
         else:
             mask = np.asarray(part, dtype=bool)
@@ -153,60 +170,69 @@ class MeshedMould:
         self.part_points, self.part_triangles = Q, U
         # the chamber and the floor
         Pt = P[np.unique(T[top])]
-        m = float(chamber_margin)
-        if not (math.isfinite(m) and m >= 0):
-            raise ValueError(f"{name}: chamber_margin = {chamber_margin!r} must be a length >= 0 (mm)")
+        m = positive(chamber_margin, "chamber_margin", zero=True)
         lo, hi = Pt[:, :2].min(axis=0) - m, Pt[:, :2].max(axis=0) + m
         self.chamber_bounds = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
-        self.floor = float(P[:, 2].min() if floor is None else floor)
-        s = median if fit_spacing is None else float(fit_spacing)
-        if not (math.isfinite(s) and s > 0):
-            raise ValueError(f"{name}: fit_spacing = {fit_spacing!r} must be a positive length (mm)")
+        self.floor = float(P[:, 2].min()) if floor is None else float(floor)
+        if not math.isfinite(self.floor):
+            raise ValueError(f"{name}: floor = {floor!r} must be a height (mm)")
+        # the sample spacing: the median edge, but at most 5 % of the mould's extent (a CAD block
+        # of twelve triangles has a median edge of its own size)
+        extent = float(np.ptp(Pt[:, :2], axis=0).max())
+        median = float(np.median(edge[top]))
+        s = min(median, extent / 20) if fit_spacing is None else positive(fit_spacing, "fit_spacing")
+        b = TABLE_MARGIN + 3 * FIT_RADIUS * s
+        count = ((hi[0] - lo[0] + 2 * b) / s + 1) * ((hi[1] - lo[1] + 2 * b) / s + 1)
+        if count > MAX_SAMPLES:
+            raise ValueError(f"{name}: fit_spacing = {s:.3g} mm over the {hi[0] - lo[0]:.4g} x {hi[1] - lo[1]:.4g} "
+                             f"mm chamber needs {count:.3g} floor samples, more than {MAX_SAMPLES:.3g}")
         # points on the facets carry the chord error: only facets longer than the fit's radius
         # (a CAD export's large flat ones), which would leave it too few points, are sampled
         (_, _, _), top_edge, _, _ = _triangle_geometry(P, T[top])
         extra, _, _ = subdivide(P, T[top][top_edge > FIT_RADIUS * s], s)
-        samples = [Pt, extra]
-        # the floor beyond the mould: a grid of spacing s outside the faces' x-y projection
-        b = TABLE_MARGIN + 3 * s
+        # the floor beyond the mould: a grid of spacing s farther than the fit's radius from the
+        # faces' x-y projection, so that the fit over the mould sees the mould alone (a mould standing
+        # above the floor has a wall at its edge, rounded outside it)
         gx = np.arange(lo[0] - b, hi[0] + b + s, s)
         gy = np.arange(lo[1] - b, hi[1] + b + s, s)
         G = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
-        far = self._outside_projection(G, P, T[top], 0.5 * s)
+        far = self._outside_projection(G, P, T[top], FIT_RADIUS * s)
         floor_points = np.column_stack([G[far], np.full(int(far.sum()), self.floor)])
-        samples.append(floor_points)
-        self.fit = FittedHeight(np.vstack(samples), radius=FIT_RADIUS * s)
-        # the mould a height field: every upward vertex on the fitted height, but those whose fit
-        # reaches the floor beyond the mould (a mould standing above the floor has a wall there,
-        # which the fit rounds)
+        self.fit = FittedHeight(np.vstack([Pt, extra, floor_points]), radius=FIT_RADIUS * s)
+        # the mould a height field: every upward vertex on the fitted height
         res = self.fit.residual()[: len(Pt)]
-        if len(floor_points):
-            from scipy.spatial import cKDTree
-
-            res[cKDTree(floor_points[:, :2]).query(Pt[:, :2])[0] < FIT_RADIUS * s] = 0.0
-        tol = 0.1 + 0.25 * median if max_residual is None else float(max_residual)
+        tol = 0.1 + 0.25 * s if max_residual is None else positive(max_residual, "max_residual")
         if np.abs(res).max() > tol:
             i = int(np.argmax(np.abs(res)))
             raise ValueError(f"{name}: the mould is not a height field over (x, y) (an overhang, an undercut or a "
                              f"wall): the vertex at ({Pt[i, 0]:.4g}, {Pt[i, 1]:.4g}, {Pt[i, 2]:.4g}) mm lies "
-                             f"{abs(res[i]):.3g} mm from the fitted surface (max_residual {tol:.3g} mm)")
+                             f"{abs(res[i]):.3g} mm from the surface fitted to its neighbours (at most {tol:.3g} mm)")
         self.fit_residual_max = float(np.abs(res).max())
+        # the tallest wall at the mould's edge: its boundary's height above the floor
+        edges, tri_edges = _edges(T[top])
+        boundary = np.unique(edges[np.bincount(tri_edges.ravel(), minlength=len(edges)) == 1])
+        self.edge_height = float(np.max(P[boundary, 2]) - self.floor) if len(boundary) else 0.0
         xmin, xmax, ymin, ymax = self.chamber_bounds
         self.table = HermiteTable(self.fit, (xmin - TABLE_MARGIN, xmax + TABLE_MARGIN, ymin - TABLE_MARGIN,
-                                             ymax + TABLE_MARGIN), table, comm=comm, gradient="differences")
+                                             ymax + TABLE_MARGIN), positive(table, "table"), comm=comm,
+                                  gradient="differences")
         off = self.table(Q[:, 0], Q[:, 1])[0] - Q[:, 2]
-        if np.abs(off).max() > tol + 0.01 * median:
+        if np.abs(off).max() > tol + 0.01 * s:
             i = int(np.argmax(np.abs(off)))
             raise ValueError(f"{name}: the part does not lie on the mould: its vertex at ({Q[i, 0]:.4g}, "
                              f"{Q[i, 1]:.4g}, {Q[i, 2]:.4g}) mm is {abs(off[i]):.3g} mm from it")
-        r = np.asarray(reference, dtype=float).reshape(-1)[:2]
-        if not (np.all(np.isfinite(r)) and np.linalg.norm(r) > 0):
+        r = np.asarray(reference, dtype=float).reshape(-1)
+        if not (r.shape == (2,) and np.all(np.isfinite(r)) and np.linalg.norm(r) > 0):
             raise ValueError(f"{name}: reference = {reference!r} must be a direction (x, y)")
         self.reference = np.array([r[0], r[1], 0.0]) / np.linalg.norm(r)
         from matplotlib.tri import Triangulation
 
-        self._finder = Triangulation(Q[:, 0], Q[:, 1], U).get_trifinder()
-        self.vertices, self.triangles, self.median_edge = P, T, median
+        try:
+            self._finder = Triangulation(Q[:, 0], Q[:, 1], U).get_trifinder()
+        except (ValueError, RuntimeError) as err:
+            raise ValueError(f"{name}: the part's triangles overlap in the x-y plane (not a height field): "
+                             f"{err}") from err
+        self.vertices, self.triangles, self.median_edge, self.fit_spacing = P, T, median, s
         self.part_area_ = float(parea.sum())
 
     @classmethod
@@ -238,8 +264,9 @@ class MeshedMould:
 
     # ------------------------------------------------------------------ what forming asks
     def evaluate(self, x, y, gradient: bool = False):
-        """(z, label) or (z, label, grad) at arrays x, y, as ``TwistedPlate.evaluate``: labels PART,
-        REST (the rest of the mould and the floor), OUTSIDE beyond the chamber."""
+        """(z, label) or (z, label, grad) at arrays x, y (mm), as ``TwistedPlate.evaluate``: the fitted
+        height z (mm, shape of x), labels PART, REST (the rest of the mould and the floor), OUTSIDE
+        beyond the chamber (int32), grad z (shape + (2,))."""
         x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
         z, g = self.table(x, y)
         label = np.where(self._finder(x.ravel(), y.ravel()) >= 0, PART, REST).reshape(x.shape).astype(np.int32)
@@ -248,7 +275,7 @@ class MeshedMould:
         return (z, label, g) if gradient else (z, label)
 
     def height(self, x, y):
-        """z = T(x, y) (mm), the fitted height."""
+        """z = T(x, y) (mm, the shape of x), the fitted height at arrays x, y (mm)."""
         return self.table(x, y)[0]
 
     def surface_frame(self, points):
@@ -271,6 +298,7 @@ class MeshedMould:
         return c, w
 
     def part_area(self, n: int = 48) -> float:
+        """The part's area (mm^2), the sum of its triangles' (``n``: for ``TwistedPlate``'s signature)."""
         return self.part_area_
 
     def outline(self, which: str = "part", n: int | None = None) -> np.ndarray:
@@ -313,20 +341,25 @@ class MeshedMould:
         ring = xy[ConvexHull(xy).vertices][:, None, :] + margin * np.stack([np.cos(a), np.sin(a)], -1)[None]
         pts = ring.reshape(-1, 2) if margin > 0 else xy[ConvexHull(xy).vertices]
         pts = pts[ConvexHull(pts).vertices]
-        closed = np.vstack([pts, pts[:1]])
-        arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))])
-        t = np.linspace(0.0, arc[-1], max(8, int(math.ceil(arc[-1] / spacing))), endpoint=False)
-        return np.column_stack([np.interp(t, arc, closed[:, 0]), np.interp(t, arc, closed[:, 1])])
+        # each hull edge cut into pieces of at most ``spacing``, its corners kept; corners closer than
+        # spacing / 4 to the last one kept merged (the arcs' points)
+        out = []
+        for a, b in zip(pts, np.roll(pts, -1, axis=0)):
+            if out and np.linalg.norm(a - out[-1]) < spacing / 4:
+                continue
+            k = max(1, int(math.ceil(np.linalg.norm(b - a) / spacing)))
+            out.extend(a + (b - a) * (np.arange(k)[:, None] / k))
+        return np.array(out)
 
 
 # ---------------------------------------------------------------------------------- files
 def _read_surface(path):
-    """(points, triangles, cell groups {name: bool mask}) of a surface file, on the calling rank:
-    gmsh for .msh, .step/.stp (meshed at the caller's size), meshio for the rest."""
+    """(points, triangles) of a surface file meshio reads (quadrilaterals split in two), on the
+    calling rank."""
     import meshio
 
     m = meshio.read(path)
-    tris, groups = [], {}
+    tris = []
     for c in m.cells:
         if c.type == "triangle":
             tris.append(c.data)
@@ -338,14 +371,12 @@ def _read_surface(path):
     P = np.asarray(m.points, dtype=float)
     if P.shape[1] == 2:
         P = np.column_stack([P, np.zeros(len(P))])
-    return P, np.vstack(tris).astype(np.int64), groups
+    return P, np.vstack(tris).astype(np.int64)
 
 
 def _gmsh_surface(path, h: float, part_name: str):
     """(points, triangles, part mask) of a .msh (its 2D physical group ``part_name``) or a STEP/IGES
     file (its surfaces labelled ``part_name``, ``mould._label_match``; meshed at size h)."""
-    import gmsh
-
     from .meshing import gmsh_session
     from .mould import _label_match
 
@@ -374,11 +405,12 @@ def _gmsh_surface(path, h: float, part_name: str):
         tris, mask = [], []
         for _, s in g.model.getEntities(2):
             for et, nodes in zip(*g.model.mesh.getElements(2, s)[::2]):
-                nn = g.model.mesh.getElementProperties(et)[3]
-                t = pos[np.asarray(nodes, np.int64).reshape(-1, nn)[:, :3]]
+                props = g.model.mesh.getElementProperties(et)
+                nn, corners = props[3], props[5]
+                e = pos[np.asarray(nodes, np.int64).reshape(-1, nn)]
+                t = e[:, :3] if corners == 3 else np.concatenate([e[:, [0, 1, 2]], e[:, [0, 2, 3]]])
                 tris.append(t)
                 mask.append(np.full(len(t), s in part_tags))
-    del gmsh
     if not tris:
         raise ValueError("no surface triangles")
     if not part_tags:
@@ -388,11 +420,13 @@ def _gmsh_surface(path, h: float, part_name: str):
 
 def read_mould(path, part: str = "part", h: float = 4.0, comm=MPI.COMM_WORLD, **kw) -> MeshedMould:
     """A ``MeshedMould`` from a file: STEP or IGES (the part: the surfaces labelled ``part``; meshed
-    with gmsh at size ``h`` mm), gmsh ``.msh`` (the part: the 2D physical group ``part``), or any
+    with gmsh at size ``h`` mm, which only these take), gmsh ``.msh`` (the part: the 2D physical group ``part``), or any
     surface meshio reads (STL, OBJ, PLY, VTU, ...: the part is then a second such file, ``part`` its
     path). Rank 0 reads, every rank gets the mould. ``kw``: ``MeshedMould``'s options. Raises
     ValueError naming the file and what is wrong."""
     path = Path(path)
+    if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+        raise ValueError(f"mould '{path}': the mesh size h = {h!r} must be a positive length (mm)")
     data, err = None, None
     if comm.rank == 0:
         try:
@@ -402,7 +436,7 @@ def read_mould(path, part: str = "part", h: float = 4.0, comm=MPI.COMM_WORLD, **
                 P, T, mask = _gmsh_surface(path, float(h), part)
                 data = (P, T, mask)
             else:
-                P, T, _ = _read_surface(path)
+                P, T = _read_surface(path)
                 part_path = Path(part)
                 if part == "part" or part_path.suffix == "":
                     raise ValueError(f"a {path.suffix or 'plain'} file has no named surfaces: give the part as a "
@@ -410,12 +444,12 @@ def read_mould(path, part: str = "part", h: float = 4.0, comm=MPI.COMM_WORLD, **
                 if not part_path.is_file():
                     raise ValueError(f"the part file '{part}': no such file")
                 try:
-                    Q, U, _ = _read_surface(part_path)
+                    Q, U = _read_surface(part_path)
                 except Exception as e:
                     raise ValueError(f"the part file '{part}': {e}") from e
                 data = (P, T, (Q, U))
         except Exception as e:  # reported on every rank
-            err = str(e)
+            err = str(e) or type(e).__name__
     data, err = comm.bcast((data, err), root=0)
     if err is not None:
         raise ValueError(f"mould '{path}': {err}")

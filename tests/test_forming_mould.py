@@ -78,9 +78,9 @@ def dome_step(tmp_path_factory, comm):
 def test_twisted_plate_through_its_stl_forms_as_the_analytic_one(plate_stl, tmp_path_factory, comm):
     """The twisted plate's 1 mm mesh as STL through the ``forming`` scene (the same preform outline,
     h = 8 mm) against ``twisted-plate-forming`` with the analytic tool: the formed preforms' nodes
-    within 0.2 mm, the fibres within 0.1 deg cell by cell on the part (measured 0.068 mm and 0.027
-    deg), the mean fibre angle to the span within 0.01 deg (0.0015), the distance to the part and
-    the penetration within 0.001 and 0.005 mm (2e-5, 1e-6)."""
+    within 0.2 mm, the fibres within 0.08 deg cell by cell on the part (measured 0.068 mm and
+    0.027 deg), the mean fibre angle to the span within 0.005 deg (0.0015), the distance to the
+    part and the penetration within 1e-4 mm (2e-5, 1e-6)."""
     d = plate_stl
     analytic = _folder(tmp_path_factory, comm, "analytic")
     a = run("twisted-plate-forming", analytic, comm=comm, h=8.0, pictures=False, fields=False)
@@ -91,8 +91,8 @@ def test_twisted_plate_through_its_stl_forms_as_the_analytic_one(plate_stl, tmp_
     assert m["steps"][-1]["net_pressure_MPa"] == pytest.approx(0.02)
     assert m["mould"]["part_area_mm2"] == pytest.approx(TwistedPlate().part_area(), rel=1e-4)
     fa, fm = a["formed"], m["formed"]
-    assert fm["distance_to_part_mean_mm"] == pytest.approx(fa["distance_to_part_mean_mm"], abs=1e-3)
-    assert fm["max_penetration_part_mm"] == pytest.approx(fa["max_penetration_part_mm"], abs=5e-3)
+    assert fm["distance_to_part_mean_mm"] == pytest.approx(fa["distance_to_part_mean_mm"], abs=1e-4)
+    assert fm["max_penetration_part_mm"] == pytest.approx(fa["max_penetration_part_mm"], abs=1e-4)
     assert fm["part_coverage"] == pytest.approx(fa["part_coverage"], abs=2e-3)
     if comm.rank == 0:
         va = meshio.read(f"{analytic}/formed_preform.vtu")
@@ -104,10 +104,10 @@ def test_twisted_plate_through_its_stl_forms_as_the_analytic_one(plate_stl, tmp_
         on = plate.evaluate(c[:, 0], c[:, 1])[1] == PART
         da, dm = va.cell_data["fibre_direction"][0][on], vm.cell_data["fibre_direction"][0][on]
         cos = np.abs(np.sum(da * dm, axis=1)) / np.linalg.norm(da, axis=1) / np.linalg.norm(dm, axis=1)
-        assert np.degrees(np.arccos(np.clip(cos, 0, 1))).max() < 0.1
+        assert np.degrees(np.arccos(np.clip(cos, 0, 1))).max() < 0.08
         cm = vm.points[vm.cells_dict["triangle"]].mean(axis=1)[on]
         assert fibre_angle_deg(plate, cm, dm).mean() == pytest.approx(fibre_angle_deg(plate, c[on], da).mean(),
-                                                                       abs=0.01)
+                                                                       abs=0.005)
 
 
 @pytest.mark.slow

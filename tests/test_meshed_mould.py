@@ -53,8 +53,9 @@ def test_fitted_height_reproduces_quadratics():
 
 def test_hermite_table_of_differenced_heights_is_exact_on_cubics():
     """``gradient="differences"``: the heights alone, differenced at fourth order, give the
-    bicubic Hermite table of a cubic exactly (value, gradient and Hessian), the f evaluations only."""
-    f = lambda x, y: x ** 3 - 2 * x * x * y + 0.5 * y ** 3 + x * y - y + 2.0  # noqa: E731
+    bicubic Hermite table of a cubic exactly (value, gradient and Hessian; the cross derivative
+    too, on the grid's edge rows), the f evaluations only."""
+    f = lambda x, y: x ** 3 - 2 * x * x * y + 0.7 * x * y * y + 0.5 * y ** 3 + x * y - y + 2.0  # noqa: E731
     calls = []
 
     def heights(x, y):
@@ -65,10 +66,10 @@ def test_hermite_table_of_differenced_heights_is_exact_on_cubics():
     x, y = np.random.default_rng(2).uniform([-1, -2], [1, 1.5], (300, 2)).T
     z, g, (hxx, hxy, hyy) = table(x, y, hessian=True)
     assert np.max(np.abs(z - f(x, y))) < 1e-11
-    assert np.max(np.abs(g[:, 0] - (3 * x * x - 4 * x * y + y))) < 1e-10
-    assert np.max(np.abs(g[:, 1] - (-2 * x * x + 1.5 * y * y + x - 1))) < 1e-10
-    assert np.max(np.abs(hxx - (6 * x - 4 * y))) < 1e-9 and np.max(np.abs(hxy - (-4 * x + 1))) < 1e-9
-    assert np.max(np.abs(hyy - 3 * y)) < 1e-9
+    assert np.max(np.abs(g[:, 0] - (3 * x * x - 4 * x * y + 0.7 * y * y + y))) < 1e-10
+    assert np.max(np.abs(g[:, 1] - (-2 * x * x + 1.4 * x * y + 1.5 * y * y + x - 1))) < 1e-10
+    assert np.max(np.abs(hxx - (6 * x - 4 * y))) < 1e-9 and np.max(np.abs(hxy - (-4 * x + 1.4 * y + 1))) < 1e-9
+    assert np.max(np.abs(hyy - (1.4 * x + 3 * y))) < 1e-9
     assert sum(calls) == (9 + 4) * (15 + 4)  # the grid and two ghost nodes on every side
     with pytest.raises(ValueError, match="gradient must be"):
         HermiteTable(heights, (0, 1, 0, 1), 0.5, gradient="exact")
@@ -222,3 +223,40 @@ def test_meshed_mould_frame_and_outline():
     pre = m.preform_outline(5.0)
     area = 0.5 * abs(np.sum(pre[:, 0] * np.roll(pre[:, 1], -1) - np.roll(pre[:, 0], -1) * pre[:, 1]))
     assert area == pytest.approx(60 ** 2 + 4 * 60 * 5 + math.pi * 25, rel=2e-3)
+
+
+def test_a_cad_block_of_twelve_triangles_is_fitted_flat():
+    """A closed 100 x 100 x 20 mm box (12 triangles, its top the part): the large facets are sampled
+    (the spacing at most 5 % of the extent), the top fits flat at 20 mm to round-off, and the wall
+    at its edge is reported (``edge_height``: 20 mm above the floor, its lowest point)."""
+    V = np.array([[x, y, z] for z in (0.0, 20.0) for y in (0.0, 100.0) for x in (0.0, 100.0)])
+    T = np.array([[0, 2, 1], [1, 2, 3], [4, 5, 6], [5, 7, 6], [0, 1, 4], [1, 5, 4], [2, 6, 3], [3, 6, 7],
+                  [0, 4, 2], [2, 4, 6], [1, 3, 5], [3, 7, 5]])
+    part = np.zeros(len(T), bool)
+    part[[2, 3]] = True
+    m = MeshedMould(V, T, part)
+    x, y = np.random.default_rng(4).uniform(5, 95, (2, 200))
+    z, label = m.evaluate(x, y)
+    assert np.max(np.abs(z - 20.0)) < 1e-9 and np.all(label == PART)
+    assert m.fit_spacing == pytest.approx(5.0) and m.edge_height == pytest.approx(20.0)
+    assert m.part_area() == pytest.approx(1e4)
+
+
+def test_msh_quadrilaterals_are_split(tmp_path_factory, comm):
+    """A recombined (quadrilateral) gmsh mesh of a 100 x 100 mm square, its group 'part': both
+    halves of every quadrilateral count (the part's area is the square's)."""
+    folder = comm.bcast(str(tmp_path_factory.mktemp("quads")) if comm.rank == 0 else None, root=0)
+    if comm.rank == 0:
+        from fenform.meshing import gmsh_session
+
+        with gmsh_session("quads", MPI.COMM_SELF) as gmsh:
+            s = gmsh.model.occ.addRectangle(0, 0, 0, 100, 100)
+            gmsh.model.occ.synchronize()
+            gmsh.model.setPhysicalName(2, gmsh.model.addPhysicalGroup(2, [s]), "part")
+            gmsh.option.setNumber("Mesh.MeshSizeMax", 10.0)
+            gmsh.option.setNumber("Mesh.RecombineAll", 1)
+            gmsh.model.mesh.generate(2)
+            gmsh.write(f"{folder}/square.msh")
+    comm.Barrier()
+    m = read_mould(f"{folder}/square.msh", comm=comm)
+    assert m.part_area() == pytest.approx(1e4, rel=1e-12)

@@ -26,6 +26,7 @@ from .. import compat, forming
 from ..config import ConfigError, Param, in_sections
 from ..io import read_history
 from ..materials import FibreMembrane, Ogden
+from ..meshed_mould import FIT_RADIUS
 
 log = logging.getLogger("fenform")
 
@@ -95,8 +96,9 @@ PARAMS = [
     Param("self_contact_smoothing", 0.25, "", "length of the self-contact ramp's quadratic start, as a "
           "multiple of h (a smooth onset: the fold's walls meet without a jump in stiffness)", min=0.0),
     Param("tool_table", 0.5, "mm", "spacing of the grid the mould's height is tabulated on (tools.HermiteTable; "
-          "tool = analytic: 3e-9 mm on the part, 3.3e-3 mm at the region edges, 15x cheaper than the mould's "
-          "own evaluation; 0: evaluate the mould itself)", min=0.0, max=20.0),
+          "the analytic twisted plate: 3e-9 mm on the part, 3.3e-3 mm at the region edges, 15x cheaper than its "
+          "own evaluation, 0 evaluates it itself; a meshed mould: its fitted height, 0 taken as 0.5)", min=0.0,
+          max=20.0),
     Param("contact_stiffness", 1.0, "N/mm^3", "penalty stiffness of the tool contact", min=0.0,
           min_inclusive=False),
     Param("contact_smoothing", 0.02, "mm", "smoothing length of the penalty ramp", min=0.0),
@@ -326,12 +328,14 @@ class Forming:
 
         if not v["mould"]:
             raise ConfigError("parameter 'mould': give the mould's file (--set mould=FILE)")
-        path = Path(v["mould"])
-        if not path.is_file():
+        path, part = Path(v["mould"]), Path(v["part"])
+        # the files as rank 0 sees them (it reads them; the others must not stop alone)
+        found = comm.bcast((path.is_file(), path.stat().st_mtime if path.is_file() else 0,
+                            part.stat().st_mtime if part.is_file() else 0) if comm.rank == 0 else None, root=0)
+        if not found[0]:
             raise ConfigError(f"parameter 'mould': '{v['mould']}': no such file")
-        part = Path(v["part"])
-        key = (str(path.resolve()), path.stat().st_mtime, v["part"], part.stat().st_mtime if part.is_file() else 0,
-               v["mould_h"], v["chamber_margin"], v["tool_table"], v["fibre_angle"], comm.size)
+        key = (str(path.resolve()), found[1], v["part"], found[2], v["mould_h"], v["chamber_margin"],
+               v["tool_table"], v["fibre_angle"], comm.size)
         cached = Forming._cache.get("mould")
         if cached is not None and cached[0] == key:
             return cached[1]
@@ -344,6 +348,10 @@ class Forming:
         except ValueError as err:
             raise ConfigError(f"parameter 'mould': {err}") from err
         mould.read_time_s = comm.allreduce(time.perf_counter() - start, op=MPI.MAX)
+        if mould.edge_height > 0.1 + 0.25 * mould.fit_spacing:
+            log.warning(f"mould '{v['mould']}': its edge stands up to {mould.edge_height:.3g} mm above the floor (z = "
+                        f"{mould.floor:.4g} mm): a wall, rounded over {2 * FIT_RADIUS * mould.fit_spacing:.3g} mm "
+                        "outside the mould; a mould that falls to the floor (a skirt or draft) forms more reliably")
         Forming._cache["mould"] = (key, mould)
         return mould
 
@@ -374,5 +382,6 @@ class Forming:
         out.summary["mould"] = {"file": v["mould"], "part": v["part"], "chamber_mm": list(mould.chamber_bounds),
                                 "floor_mm": mould.floor, "part_area_mm2": mould.part_area(),
                                 "triangles": int(len(mould.triangles)), "fit_residual_max_mm": mould.fit_residual_max,
+                                "edge_height_mm": mould.edge_height, "fit_spacing_mm": mould.fit_spacing,
                                 "read_time_s": mould.read_time_s}
         return form(v, out, mould, Forming.name, preform)

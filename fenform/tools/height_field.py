@@ -281,7 +281,10 @@ class HermiteTable:
     Hermite interpolation: ``table(x, y) -> (f, grad f)``, the call ``GraphTool`` takes.
 
     The grid stores f, f_x, f_y (from ``evaluate``) and f_xy (central differences of f_x
-    along y; one-sided on the first and last rows) at its nodes; in a cell the interpolant is
+    along y; one-sided on the first and last rows) at its nodes; with ``gradient="differences"``
+    ``evaluate``'s gradient is not used: f is evaluated on the grid and two more nodes on every
+    side, and f_x, f_y, f_xy are its fourth-order central differences (exact on quartics; the
+    table of a cubic is then the cubic); in a cell the interpolant is
     the tensor product of cubic Hermite polynomials. It is C1, its gradient is the exact
     gradient of the interpolated height (a Newton iteration on it sees a consistent surface),
     and it reproduces f and grad f at the nodes. Error: O(s^4) in f and O(s^3) in grad f
@@ -339,21 +342,28 @@ class HermiteTable:
                 mine.update(part)
         local = np.concatenate([mine[b] for b in range(len(blocks))])
         v = local.reshape(nx, ny, 3)
+        fxy = None
         if ghost:
+            d4 = lambda a, axis: (np.take(a, range(0, a.shape[axis] - 4), axis) - 8 * np.take(  # noqa: E731
+                a, range(1, a.shape[axis] - 3), axis) + 8 * np.take(a, range(3, a.shape[axis] - 1), axis)
+                - np.take(a, range(4, a.shape[axis]), axis)) / (12 * s)
             F = v[..., 0]
+            Fx = d4(F, 0)  # (nx - 4, ny): every row, the ghosts in y too
             v = np.empty((nx - 4, ny - 4, 3))
             v[..., 0] = F[2:-2, 2:-2]
-            v[..., 1] = (F[:-4, 2:-2] - 8 * F[1:-3, 2:-2] + 8 * F[3:-1, 2:-2] - F[4:, 2:-2]) / (12 * s)
-            v[..., 2] = (F[2:-2, :-4] - 8 * F[2:-2, 1:-3] + 8 * F[2:-2, 3:-1] - F[2:-2, 4:]) / (12 * s)
+            v[..., 1] = Fx[:, 2:-2]
+            v[..., 2] = d4(F[2:-2], 1)
+            fxy = d4(Fx, 1)
             nx, ny = nx - 4, ny - 4
             xs, ys = xs[2:-2], ys[2:-2]
         if not np.all(np.isfinite(v)):
             bad = np.argwhere(~np.all(np.isfinite(v), axis=-1))[0]
             raise ValueError(f"HermiteTable: evaluate gave a non-finite height or gradient at the grid node "
                              f"(x, y) = ({xs[bad[0]]:.6g}, {ys[bad[1]]:.6g})")
-        fxy = np.empty((nx, ny))
-        fxy[:, 1:-1] = (v[:, 2:, 1] - v[:, :-2, 1]) / (2 * s)
-        fxy[:, 0], fxy[:, -1] = (v[:, 1, 1] - v[:, 0, 1]) / s, (v[:, -1, 1] - v[:, -2, 1]) / s
+        if fxy is None:
+            fxy = np.empty((nx, ny))
+            fxy[:, 1:-1] = (v[:, 2:, 1] - v[:, :-2, 1]) / (2 * s)
+            fxy[:, 0], fxy[:, -1] = (v[:, 1, 1] - v[:, 0, 1]) / s, (v[:, -1, 1] - v[:, -2, 1]) / s
         # per node the Hermite coefficients in cell coordinates, indexed (p, q) = (0, 0), (0, 1), (1, 0),
         # (1, 1) (p = 1 the x-slope, q = 1 the y-slope): f, s f_y, s f_x, s^2 f_xy; node (i, j) is row i ny + j
         self._nodes = np.stack([v[..., 0], s * v[..., 2], s * v[..., 1], s * s * fxy], axis=-1).reshape(nx * ny, 4)
@@ -609,8 +619,9 @@ class FittedHeight:
     two derivatives at d = r), and the quadratic q(X, Y) = c0 + c1 X + c2 Y + c3 X^2 + c4 X Y +
     c5 Y^2 in the offsets (X, Y) = ((x_i, y_i) - (x, y)) / r minimises sum w_i (q - z_i)^2;
     f = c0 and the fit's slope (c1, c2) / r. With a fixed r, f is C2 in (x, y); where fewer than
-    ``min_points`` points lie within r, r grows locally to just beyond the ``min_points``-th (f
-    is only C0 in r there), and at most ``max_points`` (the nearest) count. Errors for points on
+    ``min_points`` points lie within r, r grows locally to just beyond the ``min_points``-th, and
+    where more than ``max_points`` do, it shrinks to the ``max_points``-th (its weight 0): f stays
+    continuous there, its gradient may jump (by the change of the fit with its radius). Errors for points on
     a smooth graph: O(r^3) in f, O(r^2) in its slope (the fit reproduces quadratics); within r of
     a seam where the curvature jumps by [kappa], O([kappa] r^2) and O([kappa] r).
 
@@ -656,7 +667,9 @@ class FittedHeight:
 
     def _fit(self, q):
         d, idx = self._tree.query(q, k=self.max_points)
-        r = np.maximum(self.radius, d[:, self.min_points - 1] * (1.0 + 1e-6))[:, None]
+        # r: the radius, grown to just beyond the min_points-th point where fewer lie within it, and
+        # shrunk to the max_points-th where more do (that point then has weight 0: f stays continuous)
+        r = np.minimum(np.maximum(self.radius, d[:, self.min_points - 1] * (1.0 + 1e-6)), d[:, -1])[:, None]
         P = self.points[idx]  # (m, k, 3)
         X, Y = (P[..., 0] - q[:, :1]) / r, (P[..., 1] - q[:, 1:]) / r
         t = np.minimum(d / r, 1.0)
