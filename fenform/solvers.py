@@ -49,6 +49,27 @@ DEFAULT_OPTIONS = {
 }
 
 
+def parallel_lu(options: dict, comm) -> dict:
+    """``options`` with a MUMPS LU (``pc_type`` lu, ``pc_factor_mat_solver_type`` mumps) made
+    repeatable on more than one rank: ``pc_type`` redundant, every rank factorising the whole
+    tangent with MUMPS alone (``pc_redundant_number`` = the number of ranks), the ``mat_mumps_*``
+    options passed on to it. MUMPS's own parallel factorisation is not repeatable: on 2 ranks
+    the same matrix and right-hand side (28 k dofs) gave a different solution in the last bits
+    at every other factorisation, and the forming path, near its nearby equilibria, took other
+    steps from run to run. ``lu_repeatable = False`` in ``options`` keeps MUMPS parallel. Other
+    options, and serial runs, are returned as they are."""
+    options = dict(options)
+    repeatable = options.pop("lu_repeatable", True)
+    if comm.size == 1 or not repeatable or options.get("pc_type") != "lu" \
+            or options.get("pc_factor_mat_solver_type") != "mumps":
+        return options
+    inner = {k: v for k, v in options.items() if k.startswith(("pc_factor", "mat_mumps"))}
+    out = {k: v for k, v in options.items() if k not in inner}
+    out.update({"pc_type": "redundant", "pc_redundant_number": comm.size, "redundant_pc_type": "lu"})
+    out.update({f"redundant_{k}": v for k, v in inner.items()})
+    return out
+
+
 class SolverError(RuntimeError):
     """A nonlinear solve that did not converge; the message says where and why."""
 
@@ -180,7 +201,7 @@ class NonlinearProblem:
         self.jacobian_terms = jacobian_terms
         self.jacobian_scale = 1.0
         self.prefix = prefix
-        self.options = {**DEFAULT_OPTIONS, **(options or {})}
+        self.options = parallel_lu({**DEFAULT_OPTIONS, **(options or {})}, u.function_space.mesh.comm)
         self.residual_evaluations = 0
         if not (isinstance(reuse_lu, (int, np.integer)) and reuse_lu >= 0):
             raise ValueError(f"reuse_lu must be an integer >= 0 (GMRES iterations), got {reuse_lu!r}")
@@ -196,7 +217,7 @@ class NonlinearProblem:
         # keeps the factors while this matrix is unchanged)
         self.P = self.A
         if self.reuse_lu:
-            if self.options.get("pc_type") != "lu":
+            if self.options.get("pc_type") not in ("lu", "redundant"):
                 raise ValueError("reuse_lu needs pc_type lu (the factors are what is reused)")
             self.options["ksp_type"] = "fgmres"
             for key, value in (("ksp_gmres_restart", 2 * self.reuse_lu), ("ksp_max_it", 2 * self.reuse_lu),

@@ -196,6 +196,26 @@ def coarse_dynamic(tmp_path_factory, comm):
 
 
 @pytest.mark.slow
+def test_forming_repeats_itself(coarse_dynamic, tmp_path_factory, comm):
+    """The same input on the same ranks takes the same steps and ends in the same state, to the
+    last bit: a second run of the coarse dynamic forming (16 mm to 0.004 MPa) against the first,
+    step by step (stage, pressure, Newton iterations, cut-backs, kinetic energy, enclosed volume)
+    and in every stored frame of the diaphragms (on more ranks the LU is every rank's own MUMPS,
+    ``solvers.parallel_lu``: MUMPS's parallel factorisation did not repeat its last bits)."""
+    folder, first = coarse_dynamic
+    again_folder = _folder(tmp_path_factory, comm, "again")
+    again = run("twisted-plate-forming", again_folder, comm=comm, h=16.0, forming_pressure=0.004, pictures=False,
+                fields=False, **COARSE_DYNAMIC)
+    keys = ("stage", "net_pressure_MPa", "newton_iterations", "cutbacks", "kinetic_energy_mJ", "enclosed_volume_mm3")
+    assert [[r.get(k) for k in keys] for r in again["steps"]] == [[r.get(k) for k in keys] for r in first["steps"]]
+    assert again["formed"]["fibre_angle_deg"] == first["formed"]["fibre_angle_deg"]
+    if comm.rank == 0:
+        _, a = read_history(f"{folder}/diaphragm_history.json")
+        _, b = read_history(f"{again_folder}/diaphragm_history.json")
+        assert np.array_equal(a, b)
+
+
+@pytest.mark.slow
 def test_forming_scene_dynamic_driver_ends_at_the_quasi_static_state(coarse_dynamic, coarse_quasi_static, comm):
     """The dynamic driver (pressure ramped over 10 steps, generalized-alpha, mass damping, then
     ``QuasiStatic.equilibrate``) ends at the static equilibrium the quasi-static driver reaches

@@ -1,6 +1,7 @@
 """The SNES wrapper: private options, clear failures, load stepping with cut-back."""
 
 import dolfinx.fem
+import dolfinx.fem.petsc
 import dolfinx.mesh
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from petsc4py import PETSc
 from fenform import compat
 from fenform.kinematics import Sheet
 from fenform.materials import FibreMembrane
-from fenform.solvers import LoadStepper, NonlinearProblem, SolverError
+from fenform.solvers import LoadStepper, NonlinearProblem, SolverError, parallel_lu
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +43,8 @@ def test_options_are_private_and_applied(bar):
     assert prob.snes.getTolerances()[3] == 7
     other = NonlinearProblem(F, u, [bc], prefix="other_")
     assert other.snes.getKSP().getType() == "preonly"  # nothing leaked from probe_
-    assert other.snes.getKSP().getPC().getType() == "lu"
+    # the default MUMPS LU, on more ranks every rank's own (``parallel_lu``)
+    assert other.snes.getKSP().getPC().getType() == ("lu" if mesh.comm.size == 1 else "redundant")
     with pytest.raises(ValueError, match="prefix"):
         NonlinearProblem(F, u, [bc], prefix="noseparator")
     prob.destroy(), other.destroy()
@@ -141,7 +143,9 @@ def test_late_read_options_reach_mumps(bar):
     """MUMPS reads its ICNTL options at the first factorisation, after set-up: they must
     still arrive (the options are pushed around every solve, then removed)."""
     mesh, u, F, f, bc = bar
-    prob = NonlinearProblem(F, u, [bc], prefix="mumps_", options={"mat_mumps_icntl_14": 77})
+    # MUMPS's own parallel factorisation (on one rank it is the default anyway), whose factor is
+    # the PC's
+    prob = NonlinearProblem(F, u, [bc], prefix="mumps_", options={"mat_mumps_icntl_14": 77, "lu_repeatable": False})
     u.x.array[:] = 0.0
     f.value = 1.0
     prob.solve()
@@ -376,3 +380,47 @@ def test_petsc_error_text_keeps_the_messages():
     assert petsc_error_text(Error()) == ('PETSc error 76: Error in external library; MUMPS error in solve: '
                                          'INFOG(1)=-3 (see users manual "Error and warning diagnostics")')
 
+
+
+def test_parallel_lu_repeats_itself_to_the_last_bit():
+    """The default LU (``parallel_lu``) solves the same system to the same bits every time, on any
+    number of ranks: a vector Laplacian plus mass of 30 k dofs (as large as the 4 mm forming
+    tangent, where MUMPS's own parallel factorisation gave 3 different solutions in 5 on 2 ranks),
+    factorised and solved 6 times. The options it writes: every rank's MUMPS on the whole matrix."""
+    comm = MPI.COMM_WORLD
+    mesh = dolfinx.mesh.create_unit_square(comm, 100, 100)
+    V = compat.function_space(mesh, "Lagrange", 1, shape=(3,))
+    u, v = ufl.TrialFunction(V), ufl.TestFunction(V)
+    x = ufl.SpatialCoordinate(mesh)
+    a = compat.form(ufl.inner(ufl.grad(u), ufl.grad(v)) * ufl.dx + 1e-3 * ufl.inner(u, v) * ufl.dx
+                    + ufl.inner(ufl.as_vector([x[0] * u[1], x[1] * u[2], u[0]]), v) * ufl.dx)
+    L = compat.form(ufl.inner(ufl.as_vector([ufl.sin(7 * x[0]), x[1] ** 2, 1.0]), v) * ufl.dx)
+    A = dolfinx.fem.petsc.assemble_matrix(a)
+    A.assemble()
+    b = dolfinx.fem.petsc.assemble_vector(L)
+    b.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+    options = parallel_lu({"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+                           "mat_mumps_icntl_14": 50}, comm)
+    if comm.size > 1:
+        assert options == {"ksp_type": "preonly", "pc_type": "redundant", "pc_redundant_number": comm.size,
+                           "redundant_pc_type": "lu", "redundant_pc_factor_mat_solver_type": "mumps",
+                           "redundant_mat_mumps_icntl_14": 50}
+    opts = PETSc.Options()
+    solutions = []
+    for k in range(6):
+        for key, value in options.items():
+            opts[f"rep{k}_{key}"] = value
+        ksp = PETSc.KSP().create(comm)
+        ksp.setOptionsPrefix(f"rep{k}_")
+        ksp.setOperators(A)
+        ksp.setFromOptions()
+        y = b.duplicate()
+        ksp.solve(b, y)
+        assert ksp.getConvergedReason() > 0
+        solutions.append(y.array.copy())
+        ksp.destroy()
+        for key in options:
+            opts.delValue(f"rep{k}_{key}")
+    assert all(np.array_equal(solutions[0], s) for s in solutions[1:])
+    assert parallel_lu({"pc_type": "lu", "pc_factor_mat_solver_type": "mumps", "lu_repeatable": False}, comm) == \
+        {"pc_type": "lu", "pc_factor_mat_solver_type": "mumps"}
