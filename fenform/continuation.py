@@ -50,7 +50,7 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from . import compat
-from .solvers import SolverError
+from .solvers import SolverError, parallel_lu
 
 log = logging.getLogger("fenform")
 
@@ -186,7 +186,7 @@ class VolumeControl:
         self.ksp = PETSc.KSP().create(self.comm)
         self.ksp.setOperators(self.A)
         self.ksp.setOptionsPrefix(prefix)
-        self.options = {**DEFAULT_KSP_OPTIONS, **(options or {})}
+        self.options = parallel_lu({**DEFAULT_KSP_OPTIONS, **(options or {})}, self.comm)
         self._with_options(self.ksp.setFromOptions)
         self.V0 = self.volume()
         self.history: list[VolumeStep] = []

@@ -555,7 +555,8 @@ class LinearSolver:
         self.ksp.setOperators(self.A)
         self.ksp.setOptionsPrefix(prefix)
         opts = PETSc.Options()
-        options = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps", **(options or {})}
+        options = parallel_lu({"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+                               **(options or {})}, u.function_space.mesh.comm)
         for k, v in options.items():
             opts[prefix + k] = v
         try:
