@@ -325,7 +325,7 @@ def test_twisted_plate_part():
     mid-chord, fibre spanwise: the net stays on the part and follows Hazzidakis with the mould's own
     Gaussian curvature (K = det Hess T / (1 + |grad T|^2)^2, Hessian by central differences of grad T),
     the error falling as h^2 (measured 0.042, 0.011, 0.0027 deg at h = 8, 4, 2 for |shear| up to 4.8)."""
-    mould = pytest.importorskip("fenform.mould")
+    from fenform import mould
     from fenform.tools import HeightField
 
     plate = mould.TwistedPlate()

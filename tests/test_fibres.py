@@ -126,7 +126,7 @@ def test_no_source_is_an_error():
 # --------------------------------------------------------------------------------------
 # the as-designed preform on the twisted plate
 # --------------------------------------------------------------------------------------
-mould = pytest.importorskip("fenform.mould")
+from fenform import mould  # noqa: E402  (a broken module fails these tests, not skips them)
 
 
 @pytest.fixture(scope="module")

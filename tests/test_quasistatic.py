@@ -166,13 +166,13 @@ def stiff():
 
 def test_plain_load_stepping_with_the_stiff_penalty(stiff):
     """The reason for the driver: LoadStepper with k = 1000 N/mm^3 from the start gives up on
-    dolfinx 0.5.2 (with a message naming the level). Where it does get there (dolfinx 0.9: other
-    round-off in the first steps), it must find the driver's state."""
-    try:
-        plain = sphere_press(8.0, k=K_STIFF, driver="loadstepper", dt_min=1e-3)
-    except SolverError as err:
-        assert "load stepping failed" in str(err)
+    dolfinx 0.5.2 (with a message naming the level). On dolfinx 0.9 (other round-off in the first
+    steps) it gets there, and must find the driver's state."""
+    if not compat.NEW_API:  # dolfinx 0.5.2
+        with pytest.raises(SolverError, match="load stepping failed"):
+            sphere_press(8.0, k=K_STIFF, driver="loadstepper", dt_min=1e-3)
         return
+    plain = sphere_press(8.0, k=K_STIFF, driver="loadstepper", dt_min=1e-3)
     # to the looser of the two solvers' tolerances, as at the default penalty below
     d = _max_diff(plain["u"], stiff["qs"]["u"])
     assert d < 1e-6 + 20 * plain["residual"], (d, plain["residual"])

@@ -288,6 +288,7 @@ def test_assembled_tangent_with_the_pair_coupling_is_the_derivative(patches, deg
     problem.destroy()
 
 
+@pytest.mark.skipif(MPI.COMM_WORLD.size == 1, reason="needs a rank without pairs beside one with them")
 def test_the_coupling_is_added_when_only_some_ranks_have_pairs(patches, comm):
     """add_jacobian takes part in the matrix's collective flush on every rank (a rank without
     pairs used to return early and the other hung, found in the forming scene on 2 ranks)."""

@@ -600,19 +600,14 @@ def test_union_of_tools():
 
 
 def _mould_api():
-    """fenform.mould.TwistedPlate if it has what these tests use, else skip (it is written concurrently)."""
-    mould = pytest.importorskip("fenform.mould")
-    TP = getattr(mould, "TwistedPlate", None)
-    need = ("point", "normal", "height", "build", "chord")
-    if TP is None or not all(hasattr(TP, a) for a in need):
-        pytest.skip(f"fenform.mould.TwistedPlate with {need} not available yet")
-    return mould, TP
+    """fenform.mould and its TwistedPlate (a broken module fails these tests, not skips them)."""
+    from fenform import mould
+
+    return mould, mould.TwistedPlate
 
 
 def _region(mould, tp, x, y):
-    if hasattr(tp, "region"):
-        return tp.region(x, y)
-    return tp.height(x, y, return_region=True)[1]
+    return tp.region(x, y)
 
 
 def _tool_normal(tp, x, y, eps=1e-5):
