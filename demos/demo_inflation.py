@@ -78,4 +78,5 @@ exact = reference.inflation_apex([p_final])[0]
 if MPI.COMM_WORLD.rank == 0:
     print(f"h = {h} mm: apex {apex:.4f} mm, shooting solution {exact:.4f} mm, "
           f"error {100 * abs(apex - exact) / exact:.3f} %")
-assert abs(apex - exact) / exact < 0.02 * (h / 8) ** 2 + 1e-3
+# measured 0.854 %, 0.277 % and 0.053 % at h = 8, 4 and 2 mm (an observed rate of 1.6 to 2.4)
+assert abs(apex - exact) / exact < 0.012 * (h / 8) ** 1.6 + 2e-4

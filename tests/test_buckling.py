@@ -117,11 +117,11 @@ def test_buckling_load_and_post_buckled_path(strip):
     slope = np.polyfit(delta, delta / N[pre], 1)[0]
     print(f"Southwell buckling load {1 / slope:.5g} N/mm, Euler {N_cr:.5g} N/mm ({pre.sum()} points)")
     assert pre.sum() >= 3
-    assert 1 / slope == pytest.approx(N_cr, rel=0.01)
+    assert 1 / slope == pytest.approx(N_cr, rel=0.006)  # measured 0.19 %
     # post-buckled: the end force levels off below N_cr (imperfect strip) and the
     # mid-span deflection approaches the elastica's w^2 = 4 L (Delta - Delta_cr) / pi^2
     assert 0.85 < N[-1] / N_cr < 1.0
     assert N[-1] - N[-2] < 0.1 * (N[2] - N[1])  # the force has levelled off
     w_exact = np.sqrt(4 * L * (delta_end - delta_cr) / np.pi**2)
     print(f"mid-span deflection {w[-1]:.4f} mm, elastica {w_exact:.4f} mm")
-    assert w[-1] == pytest.approx(w_exact, rel=0.02)
+    assert w[-1] == pytest.approx(w_exact, rel=0.0025)  # measured 0.07 %

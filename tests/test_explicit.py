@@ -165,7 +165,7 @@ def test_blows_up_just_above_the_critical_step(small, factor, stable):
         e = dyn.energy_balance()
         print(f"dt = {factor} dt_crit: {dyn.steps} steps, energy error {e['error'] / e['scale']:.2e} of {e['scale']:.3g}")
         assert dyn.steps >= 600
-        assert e["error"] < 0.05 * e["scale"]
+        assert e["error"] < 0.03 * e["scale"]  # measured 0.92 % at 0.98 dt_crit
         assert np.all(np.abs(sheet.u.x.array - s["u0"]) < 0.2)
     else:
         with pytest.raises(SolverError, match=r"unstable at step \d+ \(t = [0-9.e-]+ s, dt = ") as err:
@@ -222,7 +222,8 @@ def test_mass_scaling_scales_the_stable_step(small):
     dt = 1.9 * s["dt_exact"]
     d = ExplicitDynamics(sheet, s["R"], s["v"], s["bcs"], RHO * H, dt=dt, mass_scaling=f)
     d.run(400 * dt)
-    assert d.energy_error < 0.05 * d.energy_scale
+    print(f"mass-scaled at 1.9 dt_crit: energy error {d.energy_error / d.energy_scale:.2e} of the scale")
+    assert d.energy_error < 0.03 * d.energy_scale  # measured 0.93 %
     sheet.u.x.array[:] = s["u0"]
     d = ExplicitDynamics(sheet, s["R"], s["v"], s["bcs"], RHO * H, dt=dt)
     with pytest.raises(SolverError, match="unstable at step"):
