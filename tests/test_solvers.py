@@ -59,10 +59,13 @@ def test_newton_converges_quadratically(bar):
     f.value = 20.0
     its = prob.solve()
     assert its <= 6
-    # quadratic convergence: the residual ratio in the last steps shrinks fast
+    # quadratic convergence: the observed order of the last three residuals above round-off
+    # (1e-13 |R_0|; measured |R_k|/|R_0| = ..., 3.9e-3, 3.8e-6, 3.3e-12, then 1.5e-15: order 2.02)
     r = np.array(norms)
     assert r[-1] < 1e-11 * r[0]
-    assert np.log(r[-2] / r[-3]) / np.log(r[-3] / r[-4]) > 1.5 or r[-2] < 1e-10 * r[0]
+    r = r[r > 1e-13 * r[0]]
+    assert len(r) >= 3
+    assert np.log(r[-1] / r[-2]) / np.log(r[-2] / r[-3]) > 1.8
     prob.destroy()
 
 
