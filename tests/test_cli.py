@@ -96,6 +96,13 @@ def test_run_writes_the_output_folder(tmp_path):
     assert s["status"] == "completed" and s["h"] == 8.0 and s["dofs"] > 0
     assert {"mesh", "compile", "solve", "total"} <= set(s["wall_time_s"])
     assert all("newton_iterations" in st for st in s["steps"])
+    # the run's answer: the apex against the shooting solution of the axisymmetric membrane at the
+    # final pressure (measured 0.854 % at h = 8 mm, as the inflation demo's)
+    from fenform import reference
+
+    last = s["steps"][-1]
+    exact = reference.inflation_apex([last["pressure_MPa"]])[0]
+    assert last["pressure_MPa"] == 0.004 and abs(last["apex_mm"] - exact) / exact < 0.012
     assert (out / "inflation.xdmf").exists() and (out / "inflation.h5").exists()
     assert (out / "inflation_stretch.png").stat().st_size > 10_000
 

@@ -264,6 +264,11 @@ def test_forming_failure_keeps_the_last_converged_state(tmp_path_factory, comm):
     assert 0 < len(s["steps"]) < 10 and s["steps"][-1]["stage"] == "dynamic"
     assert s["formed"]["state"].startswith("the last converged step")
     assert s["formed"]["max_penetration_mm"] <= 1e-3  # the last converged state passed the check
+    # the figures are the last converged step's: its pressure, and the stored history ends there
+    if comm.rank == 0:
+        t, frames = read_history(f"{folder}/diaphragm_history.json")
+        assert len(t) == len(s["steps"]) + 1 and np.all(np.isfinite(frames))
+    assert s["steps"][-1]["net_pressure_MPa"] < 0.004 * 0.5
     for name in ("formed_fibre_angle.png", "diaphragm_stretch.png"):
         assert (Path(folder) / name).stat().st_size > 10_000
 
