@@ -526,7 +526,8 @@ def build_drivers(problem: FormingProblem, v: dict) -> Drivers:
     stack, contacts = problem.stack, problem.contacts
     sheet, h, pmax = stack.sheet, v["h"], v["forming_pressure"]
     t_d, t_p = v["diaphragm_thickness"], v["preform_thickness"]
-    options = {**LU, "snes_linesearch_type": "basic", "snes_max_it": 25}
+    options = {**LU, "snes_linesearch_type": "basic", "snes_max_it": 25,
+               "lu_repeatable": v.get("lu_repeatable", True)}
     p_switch = min(v["volume_control_from"], pmax)
     static = QuasiStatic(problem.residual, problem.unknown, problem.bcs, problem.set_load, options=options,
                          prefix="forming_", update=contacts.update, check=problem.checks,

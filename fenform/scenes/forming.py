@@ -130,6 +130,9 @@ PARAMS = [
           "many iterations (0: a fresh LU at every Newton iterate; 1: in the forming runs a fresh LU and "
           "one direction from old factors in turn; NonlinearProblem(reuse_lu))", kind="int",
           min=0),
+    Param("lu_repeatable", True, "", "linear solver on more than one rank: every rank factorises the whole "
+          "tangent with MUMPS (runs repeat to the last bit; 20 % slower at 4 mm on 2 ranks), or false: MUMPS's "
+          "parallel factorisation, whose last bits change from run to run (solvers.parallel_lu)", kind="bool"),
     Param("pictures", True, "", "write PNG pictures", kind="bool"),
     Param("fields", True, "", "write XDMF fields at every stored step", kind="bool"),
 ]
@@ -147,7 +150,7 @@ SECTIONS = {
                 "contact_step_limit", "self_contact", "self_contact_reach", "self_contact_smoothing"),
     "driver": ("driver", "ramp_time", "time_steps", "hold_time", "mass_damping", "newton_stagnation",
                "dynamic_atol", "step_cooldown", "volume_control_from", "volume_control_to", "volume_step"),
-    "solver": ("reuse_lu",),
+    "solver": ("reuse_lu", "lu_repeatable"),
     "output": ("pictures", "fields", "history_every"),
 }
 
