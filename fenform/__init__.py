@@ -26,6 +26,9 @@ def _repeatable_vector_kernels():
     for key in ("vec_mdot_use_gemv", "vec_maxpy_use_gemv"):
         if not opts.hasName(key):
             opts.setValue(key, 0)
+        # read once, so that a process which never orthogonalises a vector does not end with
+        # PETSc 3.22's "options you set that were not used" on its output
+        opts.getBool(key)
 
 
 _repeatable_vector_kernels()
