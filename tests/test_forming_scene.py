@@ -70,6 +70,7 @@ def test_petsc_error_in_a_solve_ends_the_run_as_a_failure(tmp_path_factory, comm
             if count["n"] == from_tangent:
                 pc = snes.getKSP().getPC()
                 pc.reset()
+                pc.setType("lu")  # (on more ranks the default is every rank's own LU: ``parallel_lu``)
                 pc.setFactorSolverType("no-such-package")
 
     monkeypatch.setattr(NonlinearProblem, "_jacobian", jacobian)
