@@ -23,7 +23,6 @@ import tempfile
 import time
 
 import numpy as np
-from mpi4py import MPI
 
 from common import ROOT, run_scene, write_csv, write_markdown
 
@@ -32,7 +31,7 @@ OUT = ROOT / "results" / "bench" / "mould"
 
 def bench_tool(tool_h):
     from fenform import forming
-    from fenform.meshed_mould import MeshedMould
+    from fenform.meshed_mould import MeshedMould, twisted_plate_surface
     from fenform.mould import PART, PLATFORM, SKIRT, TwistedPlate
     from fenform.tools import GraphTool, Offset
 
@@ -63,12 +62,7 @@ def bench_tool(tool_h):
              "skirt_gap_p95_mm": 0.0, "update_ms": 1e3 * update_time(analytic)}]
     for h in tool_h:
         t = time.perf_counter()
-        from fenform import compat
-
-        md = plate.build(MPI.COMM_SELF, h)
-        P, T = md.mesh.geometry.x.copy(), compat.geometry_dofmap(md.mesh)[:, :3].copy()
-        mask = np.zeros(len(T), bool)
-        mask[md.cell_tags.indices[md.cell_tags.values == md.names["part"]]] = True
+        P, T, mask = twisted_plate_surface(plate, h)
         t_mesh = time.perf_counter() - t
         t = time.perf_counter()
         mould = MeshedMould(P, T, mask)
@@ -111,22 +105,13 @@ def span_angle(vtu) -> dict:
 
 
 def bench_forming(hs, tool_h, ranks, repeats, kinds_wanted=None):
-    import meshio
-
-    from fenform import compat
+    from fenform.meshed_mould import twisted_plate_surface, write_stl_pair
     from fenform.mould import TwistedPlate
 
     plate = TwistedPlate()
     rows = []
     with tempfile.TemporaryDirectory() as d:
-        md = plate.build(MPI.COMM_SELF, 1.0)
-        P, T = md.mesh.geometry.x, compat.geometry_dofmap(md.mesh)[:, :3]
-        part = md.cell_tags.indices[md.cell_tags.values == md.names["part"]]
-        meshio.write(f"{d}/mould.stl", meshio.Mesh(P, [("triangle", T)]), binary=True)
-        used = np.unique(T[part])
-        remap = np.full(len(P), -1)
-        remap[used] = np.arange(len(used))
-        meshio.write(f"{d}/part.stl", meshio.Mesh(P[used], [("triangle", remap[T[part]])]), binary=True)
+        write_stl_pair(d, *twisted_plate_surface(plate, 1.0))
         np.savetxt(f"{d}/outline.csv", plate.preform_outline(10.0), delimiter=",", header="x_mm,y_mm", comments="")
         kinds = [("analytic", "twisted-plate-forming", [])]
         kinds += [(f"mesh {t:g} mm", "twisted-plate-forming", ["tool=mesh", f"tool_mesh_h={t}"]) for t in tool_h]

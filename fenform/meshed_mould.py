@@ -239,16 +239,7 @@ class MeshedMould:
     def from_twisted_plate(cls, plate, h: float, comm=MPI.COMM_WORLD, **kw) -> "MeshedMould":
         """The twisted plate through its gmsh mesh at size h (mm; meshed on rank 0): the mould a
         user's mesh of it would give, to measure the meshed path against the analytic one."""
-        from . import compat
-
-        data = None
-        if comm.rank == 0:
-            md = plate.build(MPI.COMM_SELF, h)
-            T = compat.geometry_dofmap(md.mesh)[:, :3]
-            ct = md.cell_tags
-            mask = np.zeros(len(T), dtype=bool)
-            mask[ct.indices[ct.values == md.names["part"]]] = True
-            data = (md.mesh.geometry.x.copy(), T.copy(), mask)
+        data = twisted_plate_surface(plate, h) if comm.rank == 0 else None
         P, T, mask = comm.bcast(data, root=0)
         return cls(P, T, mask, name=f"twisted plate meshed at {h:g} mm", comm=comm, **kw)
 
@@ -353,6 +344,33 @@ class MeshedMould:
 
 
 # ---------------------------------------------------------------------------------- files
+def twisted_plate_surface(plate, h: float):
+    """(points (n, 3), triangles (m, 3), part mask (m,)) of the twisted plate's gmsh mesh at size h
+    (mm), meshed on the calling rank alone: the surface a user's mesh of the mould would be."""
+    from . import compat
+
+    md = plate.build(MPI.COMM_SELF, h)
+    T = compat.geometry_dofmap(md.mesh)[:, :3].copy()
+    mask = np.zeros(len(T), dtype=bool)
+    mask[md.cell_tags.indices[md.cell_tags.values == md.names["part"]]] = True
+    return md.mesh.geometry.x.copy(), T, mask
+
+
+def write_stl_pair(folder, points, triangles, part) -> tuple[Path, Path]:
+    """A mould as a user would hand it in: ``mould.stl`` (all triangles) and ``part.stl`` (those of
+    the bool mask ``part``, its vertices renumbered), binary STL in ``folder``; the paths. Serial."""
+    import meshio
+
+    folder = Path(folder)
+    meshio.write(folder / "mould.stl", meshio.Mesh(points, [("triangle", triangles)]), binary=True)
+    used = np.unique(triangles[part])
+    remap = np.full(len(points), -1)
+    remap[used] = np.arange(len(used))
+    meshio.write(folder / "part.stl", meshio.Mesh(points[used], [("triangle", remap[triangles[part]])]),
+                 binary=True)
+    return folder / "mould.stl", folder / "part.stl"
+
+
 def _read_surface(path):
     """(points, triangles) of a surface file meshio reads (quadrilaterals split in two), on the
     calling rank."""
@@ -456,4 +474,4 @@ def read_mould(path, part: str = "part", h: float = 4.0, comm=MPI.COMM_WORLD, **
     return MeshedMould(data[0], data[1], data[2], name=f"mould '{path}'", comm=comm, **kw)
 
 
-__all__ = ["MeshedMould", "read_mould", "subdivide", "REST"]
+__all__ = ["MeshedMould", "read_mould", "subdivide", "twisted_plate_surface", "write_stl_pair", "REST"]

@@ -10,9 +10,9 @@ import meshio
 import numpy as np
 import pytest
 
-from fenform import compat
 from fenform.config import ConfigError
 from fenform.forming import fibre_angle_deg
+from fenform.meshed_mould import twisted_plate_surface, write_stl_pair
 from fenform.mould import PART, TwistedPlate, write_named_step
 from fenform.scenes import load, run
 
@@ -30,17 +30,8 @@ def plate_stl(tmp_path_factory, comm):
     and the UD surrogate's outline as CSV, written by rank 0."""
     folder = _folder(tmp_path_factory, comm, "plate_stl")
     if comm.rank == 0:
-        from mpi4py import MPI
-
         plate = TwistedPlate()
-        md = plate.build(MPI.COMM_SELF, 1.0)
-        P, T = md.mesh.geometry.x, compat.geometry_dofmap(md.mesh)[:, :3]
-        part = md.cell_tags.indices[md.cell_tags.values == md.names["part"]]
-        meshio.write(f"{folder}/mould.stl", meshio.Mesh(P, [("triangle", T)]), binary=True)
-        used = np.unique(T[part])
-        remap = np.full(len(P), -1)
-        remap[used] = np.arange(len(used))
-        meshio.write(f"{folder}/part.stl", meshio.Mesh(P[used], [("triangle", remap[T[part]])]), binary=True)
+        write_stl_pair(folder, *twisted_plate_surface(plate, 1.0))
         np.savetxt(f"{folder}/outline.csv", plate.preform_outline(10.0), delimiter=",", header="x_mm,y_mm",
                    comments="")
     comm.Barrier()
