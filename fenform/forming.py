@@ -28,6 +28,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 import dolfinx.fem
 import numpy as np
@@ -112,8 +113,6 @@ class FlatPreform:
         """The CTS preform of a ``twisted-plate-unforming`` run: its ``outline.csv`` (the flat
         preform's outline) and ``fibre_path.csv`` (the flat mid-chord trajectory). Raises ValueError
         naming the folder or file that is missing or malformed."""
-        from pathlib import Path
-
         folder = Path(folder)
         arrays = {}
         for name in ("outline.csv", "fibre_path.csv"):
@@ -902,6 +901,34 @@ def export_formed(out, stack: Stack):
     formed_u = post.nodal(stack.u_preform, mesh, (3,)) if stack.coulomb else stack.sheet.u
     points, triangles, data = post.gather_surface(formed_u, stack.preform_cells, [angle, direction])
     return out.write_surface("formed_preform", points, triangles, data)
+
+
+def read_formed_preform(folder):
+    """(points, triangles, per-cell fibre directions) of a forming run's ``formed_preform.vtu``
+    (``export_formed``) in ``folder``, on the calling rank. FileNotFoundError naming the file;
+    ValueError if it holds no triangles or fibre directions."""
+    import meshio
+
+    path = Path(folder) / "formed_preform.vtu"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no formed preform (is {folder} the output folder of a forming run?)")
+    m = meshio.read(path)
+    tri = m.cells_dict.get("triangle")
+    fib = m.cell_data_dict.get("fibre_direction", {}).get("triangle")
+    if tri is None or fib is None or len(fib) != len(tri):
+        raise ValueError(f"{path}: expected triangles with the cell data 'fibre_direction'")
+    return np.asarray(m.points, dtype=float), np.asarray(tri), np.asarray(fib, dtype=float)
+
+
+def fibre_field_difference(plate: TwistedPlate, formed, reference) -> dict:
+    """The difference between two formed fibre fields over the part (numpy, one rank): formed and
+    reference are (points, triangles, per-cell fibres), e.g. ``read_formed_preform`` of a run and
+    of a finer one. Each formed cell over the part is compared with the reference cell under it,
+    the angle between their fibres in the part's tangent plane (``fibre_deviation`` with the
+    reference in the design's place). Returns the area-weighted statistics of that angle (deg:
+    mean, rms, median, p95, max, fractions below 2 and 5), the cells and area compared."""
+    r = fibre_deviation(plate, *formed, *reference)
+    return {"cells": r["cells"], "area_mm2": r["area_mm2"], **r["tangent_deg"]}
 
 
 def deviation_figures(stack: Stack, design_h: float, strip_width: float, margin: float) -> tuple:

@@ -216,8 +216,9 @@ def weighted_percentile(values, weights, q: float) -> float:
 
 
 def weighted_stats(values, weights, below=()) -> dict:
-    """Area-weighted statistics of values (n,): mean, median, p95 (``weighted_percentile``), max,
-    and for each b of ``below`` the weight fraction with value < b (``below_<b>``); values of zero
+    """Area-weighted statistics of values (n,): mean, rms (the square root of the weighted mean
+    of the squares: the L2 norm over the area), median, p95 (``weighted_percentile``), max, and
+    for each b of ``below`` the weight fraction with value < b (``below_<b>``); values of zero
     weight do not count. NaN for all of them without positive weight; ValueError for non-finite
     values or negative weights."""
     v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
@@ -227,8 +228,9 @@ def weighted_stats(values, weights, below=()) -> dict:
     v, w = v[keep], w[keep]
     if not len(v):
         nan = float("nan")
-        return {"mean": nan, "median": nan, "p95": nan, "max": nan, **{f"below_{b:g}": nan for b in below}}
-    out = {"mean": float(np.sum(v * w) / w.sum()), "median": weighted_percentile(v, w, 50.0),
+        return {"mean": nan, "rms": nan, "median": nan, "p95": nan, "max": nan, **{f"below_{b:g}": nan for b in below}}
+    out = {"mean": float(np.sum(v * w) / w.sum()), "rms": float(np.sqrt(np.sum(v * v * w) / w.sum())),
+           "median": weighted_percentile(v, w, 50.0),
            "p95": weighted_percentile(v, w, 95.0), "max": float(v.max())}
     for b in below:
         out[f"below_{b:g}"] = float(w[v < b].sum() / w.sum())

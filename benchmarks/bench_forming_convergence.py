@@ -1,0 +1,100 @@
+"""The formed fibre-angle field of ``twisted-plate-forming`` against mesh size and degree.
+
+Each run (one ``--run``: a label and scene parameters) is made in a fresh process, its output
+kept in ``<out>/<label>/`` (``--reuse`` takes a folder that already holds a summary instead of
+running it again: the study can be assembled over several sittings, on one machine). Every
+run's formed fibre field over the part is compared with the reference run's
+(``forming.fibre_field_difference``: per cell, the angle between the fibres in the part's
+tangent plane) and the table gives the difference's area-weighted rms (the L2 norm over the
+part), 95th percentile and max, the mean fibre angle and its change, the distance to the part
+(max and mean) and the time. Writes ``<out>.csv`` and ``<out>.md``.
+
+The default study (P1 at 16, 8 and 4 mm, P2 at 16, 12 and 8 mm, against P2 at 4 mm on 2 ranks)
+takes about an hour here; e.g. a quicker one:
+
+    .venv/bin/python benchmarks/bench_forming_convergence.py --reuse \\
+        --run p1-16:h=16 --run p2-16:h=16,degree=2 --reference p2-8:h=8,degree=2,max_penetration=3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from common import ROOT, run_scene, write_csv, write_markdown
+
+from fenform import forming
+from fenform.mould import TwistedPlate
+
+DEFAULT_RUNS = ["p1-16:h=16", "p1-8:h=8", "p1-4:h=4@2",
+                "p2-16:h=16,degree=2", "p2-12:h=12,degree=2", "p2-8:h=8,degree=2,max_penetration=3"]
+DEFAULT_REFERENCE = "p2-4:h=4,degree=2,max_penetration=3@2"
+
+
+def parse(spec: str) -> tuple[str, list[str], int]:
+    """'label:k=v,k=v[@ranks]' -> (label, ['k=v', ...], ranks)."""
+    label, _, rest = spec.partition(":")
+    rest, _, ranks = rest.partition("@")
+    if not label or not rest:
+        raise SystemExit(f"--run {spec!r}: expected label:key=value,...[@ranks]")
+    return label, [s for s in rest.split(",") if s], int(ranks or 1)
+
+
+def run(spec: str, out: Path, reuse: bool) -> tuple[str, dict, Path]:
+    label, sets, ranks = parse(spec)
+    folder = out / label
+    if not (reuse and (folder / "summary.json").is_file()):
+        folder.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        run_scene("twisted-plate-forming", [*sets, "pictures=false", "fields=false"], ranks=ranks, out=str(folder))
+        (folder / "wall_s.json").write_text(json.dumps({"wall_s": time.perf_counter() - t0, "ranks": ranks}))
+    s = json.loads((folder / "summary.json").read_text())
+    wall = json.loads((folder / "wall_s.json").read_text()) if (folder / "wall_s.json").is_file() else {}
+    s["_wall_s"], s["_ranks"] = wall.get("wall_s", float("nan")), wall.get("ranks", ranks)
+    print(f"{label}: mean angle {s['formed']['fibre_angle_deg']['mean']:.4f} deg, solve {s['solve_time_s']:.1f} s",
+          flush=True)
+    return label, s, folder
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", action="append", help="label:key=value,...[@ranks] (repeatable)")
+    ap.add_argument("--reference", default=DEFAULT_REFERENCE, help="the run the others are compared with")
+    ap.add_argument("--reuse", action="store_true", help="take runs whose folder already holds a summary")
+    ap.add_argument("--out", default=str(ROOT / "results" / "bench" / "forming_convergence"))
+    args = ap.parse_args()
+    out = Path(args.out)
+    plate = TwistedPlate()
+    ref_label, ref, ref_folder = run(args.reference, out, args.reuse)
+    reference = forming.read_formed_preform(ref_folder)
+    rows = []
+    for spec in [*(args.run or DEFAULT_RUNS), args.reference]:
+        label, s, folder = (ref_label, ref, ref_folder) if spec == args.reference else run(spec, out, args.reuse)
+        d = forming.fibre_field_difference(plate, forming.read_formed_preform(folder), reference)
+        f, p = s["formed"], s["parameters"]
+        rows.append({
+            "run": label, "h_mm": p["h"], "degree": p["degree"], "ranks": s["_ranks"],
+            "dofs": sum(s["dofs"].values()), "solve_s": s["solve_time_s"], "wall_s": s["_wall_s"],
+            "steps": s["load_steps"], "angle_mean_deg": f["fibre_angle_deg"]["mean"],
+            "mean_change_deg": f["fibre_angle_deg"]["mean"] - ref["formed"]["fibre_angle_deg"]["mean"],
+            "diff_rms_deg": d["rms"], "diff_p95_deg": d["p95"], "diff_max_deg": d["max"],
+            "dist_max_mm": f["distance_to_part_max_mm"], "dist_mean_mm": f["distance_to_part_mean_mm"],
+        })
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_csv(out.with_suffix(".csv"), rows)
+    table = [{**r, "diff": f"{r['diff_rms_deg']:.3f} / {r['diff_p95_deg']:.3f} / {r['diff_max_deg']:.2f}",
+              "dist": f"{r['dist_max_mm']:.3f} / {r['dist_mean_mm']:.3f}"} for r in rows]
+    write_markdown(out.with_suffix(".md"), table, {
+        "run": ("run", "{}"), "h (mm)": ("h_mm", "{:g}"), "degree": ("degree", "{}"), "ranks": ("ranks", "{}"),
+        "dofs": ("dofs", "{}"), "solve (s)": ("solve_s", "{:.0f}"), "wall (s)": ("wall_s", "{:.0f}"),
+        "steps": ("steps", "{}"), "angle mean (deg)": ("angle_mean_deg", "{:.3f}"),
+        "mean - reference (deg)": ("mean_change_deg", "{:+.3f}"),
+        "difference rms / p95 / max (deg)": ("diff", "{}"), "distance max / mean (mm)": ("dist", "{}"),
+    })
+    print(f"wrote {out.with_suffix('.md')}")
+
+
+if __name__ == "__main__":
+    main()
