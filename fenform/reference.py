@@ -21,6 +21,9 @@ Contents
   (:func:`inflation_solution`, :func:`inflation_from_pole_stretch`,
   :func:`inflation_apex`, :func:`inflation_pressure`,
   :func:`inflation_rim_residual`).
+* The same clamped membrane pressed by a follower pressure onto a rigid
+  sphere, frictionless contact, solved by shooting from the pole
+  (:func:`sphere_contact_solution`, :class:`SphereContactSolution`).
 
 Ogden material (Abaqus convention)
 ----------------------------------
@@ -63,7 +66,7 @@ References
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence, Tuple
 
 import numpy as np
@@ -87,6 +90,8 @@ __all__ = [
     "inflation_solution",
     "inflation_apex",
     "inflation_rim_residual",
+    "SphereContactSolution",
+    "sphere_contact_solution",
 ]
 
 #: Ogden shear-like moduli mu_k (MPa), Sun et al. (2021), Table 2.
@@ -758,3 +763,415 @@ def inflation_rim_residual(lam0: float, p: float, R: float = 50.0, H: float = 1.
     xR = float(p) * R / H
     _, y, _ = _integrate_scaled(mem, lam0, x_end=xR)
     return float(y[1]), float(y[4] / xR - 1.0)
+
+
+# ---------------------------------------------------------------------------
+# Clamped Ogden membrane pressed onto a rigid sphere (frictionless contact)
+# ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SphereContactSolution:
+    """Axisymmetric equilibrium of the clamped membrane pressed onto a sphere.
+
+    Frame of the problem (see :func:`sphere_contact_solution`): clamp in the
+    plane z = 0, pressure pushing down, sphere below; mm, N, MPa.
+
+    Scalars: ``pressure`` p, ``sphere_radius`` R_s, ``gap`` (apex of the
+    sphere at z = -gap), ``in_contact`` (False: the free inflation does not
+    reach the sphere), ``pole_stretch`` lambda_0, ``contact_reference_radius``
+    a (reference radius of the contact edge), ``contact_radius`` rho_c (its
+    current radial coordinate), ``contact_angle`` theta_c (polar angle of the
+    edge on the sphere, from its apex), ``apex_displacement`` (downward
+    displacement of the pole, = gap in contact), ``max_deflection`` (-min z,
+    reached in the free annulus where the meridian is horizontal) and its
+    reference radius ``max_deflection_radius``, ``rim_angle`` (slope angle of
+    the meridian at the clamp, > 0 rising outwards), ``rim_tension`` (true
+    meridional tension t_1 at the clamp, N/mm), ``contact_force`` (vertical
+    force of the sphere on the membrane, N, from the balance of the contact
+    cap: p pi rho_c^2 + 2 pi rho_c t_1(a) sin theta_c) and ``residual``
+    (lambda_2(R) - 1, z(R)/R, rho(R)/R - 1), the clamp conditions, the last
+    with rho integrated from rho' = lambda_1 cos(beta), independently of
+    lambda_2.
+
+    Arrays over the reference radius ``r0`` (0..R, equally spaced): current
+    radius ``rho`` and height ``z``, stretches ``lam1`` (meridional) and
+    ``lam2`` (hoop), slope angle ``beta`` (dz/drho = tan(beta)), true
+    tensions ``t1``, ``t2`` (N/mm), ``contact_pressure`` (MPa, 0 outside the
+    contact zone r0 > a) and ``gap_profile`` (distance to the sphere's
+    surface, mm, 0 in contact).  :meth:`at` evaluates the profile at any
+    reference radii.
+    """
+
+    pressure: float
+    sphere_radius: float
+    gap: float
+    in_contact: bool
+    pole_stretch: float
+    contact_reference_radius: float
+    contact_radius: float
+    contact_angle: float
+    apex_displacement: float
+    max_deflection: float
+    max_deflection_radius: float
+    rim_angle: float
+    rim_tension: float
+    contact_force: float
+    residual: Tuple[float, float, float]
+    r0: np.ndarray
+    rho: np.ndarray
+    z: np.ndarray
+    lam1: np.ndarray
+    lam2: np.ndarray
+    beta: np.ndarray
+    t1: np.ndarray
+    t2: np.ndarray
+    contact_pressure: np.ndarray
+    gap_profile: np.ndarray
+    _shot: object = field(default=None, repr=False, compare=False)
+
+    def __getitem__(self, key):  # dict-like access, e.g. sol["contact_radius"]
+        return getattr(self, key)
+
+    def at(self, r0) -> dict:
+        """The profile at reference radii ``r0`` (array, 0 <= r0 <= R): a dict of arrays
+        ``rho``, ``z``, ``lam1``, ``lam2``, ``beta`` (dense output of the ODE solutions)."""
+        r0 = np.asarray(r0, dtype=float)
+        R = float(self.r0[-1])
+        if np.any(r0 < 0.0) or np.any(r0 > R * (1.0 + 1e-12)):
+            raise ValueError(f"r0 must lie in [0, {R}]")
+        if self._shot is None:  # p = 0: the flat disc
+            one = np.ones_like(r0)
+            return {"rho": r0.copy(), "z": 0.0 * r0, "lam1": one, "lam2": one.copy(), "beta": 0.0 * r0}
+        return self._shot.profile(np.minimum(r0, R))
+
+
+class _SphereShot:
+    """One shot of the sphere-contact problem: integration from the pole, in the scaled
+    variables of :func:`inflation_from_pole_stretch`, mirrored (pressure from below, sphere
+    above; see :func:`sphere_contact_solution`).
+
+    ``lam0``: pole stretch; ``xa``: scaled reference radius of the contact edge (0: no contact);
+    ``Rsh`` = p R_s / H; ``q`` = p / H (1/mm); ``x_end`` = p R / H; ``z_apex``: height of the pole in
+    the problem's frame (mm), None: the one that puts the end x_end at z = 0.
+    """
+
+    def __init__(self, mem, lam0, xa, Rsh, q, x_end, *, z_apex=0.0, rtol=1e-11, start=1e-3, dense=False):
+        self.mem, self.lam0, self.xa, self.Rsh, self.q, self.x_end = mem, float(lam0), float(xa), Rsh, q, x_end
+        self.z_apex = z_apex
+        e0 = self.lam0 - 1.0
+        t0 = mem.derivs(e0, e0)[0]
+        X = 2.0 * t0 / self.lam0**2
+        if xa > 0.0:
+            X = min(X, Rsh / self.lam0)
+        self.x0 = start * X * min(1.0, math.sqrt(e0))
+        if xa > 0.0 and not xa > self.x0:
+            raise ValueError("contact edge too close to the pole")
+        atol = np.array([1e-15, 1e-15, 1e-300, 1e-300, 1e-300, 1e-300, 1e-300])
+        self.segments = []
+        self.failed = False
+        y = self.series(self.x0)
+        x = self.x0
+        for rhs, x_hi in ((self._rhs_contact, xa), (mem.rhs, x_end)):
+            if x_hi <= x:
+                continue
+            sol = solve_ivp(rhs, (x, x_hi), y, method="DOP853", rtol=rtol, atol=atol,
+                            events=(_collapse_event,), dense_output=dense)
+            if sol.status != 0:
+                self.failed = True
+                return
+            self.segments.append((x, x_hi, sol.sol))
+            x, y = x_hi, sol.y[:, -1]
+        self.y_end = y
+        if self.z_apex is None:
+            self.z_apex = y[3] / q
+
+    def z_of_zeta(self, zeta):
+        """Height z (mm, problem's frame: pressure pushing down) of the mirrored scaled height zeta."""
+        return self.z_apex - zeta / self.q
+
+    def series(self, x):
+        """State at small x: the pole series of :func:`_pole_series` (free), or the same form with
+        the sphere's curvature, beta' = lam0 / Rsh, and beta from the sphere: Rsh sin(beta) = x lam2."""
+        if self.xa <= 0.0:
+            return _pole_series(self.mem, self.lam0, x)
+        lam0 = self.lam0
+        e0 = lam0 - 1.0
+        t0, _, A, B = self.mem.derivs(e0, e0)
+        b = lam0 / self.Rsh
+        a2 = -b * b * (t0 + (3.0 * A - B) * lam0) / (16.0 * A)
+        a1 = 3.0 * a2 + 0.5 * lam0 * b * b
+        e1 = e0 + a1 * x**2
+        e2 = e0 + a2 * x**2
+        th = math.asin(x * (1.0 + e2) / self.Rsh)
+        return [e1, e2, th, 2.0 * self.Rsh * math.sin(0.5 * th) ** 2, x * (1.0 + e2),
+                0.5 * self.mem.energy(e0, e0) * x**2, -0.25 * lam0**3 * b * x**4]
+
+    def _rhs_contact(self, x, y):
+        """Tangential equilibrium and kinematics on the sphere: the free equations of
+        ``_Membrane.rhs`` with the normal equation replaced by beta' = lam1 / Rsh."""
+        e1, e2, b = y[0], y[1], y[2]
+        t1, t2, w11, w12 = self.mem.derivs(e1, e2)
+        if t1 != t1:
+            return [math.nan] * _N_STATE
+        l1 = 1.0 + e1
+        sb = math.sin(b)
+        s2 = 2.0 * math.sin(0.5 * b) ** 2
+        de2 = ((e1 - e2) - l1 * s2) / x
+        de1 = (((t2 - t1) - t2 * s2) / x - w12 * de2) / w11
+        return [de1, de2, l1 / self.Rsh, l1 * sb, l1 * (1.0 - s2),
+                self.mem.energy(e1, e2) * x, -y[4] * y[4] * l1 * sb]
+
+    def state(self, x):
+        """Scaled state (7, n) at scaled radii x (dense output; pole series below x0)."""
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        Y = np.empty((_N_STATE, x.size))
+        for j, xj in enumerate(x):
+            if xj <= self.x0:
+                Y[:, j] = self.series(xj) if xj > 0.0 else [self.lam0 - 1.0, self.lam0 - 1.0] + [0.0] * 5
+                continue
+            for lo, hi, sol in self.segments:
+                if xj <= hi:
+                    Y[:, j] = sol(min(max(xj, lo), hi))
+                    break
+            else:
+                Y[:, j] = self.segments[-1][2](self.segments[-1][1])
+        return Y
+
+    def profile(self, r0):
+        """Physical profile (unmirrored, z from the frame of sphere_contact_solution) at r0 (mm)."""
+        r0 = np.asarray(r0, dtype=float)
+        Y = self.state(r0.ravel() * self.q)
+        z = self.z_of_zeta(Y[3])
+        out = {"rho": Y[4] / self.q, "z": z, "lam1": 1.0 + Y[0], "lam2": 1.0 + Y[1], "beta": -Y[2]}
+        out["lam1"][r0.ravel() == 0.0] = self.lam0
+        out["lam2"][r0.ravel() == 0.0] = self.lam0
+        return {k: v.reshape(r0.shape) for k, v in out.items()}
+
+
+def _sphere_inner(mem, xa, Rsh, q, xR, u_guess):
+    """Pole stretch lambda0 = 1 + e^u with lambda2(R) = 1 for the contact edge xa: brentq in u,
+    bracketed by stepping from ``u_guess``. Returns u, or None if no bracket is found."""
+    def F(u):
+        s = _SphereShot(mem, 1.0 + math.exp(u), xa, Rsh, q, xR)
+        return -1.0 if s.failed else s.y_end[1]
+
+    d = 0.05
+    a, fa = u_guess, F(u_guess)
+    if fa == 0.0:
+        return a
+    step = d if fa < 0.0 else -d
+    for _ in range(60):
+        b = a + step
+        if b > 4.0 or b < -40.0:
+            return None
+        fb = F(b)
+        if (fb >= 0.0) != (fa >= 0.0):
+            lo, hi = (a, b) if a < b else (b, a)
+            return brentq(F, lo, hi, xtol=1e-14, rtol=4 * np.finfo(float).eps)
+        a, fa, step = b, fb, 2.0 * step
+    return None
+
+
+def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_radius: float = 60.0,
+                            gap: float = 1.0, mu: Sequence[float] = OGDEN_MU,
+                            alpha: Sequence[float] = OGDEN_ALPHA, *, n_points: int = 201,
+                            n_scan: int = 24) -> SphereContactSolution:
+    r"""Clamped Ogden membrane pressed by a follower pressure onto a rigid sphere, frictionless.
+
+    Problem
+    -------
+    Flat circular disc, reference radius ``R`` (mm), thickness ``H`` (mm),
+    incompressible Ogden membrane (:func:`ogden_energy`, Abaqus convention,
+    ``mu`` in MPa, ``alpha``), lying in the plane z = 0 with its rim
+    clamped (rho(R) = R, z(R) = 0).  A rigid sphere of radius
+    ``sphere_radius`` R_s (mm) has its apex ``gap`` (mm) below the disc's
+    centre (centre at z = -gap - R_s).  A uniform pressure ``p`` (MPa)
+    acting along the current normal pushes the membrane down onto the
+    sphere; the contact is frictionless and exact (no penetration).  The
+    returned :class:`SphereContactSolution` is the axisymmetric
+    equilibrium, with a contact zone that is a disc r0 <= a about the pole.
+
+    Equations
+    ---------
+    In terms of the reference radius r0 and, as in
+    :func:`inflation_from_pole_stretch`, the scaled radius x = p r0 / H, the
+    meridional and hoop stretches lambda_1, lambda_2 = rho/r0, the slope
+    angle beta and the nominal tensions T_i = H dW/dlambda_i
+    (true tensions t_1 = T_1/lambda_2, t_2 = T_2/lambda_1):
+
+    * kinematics: rho' = lambda_1 cos(beta), z' = lambda_1 sin(beta),
+      r0 lambda_2' = lambda_1 cos(beta) - lambda_2;
+    * tangential equilibrium (everywhere; frictionless), d(rho t_1)/ds -
+      t_2 d(rho)/ds = 0, i.e. r0 T_1' = T_2 cos(beta) - T_1;
+    * free annulus a < r0 < R: normal equilibrium kappa_1 t_1 + kappa_2 t_2 = p
+      with kappa_1 = d(beta)/ds, kappa_2 = sin(beta)/rho, i.e.
+      r0 T_1 beta' = p r0 lambda_1 lambda_2 - T_2 sin(beta) (integrated as
+      the equations of :func:`inflation_from_pole_stretch`, mirrored
+      z -> -z: pressure from below, sphere above);
+    * contact zone 0 <= r0 <= a: the meridian lies on the sphere,
+      beta = -theta, rho = R_s sin(theta), theta' = lambda_1 / R_s (theta:
+      polar angle on the sphere from its apex); the normal equation then
+      gives the contact pressure (per unit current area)
+      p_c = p + (t_1 + t_2) / R_s  (>= 0: the sphere is convex towards
+      the membrane, so the tensions press the membrane onto it, in
+      addition to p; kappa_1 = kappa_2 = -1/R_s, p - p_c on the right);
+    * at the contact edge r0 = a: position and tangent continuous (no
+      concentrated force), hence T_1 and the stretches continuous; the
+      contact pressure jumps from p + (t_1 + t_2)/R_s to 0 and the
+      meridional curvature jumps.
+
+    The pole is a regular singular point: the integration starts from the
+    series of :func:`inflation_from_pole_stretch` with the sphere's
+    curvature, beta'(0) = -lambda_0 / R_s, in place of the free pole's.
+    Unknowns: the pole stretch lambda_0 and the edge a; conditions at the
+    clamp: lambda_2(R) = 1 and z(R) = 0 (the pole on the apex, z(0) =
+    -gap).  Solved by shooting (DOP853, rtol 1e-11): for each a, brentq in
+    log(lambda_0 - 1) for lambda_2(R) = 1; a scan of a over ``n_scan``
+    equal intervals of (0, R) for a sign change of z(R) (z(R) > 0 for a
+    too small contact zone), below the first scan point by halving a,
+    then brentq in a (xtol 1e-12 R).  The profile is sampled at
+    ``n_points`` equally spaced reference radii.  If the free
+    inflation at ``p`` (:func:`inflation_solution`) does not reach the apex
+    (apex deflection <= gap) there is no contact and that solution is
+    returned (``in_contact`` False, a = rho_c = 0).
+
+    Assumptions: axisymmetry, membrane (no bending), a single contact disc
+    about the pole, theta_c < pi/2; these are checked on the sampled
+    profile (contact pressure >= 0 in the contact zone, distance to the
+    sphere >= 0 over the free annulus).  Units: mm, N, MPa (tensions N/mm).
+
+    Raises ``ValueError`` naming the argument for a non-finite or
+    out-of-range ``p`` (>= 0), ``R``, ``H``, ``sphere_radius`` (> 0),
+    ``gap`` (>= 0), ``n_points`` (>= 2) or ``n_scan`` (>= 2), or bad Ogden parameters (or, from
+    :func:`inflation_solution`, a pressure above the free membrane's limit
+    point); ``RuntimeError`` if no equilibrium with the assumed contact zone
+    is found, or if the one found violates the contact conditions.
+    """
+    vals = {"p": p, "R": R, "H": H, "sphere_radius": sphere_radius, "gap": gap}
+    for name, v in vals.items():
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name} must be a number, got {vals[name]!r}") from None
+        if not math.isfinite(v) or v < 0.0 or (v == 0.0 and name in ("R", "H", "sphere_radius")):
+            rng = ">= 0" if name in ("p", "gap") else "> 0"
+            raise ValueError(f"{name} must be finite and {rng}, got {vals[name]!r}")
+        vals[name] = v
+    p, R, H, Rs, gap = (vals[k] for k in ("p", "R", "H", "sphere_radius", "gap"))
+    if int(n_points) < 2:
+        raise ValueError(f"n_points must be >= 2, got {n_points!r}")
+    if int(n_scan) < 2:
+        raise ValueError(f"n_scan must be >= 2, got {n_scan!r}")
+    mem = _Membrane(mu, alpha)
+    if p == 0.0:  # the flat disc (touching the apex without force if gap = 0)
+        return _sphere_result(None, mem, mu, alpha, 0.0, R, H, Rs, gap, n_points)
+    q = p / H
+    xR, Rsh = q * R, q * Rs
+    lam_free = float(_solve_pole_stretches([p], R, H, mu, alpha)[0][0])
+    free = _SphereShot(mem, lam_free, 0.0, Rsh, q, xR, z_apex=None, dense=True)
+    if -free.y_end[3] / q <= gap:  # the free inflation's apex deflection does not reach the sphere
+        return _sphere_result(free, mem, mu, alpha, p, R, H, Rs, gap, n_points)
+
+    def G(a, u_guess):
+        """(z(R) in mm, u) with lambda_2(R) = 1 at the contact edge a; None if not found."""
+        u = _sphere_inner(mem, q * a, Rsh, q, xR, u_guess)
+        if u is None:
+            return None, None
+        s = _SphereShot(mem, 1.0 + math.exp(u), q * a, Rsh, q, xR)
+        return (None, None) if s.failed else (-gap - s.y_end[3] / q, u)
+
+    # z(R) > 0 for a small contact edge (the free inflation goes below the apex), < 0 for a large one
+    u = math.log(lam_free - 1.0)
+    a_prev, g_prev, u_prev = None, None, None
+    bracket = None
+    for a in R * np.linspace(0.0, 1.0, int(n_scan) + 1)[1:-1]:
+        g, u_new = G(a, u)
+        if g is None:
+            break
+        if g <= 0.0:
+            if g_prev is not None:
+                bracket = (a_prev, a, u_prev)
+            break
+        a_prev, g_prev, u_prev, u = a, g, u_new, u_new
+    if bracket is None and g_prev is None and g is not None:  # small contact: halve the first edge
+        a_hi, u_hi = a, u_new
+        for _ in range(60):
+            a = 0.5 * a_hi
+            if q * a <= 2.0 * _SphereShot(mem, lam_free, 0.0, Rsh, q, 0.0).x0:  # the pole series' range
+                break
+            g, u_new = G(a, u_hi)
+            if g is None:
+                break
+            if g > 0.0:
+                bracket = (a, a_hi, u_new)
+                break
+            a_hi, u_hi = a, u_new
+    if bracket is None:
+        raise RuntimeError(f"no equilibrium on the sphere found for p = {p} MPa, sphere_radius = {Rs} mm, "
+                           f"gap = {gap} mm: no contact edge with z(R) = 0 in (0, R)")
+    cache = {}
+
+    def g_of_a(a):
+        g, u_a = G(a, cache.get("u", bracket[2]))
+        if g is None:
+            raise RuntimeError(f"shooting failed at contact edge a = {a} mm (p = {p} MPa)")
+        cache["u"] = u_a
+        return g
+
+    a = brentq(g_of_a, bracket[0], bracket[1], xtol=1e-12 * R, rtol=4 * np.finfo(float).eps)
+    u = _sphere_inner(mem, q * a, Rsh, q, xR, cache.get("u", bracket[2]))
+    shot = _SphereShot(mem, 1.0 + math.exp(u), q * a, Rsh, q, xR, z_apex=-gap, dense=True)
+    if shot.failed:  # pragma: no cover - the same shot succeeded inside brentq
+        raise RuntimeError("final shot failed")
+    return _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points)
+
+
+def _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points):
+    """Sample a converged shot into a SphereContactSolution and check the contact conditions."""
+    r0 = np.linspace(0.0, R, int(n_points))
+    if shot is None:  # p = 0: the flat disc
+        zero = np.zeros_like(r0)
+        return SphereContactSolution(0.0, Rs, gap, False, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                     (0.0, 0.0, 0.0), r0, r0.copy(), zero, zero + 1.0, zero + 1.0, zero.copy(),
+                                     zero.copy(), zero.copy(), zero.copy(), zero + gap, None)
+    prof = shot.profile(r0)
+    rho, z, l1, l2, beta = (prof[k] for k in ("rho", "z", "lam1", "lam2", "beta"))
+    t1, t2 = ogden_membrane_tensions(l1, l2, H, mu, alpha)
+    zc = -gap - Rs
+    dist = np.hypot(rho, z - zc) - Rs
+    q = shot.q
+    a = shot.xa / q
+    in_contact = a > 0.0
+    inside = r0 <= a
+    pc = np.where(inside, p + (t1 + t2) / Rs, 0.0)
+    yR = shot.y_end
+    # horizontal meridian in the free annulus (mirrored slope angle changes sign): the lowest point
+    lo_x = shot.xa if in_contact else shot.x0
+    if in_contact:
+        sol = shot.segments[-1][2]
+        xm = brentq(lambda x: sol(x)[2], lo_x, shot.x_end, xtol=1e-14)
+    else:
+        xm = 0.0
+    zm = float(shot.profile(np.array([xm / q]))["z"][0])
+    edge = shot.profile(np.array([a]))
+    rho_c = float(edge["rho"][0])
+    theta_c = float(-edge["beta"][0]) if in_contact else 0.0
+    t1_edge = float(ogden_membrane_tensions(edge["lam1"], edge["lam2"], H, mu, alpha)[0][0])
+    t1_rim = float(ogden_membrane_tensions(1.0 + yR[0], 1.0 + yR[1], H, mu, alpha)[0])
+    contact_force = math.pi * p * rho_c**2 + 2.0 * math.pi * rho_c * t1_edge * math.sin(theta_c) if in_contact \
+        else 0.0
+    residual = (float(yR[1]), float(shot.z_of_zeta(yR[3]) / R), float(yR[4] / shot.x_end - 1.0))
+    if in_contact:
+        tol = 1e-9 * Rs
+        if np.any(pc[inside] < 0.0):
+            raise RuntimeError("equilibrium found with a negative contact pressure: the contact zone is not "
+                               "a disc about the pole")
+        if np.any(dist[~inside] < -tol) or not theta_c < 0.5 * math.pi:
+            raise RuntimeError("equilibrium found with the free annulus penetrating the sphere (or wrapping "
+                               "beyond its equator): the contact zone is not a single disc about the pole")
+    return SphereContactSolution(
+        pressure=float(p), sphere_radius=float(Rs), gap=float(gap), in_contact=bool(in_contact),
+        pole_stretch=shot.lam0, contact_reference_radius=float(a), contact_radius=rho_c,
+        contact_angle=theta_c, apex_displacement=float(-z[0]), max_deflection=float(-zm),
+        max_deflection_radius=float(xm / q), rim_angle=float(-yR[2]), rim_tension=t1_rim,
+        contact_force=float(contact_force), residual=residual, r0=r0, rho=rho, z=z, lam1=l1, lam2=l2,
+        beta=beta, t1=t1, t2=t2, contact_pressure=pc, gap_profile=dist, _shot=shot)

@@ -78,8 +78,10 @@ def _contact_results(contact):
 
 
 def run_sphere_press(h, k=10.0, p_final=P_FINAL, first_step=0.5, degree=1, max_penetration=None,
-                     comm=MPI.COMM_WORLD, dt_min=1e-4, options=None, raise_k=()):
-    """The membrane pressed onto a sphere: returns a dict of the results (and the stepper history)."""
+                     comm=MPI.COMM_WORLD, dt_min=1e-4, options=None, raise_k=(), probe=None):
+    """The membrane pressed onto a sphere: returns a dict of the results (and the stepper history).
+    ``probe``: optional ``probe(sheet, contact)`` called at the final load (before the penalty is
+    raised), its return value stored under ``"probe"``."""
     t_start = time.perf_counter()
     md = meshing.disk(R_DISC, h, comm)
     mesh = md.mesh
@@ -138,6 +140,8 @@ def run_sphere_press(h, k=10.0, p_final=P_FINAL, first_step=0.5, degree=1, max_p
         "history": stepper.history,
         **_contact_results(contact),
     }
+    if probe is not None:
+        res["probe"] = probe(sheet, contact)
     # penalty continuation at the final load: k raised in steps, Newton from the converged state
     res["raised"] = []
     for k_new in raise_k:
