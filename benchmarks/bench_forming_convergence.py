@@ -6,14 +6,14 @@ running it again: the study can be assembled over several sittings, on one machi
 run's formed fibre field over the part is compared with the reference run's
 (``forming.fibre_field_difference``: per cell, the angle between the fibres in the part's
 tangent plane) and the table gives the difference's area-weighted rms (the L2 norm over the
-part), 95th percentile and max, the mean fibre angle and its change, the distance to the part
-(max and mean) and the time. Writes ``<out>.csv`` and ``<out>.md``.
+part), 95th percentile and max, the area-weighted mean fibre angle to the span (from the formed
+preform's file) and its change, the distance to the part (max and mean) and the time. Writes
+``<out>.csv`` and ``<out>.md``.
 
-The default study (P1 at 16, 8 and 4 mm, P2 at 16, 12 and 8 mm, against P2 at 4 mm on 2 ranks)
-takes about an hour here; e.g. a quicker one:
+The default study (P1 at 16, 8 and 4 mm, P2 at 16 and 12 mm, against P2 at 8 mm) takes about
+15 minutes here; a finer reference, e.g. P2 at 4 mm on 2 ranks (about 30 minutes):
 
-    .venv/bin/python benchmarks/bench_forming_convergence.py --reuse \\
-        --run p1-16:h=16 --run p2-16:h=16,degree=2 --reference p2-8:h=8,degree=2,max_penetration=3
+    .venv/bin/python benchmarks/bench_forming_convergence.py --reuse --reference p2-4:h=4,degree=2@2
 """
 
 from __future__ import annotations
@@ -25,12 +25,14 @@ from pathlib import Path
 
 from common import ROOT, run_scene, write_csv, write_markdown
 
-from fenform import forming
-from fenform.mould import TwistedPlate
+import numpy as np
 
-DEFAULT_RUNS = ["p1-16:h=16", "p1-8:h=8", "p1-4:h=4@2",
-                "p2-16:h=16,degree=2", "p2-12:h=12,degree=2", "p2-8:h=8,degree=2,max_penetration=3"]
-DEFAULT_REFERENCE = "p2-4:h=4,degree=2,max_penetration=3@2"
+from fenform import forming
+from fenform.mould import PART, TwistedPlate
+
+DEFAULT_RUNS = ["p1-16:h=16,degree=1", "p1-8:h=8,degree=1", "p1-4:h=4,degree=1",
+                "p2-16:h=16,degree=2", "p2-12:h=12,degree=2", "p2-8:h=8,degree=2"]
+DEFAULT_REFERENCE = "p2-8:h=8,degree=2"
 
 
 def parse(spec: str) -> tuple[str, list[str], int]:
@@ -40,6 +42,20 @@ def parse(spec: str) -> tuple[str, list[str], int]:
     if not label or not rest:
         raise SystemExit(f"--run {spec!r}: expected label:key=value,...[@ranks]")
     return label, [s for s in rest.split(",") if s], int(ranks or 1)
+
+
+def mean_angle(plate: TwistedPlate, folder: Path) -> float:
+    """The area-weighted mean of the formed fibre angle to the span over the part, from the run's
+    formed_preform.vtu (its cells' fibre angle; areas of its vertex triangles)."""
+    import meshio
+
+    m = meshio.read(folder / "formed_preform.vtu")
+    P, T = m.points, m.cells_dict["triangle"]
+    angle = m.cell_data_dict["fibre_angle"]["triangle"]
+    c = P[T].mean(axis=1)
+    on = plate.evaluate(c[:, 0], c[:, 1])[1] == PART
+    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    return float(np.sum(area[on] * angle[on]) / area[on].sum())
 
 
 def run(spec: str, out: Path, reuse: bool) -> tuple[str, dict, Path]:
@@ -69,16 +85,18 @@ def main():
     plate = TwistedPlate()
     ref_label, ref, ref_folder = run(args.reference, out, args.reuse)
     reference = forming.read_formed_preform(ref_folder)
+    ref_mean = mean_angle(plate, ref_folder)
     rows = []
-    for spec in [*(args.run or DEFAULT_RUNS), args.reference]:
+    specs = [s for s in (args.run or DEFAULT_RUNS) if parse(s)[0] != ref_label]
+    for spec in [*specs, args.reference]:
         label, s, folder = (ref_label, ref, ref_folder) if spec == args.reference else run(spec, out, args.reuse)
         d = forming.fibre_field_difference(plate, forming.read_formed_preform(folder), reference)
         f, p = s["formed"], s["parameters"]
         rows.append({
             "run": label, "h_mm": p["h"], "degree": p["degree"], "ranks": s["_ranks"],
             "dofs": sum(s["dofs"].values()), "solve_s": s["solve_time_s"], "wall_s": s["_wall_s"],
-            "steps": s["load_steps"], "angle_mean_deg": f["fibre_angle_deg"]["mean"],
-            "mean_change_deg": f["fibre_angle_deg"]["mean"] - ref["formed"]["fibre_angle_deg"]["mean"],
+            "steps": s["load_steps"], "reached_MPa": s["steps"][-1]["net_pressure_MPa"],
+            "angle_mean_deg": mean_angle(plate, folder), "mean_change_deg": mean_angle(plate, folder) - ref_mean,
             "diff_rms_deg": d["rms"], "diff_p95_deg": d["p95"], "diff_max_deg": d["max"],
             "dist_max_mm": f["distance_to_part_max_mm"], "dist_mean_mm": f["distance_to_part_mean_mm"],
         })
@@ -89,7 +107,8 @@ def main():
     write_markdown(out.with_suffix(".md"), table, {
         "run": ("run", "{}"), "h (mm)": ("h_mm", "{:g}"), "degree": ("degree", "{}"), "ranks": ("ranks", "{}"),
         "dofs": ("dofs", "{}"), "solve (s)": ("solve_s", "{:.0f}"), "wall (s)": ("wall_s", "{:.0f}"),
-        "steps": ("steps", "{}"), "angle mean (deg)": ("angle_mean_deg", "{:.3f}"),
+        "steps": ("steps", "{}"), "reached (MPa)": ("reached_MPa", "{:.4g}"),
+        "angle mean (deg)": ("angle_mean_deg", "{:.3f}"),
         "mean - reference (deg)": ("mean_change_deg", "{:+.3f}"),
         "difference rms / p95 / max (deg)": ("diff", "{}"), "distance max / mean (mm)": ("dist", "{}"),
     })

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import dolfinx.fem
+import dolfinx.fem.petsc
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -414,7 +415,9 @@ class FormingProblem:
 def build_problem(stack: Stack, contacts: StackContacts, v: dict) -> FormingProblem:
     """The residual: dPi(u; v) - (-p N . v) (the net pressure pushes the stack down, a follower
     load) + the contact terms; coulomb: + the slip's energy, tie and friction (``coulomb_interface``)
-    on U = (u, w). The stack starts flat at the rim (z = z_rim), clamped there."""
+    on U = (u, w). The stack starts flat at the rim (z = z_rim), clamped there. An iterate fails its
+    checks when a cell degenerates, the stack rises half an h above the rim, or it penetrates the tool
+    deeper than ``max_penetration`` or a wall deeper than ``max_wall_penetration``."""
     sheet, mesh, md = stack.sheet, stack.mesh, stack.md
     p = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
     vt = contacts.test
@@ -439,7 +442,9 @@ def build_problem(stack: Stack, contacts: StackContacts, v: dict) -> FormingProb
         unknown, test, body = sheet.u, vt, sheet
     contacts.update(unknown)
     stack_checks = all_checks(sheet.degeneracy_check(),
-                              *(c.penetration_check(v["max_penetration"]) for c in contacts.all),
+                              contacts.tool.penetration_check(v["max_penetration"]),
+                              *(c.penetration_check(v["max_wall_penetration"])
+                                for c in contacts.walls),
                               below_rim_check(sheet.u, z_rim + 0.5 * v["h"]))
 
     def checks(u):
@@ -789,6 +794,19 @@ def cell_data(sheet, u=None):
     return pos.x.array.reshape(-1, 3)[:n], fib.x.array.reshape(-1, 3)[:n]
 
 
+def cell_areas(sheet, u=None) -> np.ndarray:
+    """The current area (mm^2) of each owned cell, the integral of the area stretch J = da/dA over
+    it (at the sheet's displacement, or ``u``), exact for curved P2 cells too."""
+    mesh = sheet.mesh
+    V0 = compat.function_space(mesh, "DG", 0)
+    vec = dolfinx.fem.petsc.assemble_vector(compat.form(ufl.TestFunction(V0) * sheet.J(u) * sheet.dx))
+    n = mesh.topology.index_map(2).size_local
+    dofs = compat.dofmap_array(V0)[:n, 0]
+    areas = vec.array[dofs].copy()
+    vec.destroy()
+    return areas
+
+
 def fibre_angle_cells(plate, sheet, preform_cells, u=None):
     """DG0 fibre angle (deg, ``fibre_angle_deg``) on the preform cells over the part and platform,
     NaN elsewhere (the pictures draw NaN cells grey; diaphragm cells pressed beyond the chamber
@@ -827,18 +845,20 @@ def conformity_figures(plate, sheet, contact, preform_cells, offset, u=None) -> 
     """Conformity and fibre-angle figures over the part (all ranks); ``u``: the preform's
     displacement where it is not the sheet's (the coulomb interface). The distance is that of the
     preform cells' midpoints to the part along its normal, less ``offset`` (the layers below);
-    the fibre angle ``fibre_angle_deg`` at those midpoints (means over the cells)."""
+    the fibre angle ``fibre_angle_deg`` at those midpoints. Means and the standard deviation are
+    weighted by the cells' current areas (``cell_areas``): the same on any mesh grading."""
     comm = sheet.mesh.comm
     x, a = cell_data(sheet, u)
-    x, a = x[preform_cells], a[preform_cells]
+    x, a, area = x[preform_cells], a[preform_cells], cell_areas(sheet, u)[preform_cells]
     _, label = plate.evaluate(x[:, 0], x[:, 1])
     on = label == PART
     if on.any():
         X, nrm, _ = plate.surface_frame(x[on])
         d = np.sum((x[on] - X) * nrm, axis=1) - offset
         ang = fibre_angle_deg(plate, x[on], a[on])
+        w = area[on]
     else:
-        d = ang = np.zeros(0)
+        d = ang = w = np.zeros(0)
 
     def red(vals, op, empty):
         neutral = -math.inf if op is np.max else math.inf  # a rank without part cells must not count
@@ -846,10 +866,13 @@ def conformity_figures(plate, sheet, contact, preform_cells, offset, u=None) -> 
         return r if math.isfinite(r) else empty
 
     count = comm.allreduce(len(d), op=MPI.SUM)
-    mean_d = comm.allreduce(float(np.abs(d).sum()), op=MPI.SUM) / max(count, 1)
-    mean_a = comm.allreduce(float(ang.sum()), op=MPI.SUM) / max(count, 1)
-    mean_abs_a = comm.allreduce(float(np.abs(ang).sum()), op=MPI.SUM) / max(count, 1)
-    var_a = comm.allreduce(float(((ang - mean_a) ** 2).sum()), op=MPI.SUM) / max(count, 1)
+    total = comm.allreduce(float(w.sum()), op=MPI.SUM)
+
+    def mean(vals):
+        return comm.allreduce(float(np.sum(w * vals)), op=MPI.SUM) / total if total > 0 else 0.0
+
+    mean_d, mean_a, mean_abs_a = mean(np.abs(d)), mean(ang), mean(np.abs(ang))
+    var_a = mean((ang - mean_a) ** 2)
     return {
         "part_cells": count,
         "part_coverage": part_coverage(plate, sheet, preform_cells, u),

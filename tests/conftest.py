@@ -62,10 +62,11 @@ def unit_square(comm):
 @pytest.fixture(scope="session")
 def formed_16mm(tmp_path_factory, comm):
     """(folder, summary) of the forming scene at its defaults (dynamic driver, tied interface,
-    0.02 MPa) at h = 16 mm, without pictures and fields: shared by the forming and un-forming
-    tests."""
+    0.02 MPa) but on a P1 stack (degree = 1) at h = 16 mm, without pictures and fields: the fast
+    forming shared by the forming and un-forming tests."""
     from fenform.scenes import run
 
     folder = comm.bcast(str(tmp_path_factory.mktemp("formed16")) if comm.rank == 0 else None, root=0)
-    return folder, run("twisted-plate-forming", folder, comm=comm, h=16.0, pictures=False, fields=False)
+    return folder, run("twisted-plate-forming", folder, comm=comm, h=16.0, degree=1, pictures=False,
+                       fields=False)
 

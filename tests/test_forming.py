@@ -4,7 +4,8 @@
   twisted plate, on the part and 0.5 mm off it;
 * ``post.covered`` (which ``part_coverage`` uses): a point is covered when it lies in one of the
   triangles, on any rank; ``part_coverage`` of flat preforms: 1 for the whole part, the area
-  fraction of the part's root half for a preform over y < S/2.
+  fraction of the part's root half for a preform over y < S/2;
+* ``cell_areas``: the current cell areas of a deformed sheet against the closed form.
 """
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ import dolfinx.mesh
 import numpy as np
 import pytest
 
-from fenform import compat, post
+from mpi4py import MPI
+
+from fenform import compat, forming, post
 from fenform.forming import fibre_angle_deg, part_coverage
 from fenform.kinematics import Sheet
 from fenform.mould import TwistedPlate
@@ -66,3 +69,21 @@ def test_covered_points_and_the_part_coverage_of_a_flat_preform(comm):
     half = float(dA[eta < 0.5].sum() / dA.sum())
     assert 0.5 < half < 0.6  # the root is the wider half
     assert part_coverage(plate, sheet, root) == pytest.approx(half, abs=1.0 / 48)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_cell_areas_of_a_deformed_sheet(comm, degree):
+    """``cell_areas``: a flat sheet deformed by x -> (2x, y, 0.1 y^2) (area stretch
+    2 sqrt(1 + 0.04 y^2)) has cell areas that sum to the closed form over the rectangle (P2: to
+    the cell rule's accuracy, P1 cells are flat) and, undeformed, those of the mesh."""
+    mesh = dolfinx.mesh.create_rectangle(comm, [np.array([0.0, 0.0]), np.array([4.0, 3.0])], [8, 6])
+    sheet = Sheet(mesh, degree=degree)
+    n = mesh.topology.index_map(2).size_local
+    flat = forming.cell_areas(sheet)
+    assert len(flat) == n and np.allclose(flat, 0.125, rtol=1e-12)
+    sheet.u.interpolate(lambda x: np.vstack([x[0], 0.0 * x[0], 0.1 * x[1] ** 2]))
+    total = comm.allreduce(float(forming.cell_areas(sheet).sum()), op=MPI.SUM)
+    # 2 * int_0^4 dx int_0^3 sqrt(1 + 0.04 y^2) dy, with int sqrt(1 + a^2 y^2) = (y s + asinh(a y) / a) / 2
+    a, y = 0.2, 3.0
+    exact = 2 * 4.0 * 0.5 * (y * math.sqrt(1 + (a * y) ** 2) + math.asinh(a * y) / a)
+    assert total == pytest.approx(exact, rel=5e-8 if degree == 2 else 1e-3)  # measured 1.5e-8, 3.4e-4

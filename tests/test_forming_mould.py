@@ -74,9 +74,9 @@ def test_twisted_plate_through_its_stl_forms_as_the_analytic_one(plate_stl, tmp_
     part and the penetration within 1e-4 mm (2e-5, 1e-6)."""
     d = plate_stl
     analytic = _folder(tmp_path_factory, comm, "analytic")
-    a = run("twisted-plate-forming", analytic, comm=comm, h=8.0, pictures=False, fields=False)
+    a = run("twisted-plate-forming", analytic, comm=comm, h=8.0, degree=1, pictures=False, fields=False)
     folder = _folder(tmp_path_factory, comm, "stl")
-    m = run("forming", folder, comm=comm, h=8.0, mould=f"{d}/mould.stl", part=f"{d}/part.stl",
+    m = run("forming", folder, comm=comm, h=8.0, degree=1, mould=f"{d}/mould.stl", part=f"{d}/part.stl",
             preform_outline=f"{d}/outline.csv", pictures=False, fields=False)
     assert a["status"] == m["status"] == "completed"
     assert m["steps"][-1]["net_pressure_MPa"] == pytest.approx(0.02)
@@ -107,7 +107,8 @@ def test_dome_from_step_forms_onto_its_sphere(dome_step, tmp_path_factory, comm)
     the preform covering the cap; over the cap's top (within 25 mm of the axis) the formed preform's
     mid-surface lies the layers below it (t_d + t_p / 2 = 1.125 mm) above the sphere, to 0.05 mm."""
     folder = _folder(tmp_path_factory, comm, "dome")
-    s = run("forming", folder, comm=comm, h=8.0, mould=dome_step, mould_h=4.0, pictures=False, fields=False)
+    s = run("forming", folder, comm=comm, h=8.0, degree=1, mould=dome_step, mould_h=4.0, pictures=False,
+            fields=False)
     assert s["status"] == "completed" and s["steps"][-1]["net_pressure_MPa"] == pytest.approx(0.02)
     f = s["formed"]
     assert f["part_coverage"] == 1.0 and f["max_penetration_mm"] < 0.1
@@ -125,8 +126,8 @@ def test_dome_from_step_forms_onto_its_sphere(dome_step, tmp_path_factory, comm)
 def test_twisted_plate_scene_through_the_mesh_reaches_full_pressure(tmp_path_factory, comm):
     """``tool = mesh`` (the fitted height of the 2 mm mesh) reaches 0.02 MPa at h = 16 mm, its distance
     to the part within 0.01 mm of the analytic run's (the former faceted tool failed at 0.0059 MPa)."""
-    s = run("twisted-plate-forming", _folder(tmp_path_factory, comm, "mesh16"), comm=comm, h=16.0, tool="mesh",
-            tool_mesh_h=2.0, pictures=False, fields=False)
+    s = run("twisted-plate-forming", _folder(tmp_path_factory, comm, "mesh16"), comm=comm, h=16.0, degree=1,
+            tool="mesh", tool_mesh_h=2.0, pictures=False, fields=False)
     assert s["status"] == "completed" and s["steps"][-1]["net_pressure_MPa"] == pytest.approx(0.02)
     assert s["formed"]["distance_to_part_mean_mm"] == pytest.approx(0.238, abs=0.01)
 

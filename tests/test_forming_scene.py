@@ -19,8 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fenform import forming
 from fenform.config import ConfigError
 from fenform.io import read_history
+from fenform.mould import TwistedPlate
 from fenform.scenes import load, run
 from fenform.solvers import NonlinearProblem, SolverError
 
@@ -33,9 +35,9 @@ def _folder(tmp_path_factory, comm, name):
 def test_forming_reaches_the_forming_pressure(formed_16mm, comm):
     """The main job at a coarse mesh: the ramp, the hold and the final static equilibria reach
     0.02 MPa; the preform lies on the part (covers all of it, within 0.5 mm of the offset surface,
-    penetrating it by less than 0.1 mm); the diaphragm history ends in the final state; the mean
-    fibre angle to the span is the h = 16 mm figure of docs/performance.md (10.43 deg, one mesh on
-    both Debians: 10.4284 deg with dolfinx 0.5.2 and 0.9.0), within 0.05 deg."""
+    penetrating it by less than 0.1 mm); the diaphragm history ends in the final state; the
+    area-weighted mean fibre angle to the span is the P1 h = 16 mm figure of docs/performance.md
+    (10.558 deg; one mesh on both Debians, whose runs took the same steps), within 0.05 deg."""
     folder, s = formed_16mm
     assert s["status"] == "completed"
     stages = [r["stage"] for r in s["steps"]]
@@ -45,11 +47,36 @@ def test_forming_reaches_the_forming_pressure(formed_16mm, comm):
     assert f["part_coverage"] == 1.0
     assert f["distance_to_part_max_mm"] < 0.5
     assert f["max_penetration_part_mm"] < 0.1
-    assert f["fibre_angle_deg"]["mean"] == pytest.approx(10.428, abs=0.05)
+    assert f["fibre_angle_deg"]["mean"] == pytest.approx(10.558, abs=0.05)
     assert f["fibre_angle_deg"]["min"] < f["fibre_angle_deg"]["mean"] < f["fibre_angle_deg"]["max"] < 30.0
     if comm.rank == 0:
         t, frames = read_history(f"{folder}/diaphragm_history.json")
         assert t[-1] == pytest.approx(0.02, rel=1e-12) and np.all(np.isfinite(frames))
+
+
+#: the formed preform of a P2 stack at h = 8 mm, `fenform run twisted-plate-forming --set h=8
+#: --set degree=2` (0.02 MPa, 29 088 dofs, 311 s serially): its vertices, triangles and per-cell
+#: fibre directions (float32), the reference of the defaults' accuracy (docs/performance.md, section 17)
+P2_8MM = Path(__file__).parent / "data" / "formed_p2_8mm.npz"
+
+
+@pytest.mark.slow
+def test_the_defaults_form_the_fibre_field_of_a_finer_mesh(formed_16mm, tmp_path_factory, comm):
+    """The scene at its defaults (a P2 stack at h = 16 mm) against the P2 stack at 8 mm, cell by
+    cell over the part (``forming.fibre_field_difference``): the fibre field's difference has an
+    rms under 0.8 deg and a 95th percentile under 1.5 deg (measured 0.52 and 1.12 deg); the P1
+    stack at 16 mm is several degrees off (measured p95 8.0 deg): the comparison tells them apart."""
+    folder = _folder(tmp_path_factory, comm, "defaults")
+    s = run("twisted-plate-forming", folder, comm=comm, pictures=False, fields=False)
+    assert s["parameters"]["h"] == 16.0 and s["parameters"]["degree"] == 2 and s["status"] == "completed"
+    if comm.rank == 0:
+        z = np.load(P2_8MM)
+        reference = (z["points"].astype(float), z["triangles"], z["fibres"].astype(float))
+        plate = TwistedPlate()
+        d = forming.fibre_field_difference(plate, forming.read_formed_preform(folder), reference)
+        assert d["rms"] < 0.8 and d["p95"] < 1.5, d
+        p1 = forming.fibre_field_difference(plate, forming.read_formed_preform(formed_16mm[0]), reference)
+        assert p1["p95"] > 4.0, p1
 
 
 @pytest.mark.slow
@@ -76,7 +103,7 @@ def test_petsc_error_in_a_solve_ends_the_run_as_a_failure(tmp_path_factory, comm
     monkeypatch.setattr(NonlinearProblem, "_jacobian", jacobian)
     folder = _folder(tmp_path_factory, comm, "petsc_error")
     with pytest.raises(SolverError, match="forming failed after step .*PETSc error"):
-        run("twisted-plate-forming", folder, comm=comm, h=16.0, fields=False)
+        run("twisted-plate-forming", folder, comm=comm, h=16.0, degree=1, fields=False)
     s = json.loads((Path(folder) / "summary.json").read_text())
     assert s["status"] == "failed" and "no-such-package" in s["error"]
     steps = len(s["steps"])
@@ -102,7 +129,7 @@ def test_failure_before_the_first_step_reports_the_start(tmp_path_factory, comm,
     monkeypatch.setattr(Dynamic, "step", failing_step)
     folder = _folder(tmp_path_factory, comm, "fails_at_once")
     with pytest.raises(SolverError, match=r"forming failed after step 0 \(start, net pressure 0 MPa\).*scripted"):
-        run("twisted-plate-forming", folder, comm=comm, h=16.0, fields=False)
+        run("twisted-plate-forming", folder, comm=comm, h=16.0, degree=1, fields=False)
     s = json.loads((Path(folder) / "summary.json").read_text())
     assert s["status"] == "failed" and s["steps"] == [] and s["failed_after"]["step"] == 0
     assert s["formed"]["state"].startswith("the last converged step") and s["diaphragm_history"]["frames"] == 1
@@ -121,14 +148,15 @@ def _values(**kw):
     ({"preform_margin": 30.0}, "preform_margin"),
     ({"preform_margin": 23.0}, "corners"),
     ({"volume_control_to": 0.001}, "volume_control_to"),
-    ({"interface": "coulomb", "driver": "quasi-static"}, "interface"),
+    ({"interface": "coulomb", "driver": "quasi-static", "degree": 1}, "interface"),
+    ({"interface": "coulomb"}, "set degree = 1 with interface = coulomb"),
     ({"interface": "friction"}, "interface"),
     ({"slip_length": 0.0}, "slip_length"),
     ({"driver": "explicit"}, "driver"),
     ({"alpha": "3.0"}, "diaphragm material"),
     ({"E1": -1.0}, "E1"),
     ({"wrinkling": "tension"}, "wrinkling"),
-    ({"bending": True}, "degree = 2"),
+    ({"bending": True, "degree": 1}, "degree = 2"),
     ({"degree": 2, "interface": "coulomb"}, "interface = tied"),
     ({"degree": 3}, "degree"),
     ({"bending_E1": 0.0}, "bending_E1"),
@@ -156,9 +184,10 @@ def test_forming_scene_defaults_accepted():
 # ------------------------------------------------------------------------ coarse runs to 0.004 MPa
 
 def _coarse_forming(tmp_path_factory, comm, **kw):
+    """A forming run to 0.004 MPa at h = 16 mm, on a P1 stack unless ``degree`` is given."""
     folder = _folder(tmp_path_factory, comm, "forming")
     return folder, run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004,
-                       pictures=False, fields=False, **kw)
+                       pictures=False, fields=False, **{"degree": 1, **kw})
 
 
 @pytest.fixture(scope="module")
@@ -205,8 +234,8 @@ def test_forming_repeats_itself(coarse_dynamic, tmp_path_factory, comm):
     ``solvers.parallel_lu``: MUMPS's parallel factorisation did not repeat its last bits)."""
     folder, first = coarse_dynamic
     again_folder = _folder(tmp_path_factory, comm, "again")
-    again = run("twisted-plate-forming", again_folder, comm=comm, h=16.0, forming_pressure=0.004, pictures=False,
-                fields=False, **COARSE_DYNAMIC)
+    again = run("twisted-plate-forming", again_folder, comm=comm, h=16.0, degree=1, forming_pressure=0.004,
+                pictures=False, fields=False, **COARSE_DYNAMIC)
     keys = ("stage", "net_pressure_MPa", "newton_iterations", "cutbacks", "kinetic_energy_mJ", "enclosed_volume_mm3")
     assert [[r.get(k) for k in keys] for r in again["steps"]] == [[r.get(k) for k in keys] for r in first["steps"]]
     assert again["formed"]["fibre_angle_deg"] == first["formed"]["fibre_angle_deg"]
@@ -257,7 +286,7 @@ def test_forming_failure_keeps_the_last_converged_state(tmp_path_factory, comm):
     converged state, marked as such."""
     folder = _folder(tmp_path_factory, comm, "failing")
     with pytest.raises(SolverError, match="penetrat"):
-        run("twisted-plate-forming", folder, comm=comm, h=16.0, forming_pressure=0.004, driver="dynamic",
+        run("twisted-plate-forming", folder, comm=comm, h=16.0, degree=1, forming_pressure=0.004, driver="dynamic",
             time_steps=10, ramp_time=0.1, hold_time=0.0, max_penetration=1e-3, fields=False,
             ramp_smoothing=0.0)  # (the sharp ramp: the bound breaks within the first steps)
     s = json.loads((Path(folder) / "summary.json").read_text())

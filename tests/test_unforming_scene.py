@@ -104,7 +104,7 @@ def test_the_steered_preform_forms_closer_to_the_design(formed_16mm, unformed, t
 
     out, _ = unformed
     folder = comm.bcast(str(tmp_path_factory.mktemp("steered")) if comm.rank == 0 else None, root=0)
-    s = run_scene("twisted-plate-forming", folder, comm=comm, h=16.0, preform=out, fields=False)
+    s = run_scene("twisted-plate-forming", folder, comm=comm, h=16.0, degree=1, preform=out, fields=False)
     ud = formed_16mm[1]["formed"]["deviation"]["tangent_deg"]
     d = s["formed"]["deviation"]
     assert s["status"] == "completed" and s["preform"]["kind"] == "steered"

@@ -32,7 +32,7 @@ log = logging.getLogger("fenform")
 
 #: the forming parameters of every mould (``fenform list forming``)
 PARAMS = [
-    Param("h", 8.0, "mm", "element size over the preform and around it (grows to 2.5 h at the rim)",
+    Param("h", 16.0, "mm", "element size over the preform and around it (grows to 2.5 h at the rim)",
           min=1.0, max=20.0),
     Param("rim_clearance", 5.0, "mm", "height of the clamped rim above the mould's highest point", min=0.0,
           min_inclusive=False),
@@ -46,8 +46,10 @@ PARAMS = [
     Param("G12", 5.0, "MPa", "preform in-plane shear modulus", min=0.0, min_inclusive=False),
     Param("nu12", 0.0, "", "preform Poisson ratio", min=-1.0, max=1.0),
     Param("preform_thickness", 0.25, "mm", "preform thickness", min=0.0, min_inclusive=False),
-    Param("degree", 1, "", "Lagrange degree of the stack's displacement (2: 4x the dofs, needed by bending; "
-          "self-contact acts at the vertices; the coulomb interface is P1 only)", kind="int", choices=(1, 2)),
+    Param("degree", 2, "", "Lagrange degree of the stack's displacement: 2, the diaphragms' large strains "
+          "converge far faster in h (docs/performance.md, section 17), needed by bending; 1: 4x fewer dofs at "
+          "one h, and the coulomb interface (P1 only); self-contact acts at the vertices", kind="int",
+          choices=(1, 2)),
     Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; docs/design.md 3.2): "
           "needs degree = 2 and interface = tied", kind="bool"),
     Param("bending_E1", 33.0, "MPa", "preform bending modulus along the fibres (Sun et al., the shell row): "
@@ -108,6 +110,9 @@ PARAMS = [
           "iterations (0: contact_smoothing throughout)", min=0.0),
     Param("max_penetration", 1.0, "mm", "a step penetrating the tool deeper than this fails", min=0.0,
           min_inclusive=False),
+    Param("max_wall_penetration", 3.0, "mm", "a step penetrating a chamber wall deeper than this fails (the "
+          "vertices of a P2 stack carry no contact force of their own: at a diaphragm fold against a wall "
+          "they reach about 1 mm into it at h = 8 and 12 mm; P1: under 0.1 mm)", min=0.0, min_inclusive=False),
     Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on (>= 3), a step whose "
           "residual is above its smallest of three or more iterations back is cut back "
           "(NonlinearProblem(stagnation); 0: only at the 15th)", kind="int", min=0),
@@ -146,7 +151,7 @@ SECTIONS = {
                 "bending_E1", "bending_E2", "preform_density"),
     "loading": ("compaction_pressure", "forming_pressure"),
     "interface": ("interface", "friction", "slip_length", "interface_stiffness"),
-    "contact": ("contact_stiffness", "contact_smoothing", "ramp_smoothing", "max_penetration",
+    "contact": ("contact_stiffness", "contact_smoothing", "ramp_smoothing", "max_penetration", "max_wall_penetration",
                 "contact_step_limit", "self_contact", "self_contact_reach", "self_contact_smoothing"),
     "driver": ("driver", "ramp_time", "time_steps", "hold_time", "mass_damping", "newton_stagnation",
                "dynamic_atol", "step_cooldown", "volume_control_from", "volume_control_to", "volume_step"),
@@ -183,8 +188,8 @@ def check_common(v: dict):
         raise ConfigError("parameter 'bending': preform bending needs the curvature of a P2 stack: set "
                           "degree = 2 (with interface = tied) with bending = true")
     if v["degree"] == 2 and v["interface"] != "tied":
-        raise ConfigError("parameter 'degree': the coulomb interface is P1 only: set interface = tied with "
-                          "degree = 2")
+        raise ConfigError("parameter 'degree': the coulomb interface is P1 only: set degree = 1 with "
+                          "interface = coulomb (or interface = tied with degree = 2)")
     if v["forming_pressure"] > v["compaction_pressure"]:
         raise ConfigError(f"parameter 'forming_pressure': {v['forming_pressure']} MPa is larger than the "
                           f"compaction pressure {v['compaction_pressure']} MPa (the lower diaphragm would "

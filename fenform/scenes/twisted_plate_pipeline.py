@@ -41,6 +41,8 @@ class TwistedPlatePipeline:
     description = "the whole design loop: surrogate forming, un-forming, steered forming, deviation, correction"
     params = [
         Param("h", 8.0, "mm", "element size of every forming run", min=1.0, max=20.0),
+        Param("degree", 1, "", "Lagrange degree of every forming run's stack (the un-forming follows the "
+              "forming's vertices, on a P1 sheet)", kind="int", choices=(1, 2)),
         Param("design_h", 4.0, "mm", "element size of the as-designed preform's mesh", min=0.5, max=20.0),
         Param("strip_width", 4.0, "mm", "true 3D width of a fibre strip (the tow width), and the rows of the "
               "CTS projection", min=0.5, max=50.0),
@@ -81,7 +83,8 @@ class TwistedPlatePipeline:
             return s
 
         def forming(name, preform=""):
-            s = stage(name, TwistedPlateForming, [f"h={v['h']}", "fields=false", f"pictures={pictures}",
+            s = stage(name, TwistedPlateForming, [f"h={v['h']}", f"degree={v['degree']}", "fields=false",
+                                                  f"pictures={pictures}",
                                                   f"design_h={v['design_h']}", f"strip_width={v['strip_width']}",
                                                   *([f"preform={out.path(preform)}"] if preform else [])])
             record = {"stage": name, "preform": preform or "UD", **_pass_figures(s)}

@@ -91,6 +91,8 @@ class TwistedPlateUnforming:
         Param("forming", "", "", "output folder of a twisted-plate-forming run (empty: run it first, at h, "
               "into forming/)", kind="str"),
         Param("h", 8.0, "mm", "element size of the forming run made when 'forming' is empty", min=1.0, max=20.0),
+        Param("degree", 1, "", "Lagrange degree of the stack of the forming run made when 'forming' is empty (the "
+              "un-forming follows its vertices, on a P1 sheet)", kind="int", choices=(1, 2)),
         Param("method", "dirichlet", "", "un-forming method: dirichlet (the paper's: the designed preform carried "
               "flat between diaphragms that follow the forming history backwards, with friction) or pullback "
               "(the tied limit: closest-point projection onto the formed stack and its reference position); "
@@ -138,8 +140,8 @@ class TwistedPlateUnforming:
             from ..io import RunOutput
 
             with out.stage("forming"):
-                values = resolve(TwistedPlateForming.params, None, [f"h={v['h']}", "pictures=false",
-                                                                    "fields=false"])
+                values = resolve(TwistedPlateForming.params, None, [f"h={v['h']}", f"degree={v['degree']}",
+                                                                    "pictures=false", "fields=false"])
                 TwistedPlateForming.check(values)
                 sub = RunOutput(out.path("forming"), comm)
                 execute(TwistedPlateForming, values, sub)
