@@ -22,10 +22,10 @@
 #
 # Units: mm, N, MPa (N/mm²), tonnes/mm³ for densities, s.
 #
-# Size: the element size h of the stack is 16 mm by default; the environment variable
-# `FENFORM_DEMO_H` sets it (the test suite sets 8 mm). Measured with the form-compilation
-# cache warm, on 2 cores beside another job: 7 s at 16 mm and 16 s at 8 mm serially, 17 s and
-# 25 s on 2 ranks (the stack has only 1 000-7 500 unknowns: MPI gains nothing here).
+# Size: the element size h of the stack is 16 mm by default, on the scene's P2 stack (7 524
+# unknowns); the environment variable `FENFORM_DEMO_H` sets it (the test suite takes the
+# default). Measured with the form-compilation cache warm on an idle 2-core machine: the whole
+# demo in 69 s serially.
 
 # %%
 import os

@@ -19,8 +19,8 @@
 # drape onto it unsheared, so the formed fibre angle to y is small, and the preform lies on the
 # ridge (the lower diaphragm and half the preform below it, 1.125 mm).
 #
-# Size: `FENFORM_DEMO_H` sets the stack's element size (16 mm by default; the tests take 8 mm):
-# about 7 s serially.
+# Size: `FENFORM_DEMO_H` sets the stack's element size (16 mm by default, a P2 stack, as in the
+# tests): about 19 s serially.
 
 # %%
 import json

@@ -20,8 +20,8 @@
 # Units: mm, N, MPa.
 #
 # Input: the forming run of `demo_forming.py` (`results/demo-forming`); where there is none,
-# the forming scene runs first at `FENFORM_DEMO_H` (16 mm by default; the test suite sets 8 mm).
-# Measured on 2 cores: about 10 s at a 8 mm forming, serially (90 history frames, 8241 unknowns).
+# the forming scene runs first at `FENFORM_DEMO_H` (16 mm by default, as in the test suite).
+# Measured on an idle 2-core machine: 16 s serially from the 16 mm forming of `demo_forming.py`.
 
 # %%
 import json
