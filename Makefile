@@ -45,10 +45,10 @@ bench: setup
 	$(PY) benchmarks/bench_quasistatic.py
 	$(PY) benchmarks/bench_kernels.py
 
-# the forming scene at h = 16, 12, 8 mm serially and 8 mm on 2 ranks (a few minutes)
+# the forming scene's P1 stack at h = 16, 12, 8 mm serially and 8 mm on 2 ranks (a few minutes)
 bench-forming: setup
-	$(PY) benchmarks/bench_forming.py --h 16 12 8 --ranks 1
-	$(PY) benchmarks/bench_forming.py --h 8 --ranks 2 --out results/bench/forming-2ranks
+	$(PY) benchmarks/bench_forming.py --h 16 12 8 --ranks 1 --set degree=1
+	$(PY) benchmarks/bench_forming.py --h 8 --ranks 2 --set degree=1 --out results/bench/forming-2ranks
 
 clean:
 	rm -rf results .pytest_cache

@@ -9,9 +9,10 @@ layers below, penetration over the part and anywhere), and the formed fibre angl
 part (mean, max |.|) with its change against the finest mesh run.
 
 The runs take minutes each (h = 8 mm: ~15 min on one rank here), so this is not part of
-``make bench``: ``make bench-forming`` (h = 16, 12, 8 serially, 8 on 2 ranks), or e.g.
+``make bench``: ``make bench-forming`` (the P1 stack, ``--set degree=1``, at h = 16, 12, 8
+serially and 8 on 2 ranks), or e.g. the P2 stack of the defaults:
 
-    .venv/bin/python benchmarks/bench_forming.py --h 8 4 --ranks 2
+    .venv/bin/python benchmarks/bench_forming.py --h 16 12 --ranks 2
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ def row(h: float, ranks: int, extra: list[str]) -> dict:
     f = s["formed"]
     a = f["fibre_angle_deg"]
     return {
-        "h_mm": h, "ranks": ranks, "cells": s["cells"], "dofs": sum(s["dofs"].values()),
+        "h_mm": h, "degree": s["parameters"]["degree"], "ranks": ranks, "cells": s["cells"],
+        "dofs": sum(s["dofs"].values()),
         "solve_s": s["solve_time_s"], "steps": s["load_steps"], "newton": s["newton_iterations"],
         "newton_all": s.get("newton_iterations_all"), "cutbacks": s["cutbacks"],
         "peak_MB": s["peak_memory_MB_per_rank"],
@@ -61,7 +63,7 @@ def main():
     out.parent.mkdir(parents=True, exist_ok=True)
     write_csv(out.with_suffix(".csv"), rows)
     write_markdown(out.with_suffix(".md"), table, {
-        "h (mm)": ("h_mm", "{:g}"), "ranks": ("ranks", "{}"), "dofs": ("dofs", "{}"),
+        "h (mm)": ("h_mm", "{:g}"), "degree": ("degree", "{}"), "ranks": ("ranks", "{}"), "dofs": ("dofs", "{}"),
         "solve (s)": ("solve_s", "{:.0f}"), "steps": ("steps", "{}"), "Newton its": ("newton", "{}"),
         "all attempts": ("newton_all", "{}"),
         "cut-backs": ("cutbacks", "{}"), "peak MB/rank": ("peak_MB", "{:.0f}"),

@@ -11,7 +11,8 @@ preform's file) and its change, the distance to the part (max and mean) and the 
 ``<out>.csv`` and ``<out>.md``.
 
 The default study (P1 at 16, 8 and 4 mm, P2 at 16 and 12 mm, against P2 at 8 mm) takes about
-15 minutes here; a finer reference, e.g. P2 at 4 mm on 2 ranks (about 30 minutes):
+15 minutes here; a finer reference, e.g. P2 at 4 mm on 2 ranks (about 30 minutes; a run that
+fails keeps its last converged step, which is then compared: the column "reached" says so):
 
     .venv/bin/python benchmarks/bench_forming_convergence.py --reuse --reference p2-4:h=4,degree=2@2
 """
@@ -64,7 +65,12 @@ def run(spec: str, out: Path, reuse: bool) -> tuple[str, dict, Path]:
     if not (reuse and (folder / "summary.json").is_file()):
         folder.mkdir(parents=True, exist_ok=True)
         t0 = time.perf_counter()
-        run_scene("twisted-plate-forming", [*sets, "pictures=false", "fields=false"], ranks=ranks, out=str(folder))
+        try:
+            run_scene("twisted-plate-forming", [*sets, "pictures=false", "fields=false"], ranks=ranks, out=str(folder))
+        except RuntimeError as err:  # a failed run keeps its last converged step: compared as that
+            if not (folder / "formed_preform.vtu").is_file():
+                raise
+            print(f"{label}: the run failed; its last converged step is compared ({str(err).splitlines()[-1]})")
         (folder / "wall_s.json").write_text(json.dumps({"wall_s": time.perf_counter() - t0, "ranks": ranks}))
     s = json.loads((folder / "summary.json").read_text())
     wall = json.loads((folder / "wall_s.json").read_text()) if (folder / "wall_s.json").is_file() else {}

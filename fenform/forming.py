@@ -796,7 +796,8 @@ def cell_data(sheet, u=None):
 
 def cell_areas(sheet, u=None) -> np.ndarray:
     """The current area (mm^2) of each owned cell, the integral of the area stretch J = da/dA over
-    it (at the sheet's displacement, or ``u``), exact for curved P2 cells too."""
+    it (at the sheet's displacement, or ``u``) with the sheet's cell rule: exact for flat P1 cells,
+    for curved P2 cells to the rule's accuracy."""
     mesh = sheet.mesh
     V0 = compat.function_space(mesh, "DG", 0)
     vec = dolfinx.fem.petsc.assemble_vector(compat.form(ufl.TestFunction(V0) * sheet.J(u) * sheet.dx))

@@ -32,7 +32,8 @@ log = logging.getLogger("fenform")
 
 #: the forming parameters of every mould (``fenform list forming``)
 PARAMS = [
-    Param("h", 16.0, "mm", "element size over the preform and around it (grows to 2.5 h at the rim)",
+    Param("h", 16.0, "mm", "element size over the preform and around it (grows to 2.5 h at the rim); 16 mm "
+          "suits the twisted plate's 240 mm part on the P2 stack: smaller parts and features need less",
           min=1.0, max=20.0),
     Param("rim_clearance", 5.0, "mm", "height of the clamped rim above the mould's highest point", min=0.0,
           min_inclusive=False),
@@ -46,10 +47,9 @@ PARAMS = [
     Param("G12", 5.0, "MPa", "preform in-plane shear modulus", min=0.0, min_inclusive=False),
     Param("nu12", 0.0, "", "preform Poisson ratio", min=-1.0, max=1.0),
     Param("preform_thickness", 0.25, "mm", "preform thickness", min=0.0, min_inclusive=False),
-    Param("degree", 2, "", "Lagrange degree of the stack's displacement: 2, the diaphragms' large strains "
-          "converge far faster in h (docs/performance.md, section 17), needed by bending; 1: 4x fewer dofs at "
-          "one h, and the coulomb interface (P1 only); self-contact acts at the vertices", kind="int",
-          choices=(1, 2)),
+    Param("degree", 2, "", "Lagrange degree of the stack's displacement: 2, the formed fibre field converges "
+          "far faster in h (docs/performance.md, section 17), needed by bending; 1: 4x fewer dofs at one h, "
+          "and the coulomb interface (P1 only); self-contact acts at the vertices", kind="int", choices=(1, 2)),
     Param("bending", False, "", "preform bending (Kirchhoff-Love, C0 interior penalty; docs/design.md 3.2): "
           "needs degree = 2 and interface = tied", kind="bool"),
     Param("bending_E1", 33.0, "MPa", "preform bending modulus along the fibres (Sun et al., the shell row): "
@@ -77,7 +77,7 @@ PARAMS = [
           choices=("dynamic", "quasi-static")),
     Param("ramp_time", 1.0, "s", "dynamic driver: time over which the net pressure rises to the forming "
           "pressure", min=0.0, min_inclusive=False),
-    # 50, not 100: at h = 8 and 4 mm the end state is one of two nearby static equilibria
+    # 50, not 100 (measured on the P1 stack): at h = 8 and 4 mm the end state is one of two nearby static equilibria
     # (0.02 and 0.06 deg apart in the mean angle) whichever the step (8 mm: 25, 35, 50 one,
     # 100, 200 the other; 4 mm: 50, 200 one, 100 the other), and 50 takes 7-13 % fewer
     # Newton iterations at 16, 8 and 4 mm (docs/performance.md)
@@ -112,7 +112,8 @@ PARAMS = [
           min_inclusive=False),
     Param("max_wall_penetration", 3.0, "mm", "a step penetrating a chamber wall deeper than this fails (the "
           "vertices of a P2 stack carry no contact force of their own: at a diaphragm fold against a wall "
-          "they reach about 1 mm into it at h = 8 and 12 mm; P1: under 0.1 mm)", min=0.0, min_inclusive=False),
+          "they reach up to 1.1 mm into it during the run at h = 8 and 12 mm, 0.2 mm at 16 mm; P1: under "
+          "0.1 mm)", min=0.0, min_inclusive=False),
     Param("newton_stagnation", 6, "", "dynamic driver: from this Newton iteration on (>= 3), a step whose "
           "residual is above its smallest of three or more iterations back is cut back "
           "(NonlinearProblem(stagnation); 0: only at the 15th)", kind="int", min=0),

@@ -66,7 +66,7 @@ class TwistedPlateForming:
               "the mould's gmsh mesh at tool_mesh_h (the path a user's meshed mould takes; "
               "meshed_mould.MeshedMould)", kind="str", choices=("analytic", "mesh")),
         Param("tool_mesh_h", 1.0, "mm", "tool = mesh: element size of the mould's mesh (at 2 mm the skirt's "
-              "tip-corner crease, 1.8 mm long, is unresolved and the 8 mm forming ends 0.6 deg from the "
+              "tip-corner crease, 1.8 mm long, is unresolved and the P1 8 mm forming ends 0.6 deg from the "
               "analytic tool's mean fibre angle)", min=0.5, max=20.0),
     ] + PARAMS
 
