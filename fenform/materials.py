@@ -256,3 +256,83 @@ class FibreMembrane:
         Q = [_constant(mesh, q) for q in self.stiffness()]
         self.constants = {"thickness": t, "Q11": Q[0], "Q12": Q[1], "Q22": Q[2], "Q66": Q[3]}
         return self.energy_of_E(sheet.E(u), sheet.a0, sheet.b0, t, Q)
+
+
+# --------------------------------------------------------------------------------------
+# Ideal fibre-reinforced Newtonian fluid (viscous UD thermoplastic ply)
+# --------------------------------------------------------------------------------------
+
+@dataclass
+class ViscousFibreFluid:
+    """Ply membrane of the ideal fibre-reinforced Newtonian fluid (Rogers 1989; Spencer 2000):
+
+        sigma = -p I + T a(x)a + 2 eta_T D + 2 (eta_L - eta_T) (a(x)a D + D a(x)a),
+
+    incompressible and in plane stress (sigma_33 = 0 sets p = -2 eta_T tr D, the in-plane
+    D given; D_33 = -tr D), so that in the membrane's plane
+
+        sigma = 2 eta_T (D + tr D I) + 2 (eta_L - eta_T) (A D + D A) + T A,   A = a(x)a,
+
+    the work conjugate of the dissipation potential
+
+        phi(D) = eta_T (D:D + (tr D)^2) + 2 (eta_L - eta_T) a.D.D.a.
+
+    Fibre inextensibility is a stiff elastic fibre term, W_f = E_fibre / 2 E11^2 per unit
+    volume (E11 = a0.E.a0, the Green fibre strain from the reference), whose tension is
+    T = E_fibre E11 (per unit area of the section, for small fibre strains).
+
+    ``energy(sheet, u_n, dt)`` is the incremental (backward-Euler) potential of a time step of
+    ``dt`` (s) from the last converged displacement u_n, per unit reference area (N/mm):
+
+        Pi = t [dt phi(D) + W_f],   D = F_n^-T (C - C_n) / (2 dt) F_n^-1,
+
+    D the rate in the last converged configuration and a = F_n a0 / |F_n a0| its fibre. In
+    reference terms, with dE = (C - C_n)/2 and lambda_n^2 = a0.C_n.a0,
+
+        D:D = tr((C_n^-1 dE)^2) / dt^2,  tr D = tr(C_n^-1 dE) / dt,
+        a.D.D.a = a0.dE.C_n^-1.dE.a0 / (lambda_n^2 dt^2);
+
+    the volume t dA (incompressible) is that of the reference. Pi depends on u only through C:
+    a rigid motion of the step dissipates nothing (objective), and ``ufl.derivative`` gives the
+    residual and its consistent tangent. Its stationarity in u is the implicit step
+    (sigma at the end of the step, D the step's mean rate); the stress is exact to first order
+    in the step's strain increment.
+
+    Units: mm, N, MPa, s; viscosities in MPa s (the thermoplastic's 4 kPa s: 0.004).
+    Haanappel et al.'s two viscosity sets: A eta_T = 0.004, eta_L = 0.006 MPa s; B 0.3 and
+    0.3 MPa s. Raises ValueError for non-positive viscosities, thickness or fibre modulus.
+    """
+
+    eta_L: float = 0.006
+    eta_T: float = 0.004
+    thickness: float = 0.14
+    E_fibre: float = 1000.0
+
+    def __post_init__(self):
+        for name in ("eta_L", "eta_T", "thickness", "E_fibre"):
+            _positive(name, getattr(self, name))
+
+    def energy(self, sheet, u_n, dt, u=None):
+        """The incremental potential per unit reference area at the sheet's displacement (or
+        ``u``) for a step of ``dt`` (s, a number or a Constant) from ``u_n`` (a Function). The
+        parameters (and dt, when a number) are Constants in ``self.constants``."""
+        mesh = sheet.mesh
+        if isinstance(dt, numbers.Real):
+            _positive("dt", dt)
+            dt = _constant(mesh, dt)
+        c = {"thickness": self.thickness, "eta_L": self.eta_L, "eta_T": self.eta_T, "E_fibre": self.E_fibre}
+        self.constants = {k: _constant(mesh, v) for k, v in c.items()}
+        self.constants["dt"] = dt
+        t, eta_L, eta_T, E_f = (self.constants[k] for k in ("thickness", "eta_L", "eta_T", "E_fibre"))
+        a0 = sheet.a0
+        C, C_n = sheet.C(u), sheet.C(u_n)
+        dE = 0.5 * (C - C_n)
+        Cn_inv = ufl.inv(C_n)
+        M = Cn_inv * dE
+        lam_n2 = ufl.dot(a0, C_n * a0)
+        DD = ufl.tr(M * M) / dt**2
+        trD = ufl.tr(M) / dt
+        aDDa = ufl.dot(a0, dE * Cn_inv * dE * a0) / (lam_n2 * dt**2)
+        phi = eta_T * (DD + trD**2) + 2.0 * (eta_L - eta_T) * aDDa
+        E11 = ufl.dot(a0, sheet.E(u) * a0)
+        return t * (dt * phi + 0.5 * E_f * E11**2)

@@ -1,0 +1,158 @@
+"""The viscous fibre-reinforced ply membrane (``materials.ViscousFibreFluid``) against closed forms.
+
+Homogeneous steps of a unit square from rest (u_n = 0): the stress of a small step of rate D is
+read from the residual, R(v) = t int sigma : grad v dA for a homogeneous virtual velocity v, and
+compared with the ideal fibre-reinforced Newtonian fluid in plane stress,
+
+    sigma = 2 eta_T (D + tr D I) + 2 (eta_L - eta_T) (A D + D A) + E_fibre (a.E.a) A,
+
+exact to first order in the step (the steps here strain by 1e-7, so to about 1e-6 relative):
+simple shear with the fibres along and across the velocity (sigma_12 = eta_L gamma_dot), transverse
+extension at fixed fibre length (sigma_22 = 4 eta_T eps_dot), an off-axis step of any rate with
+fibre stretch; a rigid rotation of the step by 30 deg dissipates nothing; the tangent is the
+residual's derivative (Taylor remainder of second order); bad parameters are refused.
+"""
+
+from __future__ import annotations
+
+import math
+
+import dolfinx.fem
+import dolfinx.fem.petsc
+import dolfinx.mesh
+import numpy as np
+import pytest
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from fenform import compat
+from fenform.kinematics import Sheet
+from fenform.materials import ViscousFibreFluid
+
+ETA_L, ETA_T, T, E_FIB, DT = 0.006, 0.004, 0.14, 1000.0, 1e-3  # set A (MPa s), ply (mm), MPa, s
+
+
+def _setup(comm, angle):
+    mesh = dolfinx.mesh.create_unit_square(comm, 3, 3)
+    sheet = Sheet(mesh, fibre=angle)
+    u_n = dolfinx.fem.Function(sheet.V)
+    ply = ViscousFibreFluid(eta_L=ETA_L, eta_T=ETA_T, thickness=T, E_fibre=E_FIB)
+    return sheet, u_n, ply.energy(sheet, u_n, DT) * sheet.dx
+
+
+def _homogeneous(sheet, G):
+    """sheet.u = G X (3x2 gradient, from rest)."""
+    sheet.u.interpolate(lambda x: np.asarray(G) @ x[:2])
+
+
+def _stress(sheet, energy, comm):
+    """The in-plane stress (2x2) read from R(v) for the three homogeneous virtual modes."""
+    s = np.zeros((2, 2))
+    v = dolfinx.fem.Function(sheet.V)
+    for i, j in ((0, 0), (1, 1), (0, 1)):
+        G = np.zeros((3, 2))
+        G[i, j] = 1.0
+        v.interpolate(lambda x, G=G: G @ x[:2])
+        r = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(ufl.derivative(energy, sheet.u, v))), op=MPI.SUM)
+        s[i, j] = r / T  # unit area
+    s[1, 0] = s[0, 1]
+    return s
+
+
+def _closed_form(D, a, E):
+    A = np.outer(a, a)
+    return (2 * ETA_T * (D + np.trace(D) * np.eye(2)) + 2 * (ETA_L - ETA_T) * (A @ D + D @ A)
+            + E_FIB * float(a @ E @ a) * A)
+
+
+@pytest.mark.parametrize("angle", [0.0, math.pi / 2])
+def test_simple_shear_along_and_across_the_fibres(comm, angle):
+    """sigma_12 = eta_L gamma_dot whether the fibres lie along the velocity or across it."""
+    sheet, _, energy = _setup(comm, angle)
+    gamma_dot = 1e-4  # 1/s: the step shears by 1e-7
+    _homogeneous(sheet, [[0.0, gamma_dot * DT], [0.0, 0.0], [0.0, 0.0]])
+    s = _stress(sheet, energy, comm)
+    assert s[0, 1] == pytest.approx(ETA_L * gamma_dot, rel=1e-5)
+
+
+def test_transverse_extension_at_fixed_fibre_length(comm):
+    """Fibres along x, the ply stretched along y: sigma_22 = 4 eta_T eps_dot (plane stress and
+    incompressibility double the shear viscosity's 2 eta_T), sigma_11 = 2 eta_T eps_dot, no fibre
+    tension."""
+    sheet, _, energy = _setup(comm, 0.0)
+    eps_dot = 1e-4
+    _homogeneous(sheet, [[0.0, 0.0], [0.0, eps_dot * DT], [0.0, 0.0]])
+    s = _stress(sheet, energy, comm)
+    assert s[1, 1] == pytest.approx(4 * ETA_T * eps_dot, rel=1e-5)
+    assert s[0, 0] == pytest.approx(2 * ETA_T * eps_dot, rel=1e-5)
+
+
+@pytest.mark.parametrize("angle", [0.3, 1.1, 2.5])
+def test_an_off_axis_step_against_the_closed_form(comm, angle):
+    """An arbitrary small step (stretching the fibres too) at fibres off the axes: every stress
+    component as the closed form, the fibre tension E_fibre a.E.a included."""
+    sheet, _, energy = _setup(comm, angle)
+    L = 1e-4 * np.array([[0.7, -0.4], [0.9, 0.3]])  # velocity gradient (1/s)
+    G = np.vstack([L * DT, np.zeros((1, 2))])
+    _homogeneous(sheet, G)
+    F = np.eye(2) + L * DT
+    E = 0.5 * (F.T @ F - np.eye(2))
+    a = np.array([math.cos(angle), math.sin(angle)])
+    want = _closed_form(E / DT, a, E)
+    s = _stress(sheet, energy, comm)
+    assert np.allclose(s, want, rtol=1e-5, atol=1e-6 * np.abs(want).max()), (s, want)
+
+
+def test_a_rigid_rotation_of_the_step_is_stress_free(comm):
+    """A step that turns the ply by 30 deg about z (and translates it) dissipates nothing and
+    strains no fibre: the residual vanishes to round-off (objectivity)."""
+    sheet, _, energy = _setup(comm, 0.4)
+    c, s = math.cos(math.radians(30.0)), math.sin(math.radians(30.0))
+    sheet.u.interpolate(lambda x: np.vstack([(c - 1) * x[0] - s * x[1] + 2.0, s * x[0] + (c - 1) * x[1],
+                                             0.0 * x[0] + 5.0]))
+    R = dolfinx.fem.petsc.assemble_vector(compat.form(ufl.derivative(energy, sheet.u, ufl.TestFunction(sheet.V))))
+    R.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+    assert R.norm() < 1e-12
+
+
+def test_the_tangent_is_the_derivative_of_the_residual(comm):
+    """Taylor test at a strained state after a strained step: |R(u + e du) - R(u) - e J du|
+    falls as e^2."""
+    sheet, u_n, energy = _setup(comm, 0.7)
+    u_n.interpolate(lambda x: np.vstack([0.1 * x[0] * x[1], 0.05 * x[0] ** 2, 0.02 * x[1]]))
+    sheet.u.interpolate(lambda x: np.vstack([0.1 * x[0] * x[1] + 1e-3 * x[1], 0.05 * x[0] ** 2 + 2e-3 * x[0],
+                                             0.02 * x[1] + 1e-3 * x[0] * x[1]]))
+    v = ufl.TestFunction(sheet.V)
+    R_form = ufl.derivative(energy, sheet.u, v)
+    J = dolfinx.fem.petsc.assemble_matrix(compat.form(ufl.derivative(R_form, sheet.u, ufl.TrialFunction(sheet.V))))
+    J.assemble()
+    du = dolfinx.fem.Function(sheet.V)
+    du.x.array[:] = np.random.default_rng(comm.rank).normal(size=du.x.array.size) * 1e-3
+    du.x.scatter_forward()
+
+    def residual():
+        b = dolfinx.fem.petsc.assemble_vector(compat.form(R_form))
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        return b
+
+    u0 = sheet.u.x.array.copy()
+    R0 = residual()
+    Jdu = J.createVecLeft()
+    J.mult(compat.petsc_vec(du), Jdu)
+    rem = []
+    for e in (1.0, 0.5, 0.25):
+        sheet.u.x.array[:] = u0 + e * du.x.array
+        r = residual()
+        r.axpy(-1.0, R0)
+        r.axpy(-e, Jdu)
+        rem.append(r.norm())
+    sheet.u.x.array[:] = u0
+    rates = np.log2(np.array(rem[:-1]) / np.array(rem[1:]))
+    assert np.all(rates > 1.9), (rem, rates)
+
+
+def test_bad_parameters_are_refused():
+    for kw in ({"eta_L": 0.0}, {"eta_T": -1.0}, {"thickness": float("nan")}, {"E_fibre": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(kw))):
+            ViscousFibreFluid(**kw)
