@@ -10,7 +10,9 @@ exact to first order in the step (the steps here strain by 1e-7, so to about 1e-
 simple shear with the fibres along and across the velocity (sigma_12 = eta_L gamma_dot), transverse
 extension at fixed fibre length (sigma_22 = 4 eta_T eps_dot), an off-axis step of any rate with
 fibre stretch; a rigid rotation of the step by 30 deg dissipates nothing; the tangent is the
-residual's derivative (Taylor remainder of second order); bad parameters are refused.
+residual's derivative (Taylor remainder of second order); bad parameters are refused. A ply
+dead-loaded across its fibres creeps as the closed form lambda(t) = 1 / (1 - t / tau), the time
+step converging at first order.
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from petsc4py import PETSc
 from fenform import compat
 from fenform.kinematics import Sheet
 from fenform.materials import ViscousFibreFluid
+from fenform.solvers import NonlinearProblem
 
 ETA_L, ETA_T, T, E_FIB, DT = 0.006, 0.004, 0.14, 1000.0, 1e-3  # set A (MPa s), ply (mm), MPa, s
 
@@ -156,3 +159,55 @@ def test_bad_parameters_are_refused():
     for kw in ({"eta_L": 0.0}, {"eta_T": -1.0}, {"thickness": float("nan")}, {"E_fibre": 0.0}):
         with pytest.raises(ValueError, match=next(iter(kw))):
             ViscousFibreFluid(**kw)
+
+
+def _creep(comm, dt, t_end, load):
+    """A square ply, fibres along x, held at y = 0 (u_y) and x = 0 (u_x), flat (u_z = 0), pulled
+    across its fibres by the dead load ``load`` (N per mm of its top edge), stepped by backward
+    Euler from rest to t_end; returns the transverse stretch at the end."""
+    mesh = dolfinx.mesh.create_unit_square(comm, 2, 2)
+    sheet = Sheet(mesh, fibre=0.0)
+    u_n = dolfinx.fem.Function(sheet.V)
+    ply = ViscousFibreFluid(eta_L=ETA_L, eta_T=ETA_T, thickness=T, E_fibre=E_FIB)
+    fdim = 1
+    mesh.topology.create_connectivity(fdim, 2)
+    top = dolfinx.mesh.locate_entities_boundary(mesh, fdim, lambda x: np.isclose(x[1], 1.0))
+    tags = dolfinx.mesh.meshtags(mesh, fdim, top, np.ones(len(top), dtype=np.int32))
+    ds = ufl.Measure("ds", domain=mesh, subdomain_data=tags)
+    v = ufl.TestFunction(sheet.V)
+    F = ufl.derivative(ply.energy(sheet, u_n, dt) * sheet.dx, sheet.u, v) - load * v[1] * ds(1)
+    J = ufl.derivative(F, sheet.u, ufl.TrialFunction(sheet.V))
+    zero = PETSc.ScalarType(0.0)
+
+    def held(component, dim, entities):
+        dofs = dolfinx.fem.locate_dofs_topological(sheet.V.sub(component), dim, entities)
+        return dolfinx.fem.dirichletbc(zero, dofs, sheet.V.sub(component))
+
+    mesh.topology.create_connectivity(0, 2)
+    vertices = np.arange(mesh.topology.index_map(0).size_local + mesh.topology.index_map(0).num_ghosts, dtype=np.int32)
+    bcs = [held(1, fdim, dolfinx.mesh.locate_entities_boundary(mesh, fdim, lambda x: np.isclose(x[1], 0.0))),
+           held(0, fdim, dolfinx.mesh.locate_entities_boundary(mesh, fdim, lambda x: np.isclose(x[0], 0.0))),
+           held(2, 0, vertices)]
+    problem = NonlinearProblem(F, sheet.u, bcs, J=J, prefix="viscous_creep_",
+                               options={"snes_rtol": 1e-12, "snes_atol": 1e-14, "snes_max_it": 30})
+    for _ in range(int(round(t_end / dt))):
+        problem.solve()
+        u_n.x.array[:] = sheet.u.x.array
+    top_uy = comm.allreduce(float(np.max(sheet.u.x.array.reshape(-1, 3)[:, 1], initial=0.0)), op=MPI.MAX)
+    return 1.0 + top_uy
+
+
+def test_creep_of_a_strip_loaded_across_its_fibres():
+    """The dead-loaded ply creeps across its fibres as the closed form says: at fixed fibre length
+    the true stress is N lambda / t (the ply thins as it stretches) and sigma_22 = 4 eta_T
+    lambda_dot / lambda, so lambda_dot = N lambda^2 / (4 eta_T t) and lambda(t) = 1 / (1 - t / tau),
+    tau = 4 eta_T t / N. With tau = 1 s, at t = 0.25 s: lambda = 4/3; backward Euler reaches it
+    at first order in the time step."""
+    comm = MPI.COMM_WORLD
+    tau = 1.0
+    load = 4 * ETA_T * T / tau
+    steps = (0.025, 0.0125, 0.00625)
+    err = np.array([abs(_creep(comm, dt, 0.25, load) - 4.0 / 3.0) for dt in steps])
+    rates = np.log2(err[:-1] / err[1:])
+    # measured 0.0281, 0.0149, 0.0077 (rates 0.91, 0.95)
+    assert np.all(err < 3 * np.array([0.0281, 0.0149, 0.0077])) and np.all((rates > 0.8) & (rates < 1.1)), (err, rates)
