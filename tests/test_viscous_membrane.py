@@ -12,7 +12,8 @@ extension at fixed fibre length (sigma_22 = 4 eta_T eps_dot), an off-axis step o
 fibre stretch; a rigid rotation of the step by 30 deg dissipates nothing; the tangent is the
 residual's derivative (Taylor remainder of second order); bad parameters are refused. A ply
 dead-loaded across its fibres creeps as the closed form lambda(t) = 1 / (1 - t / tau), the time
-step converging at first order.
+step converging at first order. The viscous friction of a resin film (``contact.ViscousFriction``)
+on a sliding block: F = (eta / film) V A, whatever the normal load.
 """
 
 from __future__ import annotations
@@ -211,3 +212,32 @@ def test_creep_of_a_strip_loaded_across_its_fibres():
     rates = np.log2(err[:-1] / err[1:])
     # measured 0.0281, 0.0149, 0.0077 (rates 0.91, 0.95)
     assert np.all(err < 3 * np.array([0.0281, 0.0149, 0.0077])) and np.all((rates > 0.8) & (rates < 1.1)), (err, rates)
+
+
+def test_viscous_friction_of_a_sliding_block(comm):
+    """A block of area A = 1 mm^2 sliding at V on a resin film: the friction force is (eta/film) V A
+    whatever the normal pressure (none enters), along the slip; a normal component of the slip
+    does nothing; between two plies (slip = u_a - u_b) the forces are equal and opposite."""
+    from fenform.contact import ViscousFriction
+
+    mesh = dolfinx.mesh.create_unit_square(comm, 2, 2)
+    V = compat.function_space(mesh, "Lagrange", 1, (3,))
+    ua, ub, w_n = (dolfinx.fem.Function(V) for _ in range(3))
+    law = ViscousFriction(eta=7e-4, film=0.007)  # 700 Pa s, 7 um
+    speed, dt = 2.0, 0.01  # mm/s, s
+    ua.interpolate(lambda x: np.vstack([speed * dt + 0 * x[0], 0 * x[0], 0.3 + 0 * x[0]]))  # slides and lifts
+    n = ufl.as_vector([0.0, 0.0, 1.0])
+    energy = law.energy(ua - ub, w_n, dt, n=n) * ufl.dx(domain=mesh)
+    e = [dolfinx.fem.Function(V) for _ in range(3)]
+    for i, f in enumerate(e):
+        f.interpolate(lambda x, i=i: np.vstack([float(i == j) + 0 * x[0] for j in range(3)]))
+
+    def force(u, d):
+        return comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(ufl.derivative(energy, u, d))), op=MPI.SUM)
+
+    want = 7e-4 / 0.007 * speed * 1.0  # N
+    assert force(ua, e[0]) == pytest.approx(want, rel=1e-12)  # resists: dPi/du = -t
+    assert abs(force(ua, e[1])) < 1e-15 and abs(force(ua, e[2])) < 1e-15
+    assert force(ub, e[0]) == pytest.approx(-want, rel=1e-12)
+    with pytest.raises(ValueError, match="film"):
+        ViscousFriction(film=0.0)

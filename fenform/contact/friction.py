@@ -1,4 +1,5 @@
-"""Regularised Coulomb friction with slip history: ``CoulombFriction``.
+"""Regularised Coulomb friction with slip history, ``CoulombFriction``, and the viscous friction
+of a resin film, ``ViscousFriction`` (at the end).
 
 A penalty / return-mapping law with history, for a sheet on a rigid tool
 (normal pressure p_N = ``contact.pressure_ufl()``, normal n = ``contact.normal``)
@@ -252,3 +253,35 @@ class CoulombFriction:
         s1.interpolate(self.accumulated_slip)
         t1.interpolate(self.traction_n)
         return s1, t1
+
+
+class ViscousFriction:
+    """Viscous interface friction of thermoplastic plies: a resin film of viscosity ``eta``
+    (MPa s) and thickness ``film`` (mm) shears between the two faces, so the traction opposes the
+    tangential slip rate and does not depend on the normal pressure,
+
+        t = - (eta / film) v_T,   v_T = (I - n n)(slip - slip_n) / dt,
+
+    (Haanappel et al.: eta = 700 Pa s = 7e-4 MPa s, film = 7 um = 0.007 mm). Written as the
+    incremental (backward-Euler) potential of a step of ``dt`` from the last converged slip,
+
+        Pi_f = eta / (2 film dt) |(I - n n)(slip - slip_n)|^2   (N/mm, per unit area),
+
+    whose derivative in the slip is -t and in which ``ufl.derivative`` gives the consistent
+    tangent. ``slip`` is the relative displacement of the faces (u for a ply on a tool at rest,
+    u_a - u_b between two plies: the forces on the two are then equal and opposite), ``n`` a
+    unit normal (None: all of the slip is tangential). ValueError for non-positive parameters."""
+
+    def __init__(self, eta: float = 7e-4, film: float = 0.007):
+        self.eta = _check_number("eta", eta, "MPa s", positive=True)
+        self.film = _check_number("film", film, "mm", positive=True)
+
+    def energy(self, slip, slip_n, dt, n=None):
+        """The potential per unit area (UFL) of the slip increment slip - slip_n over ``dt`` (s,
+        a number or a Constant)."""
+        if isinstance(dt, (int, float)):
+            dt = _check_number("dt", dt, "s", positive=True)
+        g = slip - slip_n
+        if n is not None:
+            g = g - ufl.dot(g, n) * n
+        return self.eta / (2.0 * self.film * dt) * ufl.dot(g, g)
