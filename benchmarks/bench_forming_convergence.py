@@ -97,12 +97,12 @@ def main():
     for spec in [*specs, args.reference]:
         label, s, folder = (ref_label, ref, ref_folder) if spec == args.reference else run(spec, out, args.reuse)
         d = forming.fibre_field_difference(plate, forming.read_formed_preform(folder), reference)
-        f, p = s["formed"], s["parameters"]
+        f, p, angle = s["formed"], s["parameters"], mean_angle(plate, folder)
         rows.append({
             "run": label, "h_mm": p["h"], "degree": p["degree"], "ranks": s["_ranks"],
             "dofs": sum(s["dofs"].values()), "solve_s": s["solve_time_s"], "wall_s": s["_wall_s"],
             "steps": s["load_steps"], "reached_MPa": s["steps"][-1]["net_pressure_MPa"],
-            "angle_mean_deg": mean_angle(plate, folder), "mean_change_deg": mean_angle(plate, folder) - ref_mean,
+            "angle_mean_deg": angle, "mean_change_deg": angle - ref_mean,
             "diff_rms_deg": d["rms"], "diff_p95_deg": d["p95"], "diff_max_deg": d["max"],
             "dist_max_mm": f["distance_to_part_max_mm"], "dist_mean_mm": f["distance_to_part_mean_mm"],
         })
