@@ -422,7 +422,7 @@ class OrthotropicBending:
         D = self.constants(sheet.mesh) if D is None else D
         return self.energy_of_K(curvature_change(sheet, u), sheet.a0, sheet.b0, D)
 
-    def energy_form(self, sheet, clamped_facets=None, clamp_normal=None, u=None, region=None):
+    def energy_form(self, sheet, clamped_facets=None, clamp_normal=None, u=None, region=None, fibre=None):
         """The bending energy Pi_b of the sheet as a UFL form (cells + facets + clamps).
 
         Parameters
@@ -441,6 +441,8 @@ class OrthotropicBending:
             the sheet bends, e.g. a preform on a diaphragm. The cells carry r D, an interior
             facet r+ r- D: a facet on the layer's boundary is its free edge and has no term.
             Clamped facets must lie in the layer. ``None``: the whole sheet bends.
+        fibre: the reference fibre a0 (a unit 2-vector of the tangent frame, UFL) in place of
+            ``sheet.a0``: one ply of a stack whose plies bend about their own mid-surfaces.
 
         Add it to the membrane energy: ``Pi = W_m * sheet.dx + Pi_b - loads``.
 
@@ -453,7 +455,7 @@ class OrthotropicBending:
         D = self.constants(sheet.mesh)
         beta = _constant(sheet.mesh, self.penalty)
         dx, dS = _measures(sheet, self.quadrature_degree, self.facet_quadrature_degree)
-        a0, b0 = sheet.a0, sheet.b0
+        a0, b0 = (sheet.a0, sheet.b0) if fibre is None else (fibre, ufl.as_vector([-fibre[1], fibre[0]]))
         K = geo.curvature_change(u)
         nu2 = geo.frame_components(geo.nu)
         Mnn = self.normal_moment(K, a0, b0, nu2, D)

@@ -312,10 +312,12 @@ class ViscousFibreFluid:
         for name in ("eta_L", "eta_T", "thickness", "E_fibre"):
             _positive(name, getattr(self, name))
 
-    def energy(self, sheet, u_n, dt, u=None):
+    def energy(self, sheet, u_n, dt, u=None, fibre=None):
         """The incremental potential per unit reference area at the sheet's displacement (or
         ``u``) for a step of ``dt`` (s, a number or a Constant) from ``u_n`` (a Function). The
-        parameters (and dt, when a number) are Constants in ``self.constants``."""
+        parameters (and dt, when a number) are Constants in ``self.constants``. ``fibre``: the
+        reference fibre a0 as a unit 2-vector of the sheet's tangent frame (UFL), in place of
+        ``sheet.a0`` (a ply of a stack)."""
         mesh = sheet.mesh
         if isinstance(dt, numbers.Real):
             _positive("dt", dt)
@@ -324,7 +326,7 @@ class ViscousFibreFluid:
         self.constants = {k: _constant(mesh, v) for k, v in c.items()}
         self.constants["dt"] = dt
         t, eta_L, eta_T, E_f = (self.constants[k] for k in ("thickness", "eta_L", "eta_T", "E_fibre"))
-        a0 = sheet.a0
+        a0 = sheet.a0 if fibre is None else fibre
         C, C_n = sheet.C(u), sheet.C(u_n)
         dE = 0.5 * (C - C_n)
         Cn_inv = ufl.inv(C_n)

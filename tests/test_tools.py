@@ -10,7 +10,8 @@
   and orientation, non-orientable surfaces refused, the blended normal continuous across an edge,
   the gap second order on spheres (also distributed gmsh ones); read from .msh files and gmsh
   models;
-* ``ToolUnion``: the smallest gap;
+* ``ToolUnion``: the smallest gap; ``Dome``: exact along the normals of its profile, against dense
+  sampling of the profile, C1; ``Inverted`` and ``Translated``: a female mould closing on its male;
 * the twisted-plate mould as a ``MeshTool``, a ``HeightField`` and a table;
 * ``HermiteTable``: cubics reproduced, convergence, its hessian;
 * ``MeshTool.from_file``: any meshio format.
@@ -26,7 +27,7 @@ import pytest
 from mpi4py import MPI
 
 from fenform import compat, meshing
-from fenform.tools import (Cylinder, GraphTool, HeightField, HermiteTable, MeshTool, Offset, Plane, RigidTool, Sphere,
+from fenform.tools import (Cylinder, Dome, GraphTool, Inverted, Translated, HeightField, HermiteTable, MeshTool, Offset, Plane, RigidTool, Sphere,
                            ToolUnion, closest_point_on_triangles, icosphere)
 
 COMM = MPI.COMM_WORLD
@@ -903,3 +904,72 @@ def test_mesh_tool_from_any_meshio_format(tmp_path_factory, comm):
         MeshTool.from_file(f"{folder}/line.vtu", comm=comm)
     with pytest.raises(ValueError, match="missing.stl: .*no such file"):
         MeshTool.from_file(f"{folder}/missing.stl", comm=comm)
+
+
+def test_dome_gap_is_the_signed_distance_to_its_profile():
+    """Points off the profile along its normal at known distances (within the fillet's radius on
+    the concave side) have that gap and closest point; random points have the distance to a dense
+    sampling of the revolved profile (to the sampling's chord error), signed by the side."""
+    dome = Dome(radius=50.0, height=40.0, fillet=8.0, center=(1.0, -2.0, 3.0))
+    r, z = dome.profile(400).T
+    theta = rng(1).uniform(0, 2 * np.pi, len(r))
+    on = np.c_[1.0 + r * np.cos(theta), -2.0 + r * np.sin(theta), 3.0 + z]
+    q0 = dome.query(on)
+    assert np.max(np.abs(q0.gap)) < 1e-12
+    assert np.allclose(np.linalg.norm(q0.normal, axis=1), 1.0)
+    for g in (-6.0, -1.0, 0.5, 7.5):
+        q = dome.query(q0.closest + g * q0.normal)
+        assert np.allclose(q.gap, g, atol=1e-11)
+        assert np.allclose(q.closest, q0.closest, atol=1e-10)
+        assert np.allclose(q.normal, q0.normal, atol=1e-10)
+    # against dense sampling in the (r, z) half-plane
+    pr = dome.profile(20000)
+    pr = np.vstack([pr, np.c_[np.linspace(dome.base_radius, 200.0, 40000), np.zeros(40000)]])  # the base plane
+    pts = rng(2).uniform([-80, -80, -10], [80, 80, 70], (300, 3))
+    q = dome.query(pts)
+    d = pts - dome.center
+    rz = np.c_[np.hypot(d[:, 0], d[:, 1]), d[:, 2]]
+    near = np.min(np.linalg.norm(rz[:, None, :] - pr[None], axis=2), axis=1)
+    assert np.allclose(np.abs(q.gap), near, atol=2e-3)
+    # the side: above the cap and the plane outside, below inside
+    assert q.gap[rz[:, 1] < 0].max() < 0
+    # C1: the normal is continuous at the cap-fillet and fillet-base joins (profile sampled finely)
+    x = np.c_[pr[:20001, 0], np.zeros(20001), pr[:20001, 1]] + dome.center
+    n = dome.query(x).normal
+    assert np.max(np.linalg.norm(np.diff(n, axis=0), axis=1)) < 1e-2
+
+
+def test_dome_refuses_bad_dimensions():
+    with pytest.raises(ValueError, match="height"):
+        Dome(radius=50.0, height=60.0)
+    for key in ("radius", "height", "fillet"):
+        with pytest.raises(ValueError, match=key):
+            Dome(**{key: -1.0})
+
+
+def test_female_mould_closing_on_its_male():
+    """The female mould is the male's complement grown by the clearance c, moved by d along z:
+    a point midway between the tools has gaps (c + d)/2 to both along the axis and on the base
+    plane, and the tools touch nowhere at d = 0 for a sheet of thickness c (their gaps add up to
+    c along every male normal); the translated linearisation is the tool's own at the moved point."""
+    male = Dome(radius=50.0, height=50.0, fillet=10.0)
+    c = 0.56
+    female = Translated(Inverted(Offset(male, c)), (0.0, 0.0, 0.0))
+    for d in (0.0, 4.0, 20.0):
+        female.offset = (0.0, 0.0, d)
+        x = np.array([[0.0, 0.0, 50.0 + (c + d) / 2], [90.0, 10.0, (c + d) / 2]])
+        assert np.allclose(male.gap(x), (c + d) / 2)
+        assert np.allclose(female.gap(x), (c + d) / 2)
+    female.offset = (0.0, 0.0, 0.0)
+    r, z = male.profile(300).T
+    on = np.c_[r, np.zeros_like(r), z]
+    q = male.query(on)
+    mid = q.closest + 0.3 * c * q.normal
+    assert np.allclose(male.gap(mid) + female.gap(mid), c)
+    assert np.allclose(female.query(mid).normal, -q.normal, atol=1e-12)
+    female.offset = (0.0, 0.0, 7.0)
+    dg, dn = female.linearisation(mid + [0.0, 0.0, 7.0])
+    dg0, dn0 = Inverted(Offset(male, c)).linearisation(mid)
+    assert np.allclose(dg, dg0) and np.allclose(dn, dn0)
+    with pytest.raises(ValueError, match="offset"):
+        female.offset = (0.0, np.nan, 1.0)

@@ -285,3 +285,18 @@ class ViscousFriction:
         if n is not None:
             g = g - ufl.dot(g, n) * n
         return self.eta / (2.0 * self.film * dt) * ufl.dot(g, g)
+
+    def on_tool(self, contact, u_n, tool_step, dt, u=None):
+        """The film's potential against a rigid tool as a UFL form, over the contact's measure
+        where the sheet touches it (g < 0 at the contact's points: ``PenaltyContact``),
+
+            Pi_f = int H(-g) eta / (2 film dt) |(I - n n)(u - u_n - s_tool)|^2 dA,
+
+        ``tool_step`` the tool's displacement over the step (a UFL 3-vector, e.g. a Constant; zero
+        for a tool at rest: a sheet riding with its tool feels nothing), n the tool's normal.
+        ``u``: default the contact's sheet displacement."""
+        u = contact.u if u is None else u
+        at = contact.at_points
+        g, n = contact.gap_ufl(u, at_points=at), contact.normal_ufl(u, at_points=at)
+        touching = ufl.conditional(ufl.lt(g, 0.0), 1.0, 0.0)
+        return touching * self.energy(u - u_n - tool_step, 0 * tool_step, dt, n) * contact.dx

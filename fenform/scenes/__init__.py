@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from ..config import ConfigError, Param, check_sections, read_scene_file, resolve
+from .dome_thermoforming import DomeThermoforming
 from .forming import Forming
 from .inflation import Inflation
 from .twisted_plate_design import TwistedPlateDesign
@@ -11,7 +12,7 @@ from .twisted_plate_pipeline import TwistedPlatePipeline
 from .twisted_plate_unforming import TwistedPlateUnforming
 
 SCENES = {cls.name: cls for cls in (Inflation, TwistedPlateDesign, TwistedPlateForming, TwistedPlateUnforming,
-                                    TwistedPlatePipeline, Forming)}
+                                    TwistedPlatePipeline, Forming, DomeThermoforming)}
 
 
 def get(name: str):

@@ -17,6 +17,7 @@ Modules and tools
 -----------------
 ``base``           ``RigidTool``, the interface (and the linearisation of its answers); ``ToolQuery``.
 ``analytic``       ``Plane(point, normal)``: the half-space below the plane is the tool;
+                   ``Dome(radius, height, fillet)``: a spherical cap on a base plane, filleted;
                    ``Sphere(center, radius)``: a solid ball (``inverted=True``: a spherical cavity);
                    ``Cylinder(point, axis, radius)``: an infinite solid cylinder (``inverted=True``: a bore).
 ``height_field``   ``HeightField(f, grad_f)``: the solid below the graph z = f(x, y), with the *true*
@@ -30,15 +31,16 @@ Modules and tools
                    ``icosphere``.
 ``compose``        ``ToolUnion(tools)``: the union of solids (gap = min of the gaps);
                    ``Offset(tool, distance)``: the tool grown by ``distance`` along its normal (a layer
-                   of that thickness lying on it).
+                   of that thickness lying on it); ``Inverted(tool)``: its complement (a female
+                   mould); ``Translated(tool, offset)``: moved rigidly (a moving tool).
 
 The other modules import ``base`` and nothing else of the package; nothing here imports
 ``fenform.contact``.
 """
 
-from .analytic import Cylinder, Plane, Sphere
+from .analytic import Cylinder, Dome, Plane, Sphere
 from .base import RigidTool, ToolQuery
-from .compose import Offset, ToolUnion
+from .compose import Inverted, Offset, ToolUnion, Translated
 from .height_field import FittedHeight, GraphTool, HeightField, HermiteTable
 from .mesh_tool import MeshTool, closest_point_on_triangles, icosphere
 
@@ -49,6 +51,6 @@ from .mesh_tool import _angle, _edges, _gmsh_running, _gmsh_triangles, _orient, 
 
 __all__ = [
     "RigidTool", "ToolQuery", "Plane", "Sphere", "Cylinder", "HeightField", "MeshTool", "ToolUnion",
-    "GraphTool", "HermiteTable", "FittedHeight", "Offset",
+    "GraphTool", "HermiteTable", "FittedHeight", "Offset", "Dome", "Inverted", "Translated",
     "closest_point_on_triangles", "icosphere",
 ]

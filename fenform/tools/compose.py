@@ -1,4 +1,4 @@
-"""Tools made of tools: ``ToolUnion``, ``Offset``.
+"""Tools made of tools: ``ToolUnion``, ``Offset``, ``Inverted``, ``Translated``.
 
 ``ToolUnion(tools)``: the union of solids, gap = min_j g_j (mm; exact outside the union), with the
 normal, closest point and ``distance`` flag of the tool that attains the minimum.
@@ -7,6 +7,13 @@ normal, closest point and ``distance`` flag of the tool that attains the minimum
 same normal, closest point c + d n; exact for a smooth tool while d is below its smallest concave
 radius of curvature. Its linearisation is the tool's own (the gradients of g and n do not change
 with d).
+
+``Inverted(tool)``: the closure of the tool's complement, gap -g and normal -n (a female mould
+is the complement of its male grown by the clearance).
+
+``Translated(tool, offset)``: the tool moved rigidly by ``offset`` (mm), gap g(x - offset); the
+offset may change between queries (a tool moving along a prescribed path: set ``offset`` before
+each step).
 """
 
 from __future__ import annotations
@@ -64,6 +71,71 @@ class Offset(RigidTool):
         inner = None if query is None else ToolQuery(
             query.gap + self.distance, query.normal, query.closest - self.distance * query.normal, query.distance)
         return self.tool.linearisation(points, step, normal_gradient, inner)
+
+    @property
+    def gap_gradient_is_normal(self):
+        return self.tool.gap_gradient_is_normal
+
+
+class Inverted(RigidTool):
+    """The closure of ``tool``'s complement: gap -g, normal -n, the same closest point. A sheet
+    lying inside a cavity (a female mould: ``Inverted(Offset(male, clearance))``)."""
+
+    def __init__(self, tool: RigidTool, name: str | None = None):
+        if not hasattr(tool, "query"):
+            raise ValueError(f"Inverted: tool must be a RigidTool, got {tool!r}")
+        self.tool = tool
+        self.name = name or f"inverted {tool.name}"
+
+    def _query(self, x):
+        q = self.tool.query(x)
+        return -q.gap, -q.normal, q.closest, q.distance
+
+    def linearisation(self, points, step: float = 1e-3, normal_gradient: bool = True,
+                      query: ToolQuery | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The tool's own, negated."""
+        inner = None if query is None else ToolQuery(-query.gap, -query.normal, query.closest, query.distance)
+        dg, dn = self.tool.linearisation(points, step, normal_gradient, inner)
+        return -dg, -dn
+
+    @property
+    def gap_gradient_is_normal(self):
+        return self.tool.gap_gradient_is_normal
+
+
+class Translated(RigidTool):
+    """``tool`` moved rigidly by ``offset`` (a 3-vector, mm; the attribute may be set at any time):
+    gap g(x - offset), the same normal, closest point c(x - offset) + offset."""
+
+    def __init__(self, tool: RigidTool, offset=(0.0, 0.0, 0.0), name: str | None = None):
+        if not hasattr(tool, "query"):
+            raise ValueError(f"Translated: tool must be a RigidTool, got {tool!r}")
+        self.tool = tool
+        self.offset = offset
+        self.name = name or f"moving {tool.name}"
+
+    @property
+    def offset(self) -> np.ndarray:
+        return self._offset
+
+    @offset.setter
+    def offset(self, value):
+        a = np.asarray(value, dtype=float).reshape(-1)
+        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"Translated: offset must be a finite 3-vector (mm), got {value!r}")
+        self._offset = a
+
+    def _query(self, x):
+        q = self.tool.query(x - self._offset)
+        return q.gap, q.normal, q.closest + self._offset, q.distance
+
+    def linearisation(self, points, step: float = 1e-3, normal_gradient: bool = True,
+                      query: ToolQuery | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The tool's own at the points moved back by the offset."""
+        x = np.asarray(points, dtype=float) - self._offset
+        inner = None if query is None else ToolQuery(query.gap, query.normal, query.closest - self._offset,
+                                                      query.distance)
+        return self.tool.linearisation(x, step, normal_gradient, inner)
 
     @property
     def gap_gradient_is_normal(self):

@@ -1,0 +1,302 @@
+"""Scene ``dome-thermoforming``: a hot UD thermoplastic blank pressed between a male dome and a
+female mould closing at a prescribed speed (Haanappel et al.; docs/design.md section 13).
+
+The blank: a disc of ``blank_diameter`` (217.5 mm) of plies at ``layup`` (degrees from x),
+*tied* to each other (``laminate.PlyStack``: the plies' viscous membranes, IFRM, and their
+bending about their own mid-surfaces), flat at rest on the dome's pole at the start, under
+``gravity``. The tools: the male ``tools.Dome`` (``dome_radius``, ``dome_height``,
+``dome_fillet``) at rest; the female, the male's complement grown by the stack's thickness
+(``tools.Inverted``, ``tools.Offset``), moved down along z at ``speed`` (``tools.Translated``)
+from ``start_distance`` to ``final_distance``, the distance between the tools beyond the stack's
+thickness (0: closed). Both act on the stack's mid-surface by penalty contact
+(``contact_stiffness``, the paper's "1.0 MPa" read as MPa per mm of penetration) and a resin
+film's viscous friction where they touch (``contact.ViscousFriction.on_tool``, relative to the
+tool's own motion). Four blank holders (``holder_angles``), each the cells within
+``holder_radius`` of a point on the rim, are rigid bodies free to move in the blank's plane (a
+stiff isotropic membrane and bending patch; the paper couples their nodes into one rigid body
+each) and support the blank: a spring (``holder_support``) holds each at its support's height,
+which stays level until the female's flange comes down to it and then rides with the flange. A small in-plane
+drag on the blank's velocity (``drag``, N s/mm^3; still air) holds its rigid motion, which the
+tools do not fix while the blank rests on the pole (it would roll on the dome).
+
+Every step is an implicit (backward-Euler) time step of the viscous stack: quasi-static, the
+forming's inertia neglected. At each distance of ``snapshots`` the run writes
+``snapshot_<d>mm.vtu`` (per ply the fibre's top-view angle, the intra-ply shear angle and the
+fibre strain; the out-of-plane deviation from the smoothed surface; the holders) and the
+figures of ``summary.json``: wrinkles (``wrinkles.wrinkles``: count, amplitude, crest angles
+from the holders, folded triangles), the footprint's radius r(theta) and its Fourier modes
+(``wrinkles.footprint_modes``), the tools' penetration and forces.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import dolfinx.fem
+import numpy as np
+import ufl
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from .. import compat, meshing, post, wrinkles
+from ..bending import OrthotropicBending
+from ..config import ConfigError, Param
+from ..contact import PenaltyContact, ViscousFriction, all_checks
+from ..kinematics import Sheet
+from ..laminate import PlyStack
+from ..materials import Ogden, ViscousFibreFluid
+from ..solvers import LoadStepper, NonlinearProblem, SolverError
+from ..tools import Dome, Inverted, Offset, Translated
+
+log = logging.getLogger("fenform")
+
+#: Haanappel et al.'s two viscosity sets (eta_T, eta_L in MPa s)
+VISCOSITY_SETS = {"A": (0.004, 0.006), "B": (0.3, 0.3)}
+
+
+class DomeThermoforming:
+    name = "dome-thermoforming"
+    description = "a tied UD thermoplastic stack pressed between a male dome and a closing female mould"
+    params = [
+        Param("layup", (0.0, 90.0), "deg", "the plies' fibre angles from the x axis, bottom to top", kind="floats"),
+        Param("viscosity", "A", "", "viscosity set: A (eta_T 4, eta_L 6 kPa s) or B (300, 300 kPa s)", kind="str",
+              choices=tuple(VISCOSITY_SETS)),
+        Param("ply_thickness", 0.14, "mm", "thickness of one ply", min=0.0, min_inclusive=False),
+        Param("E_fibre", 1000.0, "MPa", "the stiff elastic fibre term holding the fibres' length", min=0.0,
+              min_inclusive=False),
+        Param("h", 8.0, "mm", "element size of the blank (P2)", min=1.0, max=30.0),
+        Param("blank_diameter", 217.5, "mm", "diameter of the circular blank", min=0.0, min_inclusive=False),
+        Param("dome_radius", 50.0, "mm", "radius of the male dome's spherical cap", min=0.0, min_inclusive=False),
+        Param("dome_height", 50.0, "mm", "height of the cap above the base plane (at most its radius)",
+              min=0.0, min_inclusive=False),
+        Param("dome_fillet", 10.0, "mm", "radius of the fillet between cap and base plane", min=0.0,
+              min_inclusive=False),
+        Param("speed", 10.0, "mm/s", "closing speed of the female mould", min=0.0, min_inclusive=False),
+        Param("start_distance", 52.0, "mm", "distance between the tools (beyond the stack's thickness) at the start",
+              min=0.0, min_inclusive=False),
+        Param("final_distance", 0.0, "mm", "distance between the tools at the end (0: closed)", min=0.0),
+        Param("travel_step", 1.0, "mm", "largest travel of the female per time step", min=0.0, min_inclusive=False),
+        Param("snapshots", (20.0, 12.0, 10.0, 8.0, 0.0), "mm", "distances between the tools where the shape is "
+              "written and measured", kind="floats"),
+        Param("holders", True, "", "the blank holders (false: none)", kind="bool"),
+        Param("holder_angles", (0.0, 90.0, 180.0, 270.0), "deg", "angles of the blank holders on the rim",
+              kind="floats"),
+        Param("holder_radius", 10.0, "mm", "radius of each holder's patch", min=0.0, min_inclusive=False),
+        Param("holder_stiffness", 100.0, "N/mm", "membrane stiffness mu t of a holder's patch (nearly rigid)",
+              min=0.0, min_inclusive=False),
+        Param("holder_support", 0.1, "N/mm^3", "stiffness per area of the spring holding each holder's patch at "
+              "its support's height (it stays level until the female's flange presses it down)", min=0.0),
+        Param("gravity", 9810.0, "mm/s^2", "gravity along -z (0: off)", min=0.0),
+        Param("density", 1.6, "g/cm^3", "density of the plies", min=0.0),
+        Param("contact_stiffness", 1.0, "MPa/mm", "penalty stiffness of the tools' contact", min=0.0,
+              min_inclusive=False),
+        Param("contact_smoothing", 0.02, "mm", "smoothing length of the contact ramp", min=0.0, min_inclusive=False),
+        Param("film_viscosity", 7e-4, "MPa s", "viscosity of the resin film between tool and ply", min=0.0,
+              min_inclusive=False),
+        Param("film_thickness", 0.007, "mm", "thickness of that film", min=0.0, min_inclusive=False),
+        Param("drag", 1e-8, "N s/mm^3", "drag on the whole blank's velocity (holds its rigid motion off the tools)", min=0.0,
+              min_inclusive=False),
+        Param("wrinkle_length", 20.0, "mm", "features shorter than this are wrinkles (the smoothing length)",
+              min=0.0, min_inclusive=False),
+        Param("wrinkle_threshold", 0.5, "mm", "a crest counts as a wrinkle above this deviation", min=0.0,
+              min_inclusive=False),
+        Param("pictures", True, "", "write PNG pictures", kind="bool"),
+    ]
+
+    @staticmethod
+    def check(v: dict):
+        if not v["layup"]:
+            raise ConfigError("parameter 'layup': give at least one ply angle")
+        if v["dome_height"] > v["dome_radius"]:
+            raise ConfigError(f"parameter 'dome_height': {v['dome_height']} mm must not exceed 'dome_radius' "
+                              f"{v['dome_radius']} mm (the cap would undercut)")
+        t_s = len(v["layup"]) * v["ply_thickness"]
+        if v["dome_fillet"] <= t_s:
+            raise ConfigError(f"parameter 'dome_fillet': {v['dome_fillet']} mm must exceed the stack's thickness "
+                              f"{t_s:g} mm (the female's rim radius is the fillet less it)")
+        if v["final_distance"] >= v["start_distance"]:
+            raise ConfigError(f"parameter 'final_distance': {v['final_distance']} mm must be below "
+                              f"'start_distance' {v['start_distance']} mm")
+        if v["h"] >= v["blank_diameter"] / 8:
+            raise ConfigError(f"parameter 'h': {v['h']} mm must be below an eighth of 'blank_diameter'")
+        bad = [d for d in v["snapshots"] if not v["final_distance"] <= d <= v["start_distance"]]
+        if bad:
+            raise ConfigError(f"parameter 'snapshots': {bad} lie outside the tools' travel "
+                              f"[{v['final_distance']}, {v['start_distance']}] mm")
+
+    @staticmethod
+    def run(v: dict, out):
+        comm = out.comm
+        eta_T, eta_L = VISCOSITY_SETS[v["viscosity"]]
+        stack = PlyStack(v["layup"], ViscousFibreFluid(eta_L=eta_L, eta_T=eta_T, thickness=v["ply_thickness"],
+                                                       E_fibre=v["E_fibre"]))
+        t_s = stack.thickness
+        R_blank = 0.5 * v["blank_diameter"]
+        with out.stage("mesh"):
+            mesh = meshing.disk(R_blank, v["h"], comm).mesh
+        sheet = Sheet(mesh, degree=2)
+        u, V = sheet.u, sheet.V
+        u_n = dolfinx.fem.Function(V, name="u_previous")
+        dt = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))
+        female_step = dolfinx.fem.Constant(mesh, np.zeros(3, dtype=PETSc.ScalarType))
+
+        # the tools, for the stack's mid-surface: the male's surface grown by half the stack, the
+        # female the complement of the same, moved up by the distance d (d = 0: closed)
+        male = Dome(v["dome_radius"], v["dome_height"], v["dome_fillet"], center=(0.0, 0.0, -v["dome_height"] - t_s / 2))
+        male_mid = Offset(male, t_s / 2, name="male")
+        female_mid = Translated(Inverted(Offset(male, t_s / 2)), (0.0, 0.0, v["start_distance"]), name="female")
+        contacts = [PenaltyContact(sheet, tool, v["contact_stiffness"], smoothing=v["contact_smoothing"])
+                    for tool in (male_mid, female_mid)]
+        film = ViscousFriction(v["film_viscosity"], v["film_thickness"])
+
+        # the holders: the cells within holder_radius of their points on the rim
+        holder_points = np.array([[R_blank * np.cos(np.radians(a)), R_blank * np.sin(np.radians(a))]
+                                  for a in (v["holder_angles"] if v["holders"] else ())]).reshape(-1, 2)
+        Q0 = compat.function_space(mesh, "DG", 0)
+        holder = dolfinx.fem.Function(Q0, name="holder")
+        rh = v["holder_radius"]
+
+        def in_holder(x):
+            if not len(holder_points):
+                return np.zeros(x.shape[1])
+            d = np.min(np.linalg.norm(x[:2].T[:, None, :] - holder_points[None], axis=2), axis=1)
+            return (d < rh).astype(float)
+
+        holder.interpolate(in_holder)
+        D1 = stack.bending.D11 * len(stack.angles)
+        stiff_bending = OrthotropicBending(D11=1e3 * D1, D22=1e3 * D1, D12=0.3e3 * D1, D66=0.35e3 * D1)
+        stiff_membrane = Ogden.neo_hookean(v["holder_stiffness"], thickness=1.0)
+
+        # the incremental potential of a step
+        support_z = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
+        weight = v["density"] * 1e-9 * v["gravity"] * t_s  # N/mm^2 per reference area
+        ez = ufl.as_vector([0.0, 0.0, 1.0])
+        du = u - u_n
+        Pi = (stack.membrane_energy(sheet, u_n, dt) + holder * stiff_membrane.energy(sheet)
+              + v["drag"] / (2 * dt) * ufl.dot(du, du) + weight * ufl.dot(u, ez)
+              + holder * v["holder_support"] / 2 * (u[2] - support_z) ** 2) * sheet.dx
+        Pi += stack.bending_form(sheet) + stiff_bending.energy_form(sheet, region=holder)
+        Pi += film.on_tool(contacts[0], u_n, 0 * female_step, dt) + film.on_tool(contacts[1], u_n, female_step, dt)
+        vtest = ufl.TestFunction(V)
+        residual = ufl.derivative(Pi, u, vtest) + sum(c.residual(vtest) for c in contacts)
+
+        def update(w):
+            for c in contacts:
+                c.update(w)
+
+        dofs = compat.num_global_dofs(V)
+        out.summary.update(scene=DomeThermoforming.name, parameters=v, dofs=dofs,
+                           cells=mesh.topology.index_map(2).size_global, stack_thickness_mm=t_s,
+                           viscosity_MPa_s={"eta_T": eta_T, "eta_L": eta_L}, steps=[], snapshots=[])
+        with out.stage("compile"):
+            options = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
+                       "snes_rtol": 1e-8, "snes_atol": 1e-9, "snes_max_it": 25, "snes_linesearch_type": "basic"}
+            problem = NonlinearProblem(residual, u, [], prefix="dome_", options=options, update=update,
+                                       check=all_checks(sheet.degeneracy_check(),
+                                                        *[c.penetration_check(max(2.0 * t_s, 0.5)) for c in contacts]),
+                                       max_step=2.0)
+        out.write_summary()
+
+        d0, d1 = v["start_distance"], v["final_distance"]
+        duration = (d0 - d1) / v["speed"]  # s
+
+        def distance(t):
+            return d0 + (d1 - d0) * t
+
+        state = {"t": 0.0}  # the last converged load parameter
+
+        def set_load(t):
+            dt.value = (t - state["t"]) * duration
+            # the female's flange (the mid-surface's contact plane) lies at d - dome_height
+            support_z.value = min(0.0, distance(t) - v["dome_height"])
+            female_mid.offset = (0.0, 0.0, distance(t))
+            female_step.value[:] = [0.0, 0.0, distance(t) - distance(state["t"])]
+
+        def on_step(t, its):
+            state["t"] = t
+            u_n.x.array[:] = u.x.array
+            rec = stepper.history[-1]
+            forces = [c.contact_force() for c in contacts]
+            out.summary["steps"].append({
+                "time_s": t * duration, "distance_mm": distance(t), "newton_iterations": its,
+                "cutbacks": rec.cutbacks, "wall_time_s": rec.wall_time,
+                "penetration_mm": [c.max_penetration() for c in contacts],
+                "female_force_z_N": float(forces[1][2]), "male_force_z_N": float(forces[0][2])})
+            out.write_summary()
+
+        marks = sorted({*v["snapshots"], d1}, reverse=True)
+        u_n.x.array[:] = 0.0
+        solve_start = time.perf_counter()
+        stepper = None
+        with out.stage("solve"):
+            history = []
+            for mark in marks:
+                t_mark = (d0 - mark) / (d0 - d1)
+                if t_mark > state["t"] + 1e-12:
+                    span = t_mark - state["t"]
+                    step = min(span, v["travel_step"] / (d0 - d1))
+                    stepper = LoadStepper(problem, set_load, dt0=step, dt_max=step, dt_min=1e-4 * step,
+                                          t0=state["t"], t_end=t_mark,
+                                          describe=lambda t: f"distance {distance(t):.4g} mm (t = {t * duration:.4g} s)")
+                    try:
+                        stepper.run(on_step, converged_start=u.x.array.copy())
+                    except SolverError:  # the last converged state, written and measured, then the error
+                        update(u)
+                        last = _snapshot(out, sheet, stack, contacts, holder, distance(state["t"]), v, "last")
+                        out.summary["last_converged"] = last
+                        out.write_summary()
+                        raise
+                    history += stepper.history
+                if mark in v["snapshots"]:
+                    update(u)
+                    out.summary["snapshots"].append(_snapshot(out, sheet, stack, contacts, holder, mark, v))
+                    out.write_summary()
+            solve_time = comm.allreduce(time.perf_counter() - solve_start, op=MPI.MAX)
+        out.summary.update(load_steps=len(history), newton_iterations=sum(r.newton_iterations for r in history),
+                           solve_time_s=solve_time)
+        problem.destroy()
+        return out.summary
+
+
+def _snapshot(out, sheet, stack, contacts, holder, distance, v, stem=None) -> dict:
+    """The figures and the VTU of the shape at one distance between the tools (collective):
+    ``snapshot_<distance>mm.vtu`` or ``<stem>.vtu``."""
+    mesh = sheet.mesh
+    fields = []
+    for k, a in enumerate(stack.angles):
+        fibre, shear, strain = stack.ply_kinematics(sheet, a)
+        fields += [post.cellwise(fibre, mesh, f"ply{k}_fibre"),
+                   post.cellwise(shear * 180.0 / np.pi, mesh, f"ply{k}_shear_deg"),
+                   post.cellwise(strain, mesh, f"ply{k}_fibre_strain")]
+    pressure = sum(c.pressure_ufl() for c in contacts)
+    fields.append(post.cellwise(pressure, mesh, "contact_pressure_MPa"))
+    fields.append(holder)
+    points, tris, data = post.gather_surface(sheet.u, None, fields)
+    comm = mesh.comm
+    figures = None
+    if comm.rank == 0:
+        dev, xs = wrinkles.deviation(points, tris, v["wrinkle_length"])
+        w = wrinkles.wrinkles(points, tris, dev, v["wrinkle_threshold"], v["holder_angles"] if v["holders"] else (), xs)
+        rim = wrinkles.rim_vertices(tris)
+        foot = wrinkles.footprint_modes(points, rim)
+        data["deviation_mm"] = dev[tris].mean(axis=1)
+        for k in range(len(stack.angles)):  # the fibre's top-view angle from x, in (-90, 90]
+            a = data[f"ply{k}_fibre"]
+            data[f"ply{k}_fibre_angle_deg"] = (np.degrees(np.arctan2(a[:, 1], a[:, 0])) + 90.0) % 180.0 - 90.0
+        shear = {f"ply{k}": _range(data[f"ply{k}_shear_deg"]) for k in range(len(stack.angles))}
+        strain = {f"ply{k}": _range(data[f"ply{k}_fibre_strain"]) for k in range(len(stack.angles))}
+    stem = stem or f"snapshot_{distance:g}mm"
+    if comm.rank == 0:
+        figures = {"distance_mm": float(distance), "wrinkles": w, "footprint": foot, "shear_deg": shear,
+                   "fibre_strain": strain, "file": f"{stem}.vtu"}
+    figures = comm.bcast(figures, root=0)
+    out.write_surface(stem, points, tris, data, formats=("vtu",))
+    log.info("snapshot at %g mm: %d wrinkles, amplitude %.3g mm, footprint mode 4 %.4f", distance,
+             figures["wrinkles"]["count"], figures["wrinkles"]["amplitude_mm"], figures["footprint"]["mode_4"])
+    return figures
+
+
+def _range(x) -> dict:
+    x = np.asarray(x, dtype=float)
+    return {"min": float(x.min()), "max": float(x.max()), "mean_abs": float(np.mean(np.abs(x)))}
