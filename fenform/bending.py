@@ -442,7 +442,9 @@ class OrthotropicBending:
             facet r+ r- D: a facet on the layer's boundary is its free edge and has no term.
             Clamped facets must lie in the layer. ``None``: the whole sheet bends.
         fibre: the reference fibre a0 (a unit 2-vector of the tangent frame, UFL) in place of
-            ``sheet.a0``: one ply of a stack whose plies bend about their own mid-surfaces.
+            ``sheet.a0``: one ply of a stack whose plies bend about their own mid-surfaces; or a
+            list of them, the plies' energies summed (their moments and stiffnesses summed in
+            the facet terms, the geometry computed once).
 
         Add it to the membrane energy: ``Pi = W_m * sheet.dx + Pi_b - loads``.
 
@@ -455,15 +457,16 @@ class OrthotropicBending:
         D = self.constants(sheet.mesh)
         beta = _constant(sheet.mesh, self.penalty)
         dx, dS = _measures(sheet, self.quadrature_degree, self.facet_quadrature_degree)
-        a0, b0 = (sheet.a0, sheet.b0) if fibre is None else (fibre, ufl.as_vector([-fibre[1], fibre[0]]))
+        fibres = [sheet.a0] if fibre is None else list(fibre) if isinstance(fibre, (list, tuple)) else [fibre]
+        frames = [(a0, ufl.as_vector([-a0[1], a0[0]])) for a0 in fibres]
         K = geo.curvature_change(u)
         nu2 = geo.frame_components(geo.nu)
-        Mnn = self.normal_moment(K, a0, b0, nu2, D)
-        Dnn = self.normal_stiffness(a0, b0, nu2, D)
+        Mnn = sum(self.normal_moment(K, a0, b0, nu2, D) for a0, b0 in frames)
+        Dnn = sum(self.normal_stiffness(a0, b0, nu2, D) for a0, b0 in frames)
         h = geo.height
 
         cell, facet = (1.0, 1.0) if region is None else (region, region("+") * region("-"))
-        Pi = cell * self.energy_of_K(K, a0, b0, D) * dx
+        Pi = cell * sum(self.energy_of_K(K, a0, b0, D) for a0, b0 in frames) * dx
         theta = geo.interior_kink(u)
         hF = ufl.min_value(h("+"), h("-"))
         Pi += facet * (0.5 * (Mnn("+") + Mnn("-")) * theta

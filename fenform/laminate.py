@@ -74,11 +74,11 @@ class PlyStack:
 
     def membrane_energy(self, sheet, u_n, dt, u=None):
         """Pi_m per unit reference area (UFL) for a step of ``dt`` from ``u_n``."""
-        return sum(self.membrane.energy(sheet, u_n, dt, u=u, fibre=self.fibre(a)) for a in self.angles)
+        return self.membrane.energy(sheet, u_n, dt, u=u, fibre=[self.fibre(a) for a in self.angles])
 
     def bending_form(self, sheet, u=None, region=None):
         """Pi_b as a UFL form (cells and facets; ``bending.OrthotropicBending.energy_form``)."""
-        return sum(self.bending.energy_form(sheet, u=u, region=region, fibre=self.fibre(a)) for a in self.angles)
+        return self.bending.energy_form(sheet, u=u, region=region, fibre=[self.fibre(a) for a in self.angles])
 
     def ply_kinematics(self, sheet, angle_deg: float, u=None):
         """(fibre direction in 3D, intra-ply shear angle (rad), fibre strain) of the ply at

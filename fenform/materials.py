@@ -279,7 +279,9 @@ class ViscousFibreFluid:
 
     Fibre inextensibility is a stiff elastic fibre term, W_f = E_fibre / 2 E11^2 per unit
     volume (E11 = a0.E.a0, the Green fibre strain from the reference), whose tension is
-    T = E_fibre E11 (per unit area of the section, for small fibre strains).
+    T = E_fibre E11 (per unit area of the section, for small fibre strains); in compression
+    (E11 < 0) the modulus is ``compression_factor`` E_fibre (1: symmetric; below 1: fibres in
+    a molten matrix, which buckle at a small force, carry little compression).
 
     ``energy(sheet, u_n, dt)`` is the incremental (backward-Euler) potential of a time step of
     ``dt`` (s) from the last converged displacement u_n, per unit reference area (N/mm):
@@ -307,17 +309,21 @@ class ViscousFibreFluid:
     eta_T: float = 0.004
     thickness: float = 0.14
     E_fibre: float = 1000.0
+    compression_factor: float = 1.0
 
     def __post_init__(self):
         for name in ("eta_L", "eta_T", "thickness", "E_fibre"):
             _positive(name, getattr(self, name))
+        if not (isinstance(self.compression_factor, numbers.Real) and 0 < self.compression_factor <= 1):
+            raise ValueError(f"compression_factor must lie in (0, 1], got {self.compression_factor!r}")
 
     def energy(self, sheet, u_n, dt, u=None, fibre=None):
         """The incremental potential per unit reference area at the sheet's displacement (or
         ``u``) for a step of ``dt`` (s, a number or a Constant) from ``u_n`` (a Function). The
         parameters (and dt, when a number) are Constants in ``self.constants``. ``fibre``: the
         reference fibre a0 as a unit 2-vector of the sheet's tangent frame (UFL), in place of
-        ``sheet.a0`` (a ply of a stack)."""
+        ``sheet.a0`` (a ply of a stack), or a list of them: the sum of the plies' potentials, each of
+        this thickness, with the terms they share (the isotropic part, C_n^-1) computed once."""
         mesh = sheet.mesh
         if isinstance(dt, numbers.Real):
             _positive("dt", dt)
@@ -326,15 +332,21 @@ class ViscousFibreFluid:
         self.constants = {k: _constant(mesh, v) for k, v in c.items()}
         self.constants["dt"] = dt
         t, eta_L, eta_T, E_f = (self.constants[k] for k in ("thickness", "eta_L", "eta_T", "E_fibre"))
-        a0 = sheet.a0 if fibre is None else fibre
+        fibres = [sheet.a0] if fibre is None else list(fibre) if isinstance(fibre, (list, tuple)) else [fibre]
         C, C_n = sheet.C(u), sheet.C(u_n)
         dE = 0.5 * (C - C_n)
+        E = sheet.E(u)
         Cn_inv = ufl.inv(C_n)
         M = Cn_inv * dE
-        lam_n2 = ufl.dot(a0, C_n * a0)
         DD = ufl.tr(M * M) / dt**2
         trD = ufl.tr(M) / dt
-        aDDa = ufl.dot(a0, dE * Cn_inv * dE * a0) / (lam_n2 * dt**2)
-        phi = eta_T * (DD + trD**2) + 2.0 * (eta_L - eta_T) * aDDa
-        E11 = ufl.dot(a0, sheet.E(u) * a0)
-        return t * (dt * phi + 0.5 * E_f * E11**2)
+        phi = len(fibres) * eta_T * (DD + trD**2)
+        fibre_energy = 0
+        for a0 in fibres:
+            aDDa = ufl.dot(a0, dE * Cn_inv * dE * a0) / (ufl.dot(a0, C_n * a0) * dt**2)
+            phi = phi + 2.0 * (eta_L - eta_T) * aDDa
+            E11 = ufl.dot(a0, E * a0)
+            if self.compression_factor < 1:
+                E11 = ufl.conditional(ufl.ge(E11, 0.0), E11, float(np.sqrt(self.compression_factor)) * E11)
+            fibre_energy = fibre_energy + 0.5 * E_f * E11**2
+        return t * (dt * phi + fibre_energy)

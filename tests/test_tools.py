@@ -27,8 +27,8 @@ import pytest
 from mpi4py import MPI
 
 from fenform import compat, meshing
-from fenform.tools import (Cylinder, Dome, GraphTool, Inverted, Translated, HeightField, HermiteTable, MeshTool, Offset, Plane, RigidTool, Sphere,
-                           ToolUnion, closest_point_on_triangles, icosphere)
+from fenform.tools import (Cylinder, Dome, GraphTool, HeightField, HermiteTable, Inverted, MeshTool, Offset, Plane,
+                           RigidTool, Sphere, ToolUnion, Translated, closest_point_on_triangles, icosphere)
 
 COMM = MPI.COMM_WORLD
 

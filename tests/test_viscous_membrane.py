@@ -241,3 +241,62 @@ def test_viscous_friction_of_a_sliding_block(comm):
     assert force(ub, e[0]) == pytest.approx(-want, rel=1e-12)
     with pytest.raises(ValueError, match="film"):
         ViscousFriction(film=0.0)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_viscous_friction_on_a_moving_tool(comm, degree):
+    """The film's friction against a tool (``ViscousFriction.on_tool``), where the sheet touches it:
+    a sheet at rest under a tool sliding at V along x feels (eta/film) V A along the tool's motion;
+    a sheet riding with the tool feels nothing; a sheet off the tool feels nothing."""
+    from fenform.contact import PenaltyContact, ViscousFriction
+    from fenform.kinematics import Sheet
+    from fenform.tools import Plane, Translated
+
+    mesh = dolfinx.mesh.create_unit_square(comm, 2, 2)
+    sheet = Sheet(mesh, degree=degree)
+    u_n = dolfinx.fem.Function(sheet.V)
+    speed, dt = 2.0, 0.01
+    step = dolfinx.fem.Constant(mesh, np.array([speed * dt, 0.0, 0.0]))
+    law = ViscousFriction(eta=7e-4, film=0.007)
+    e = [dolfinx.fem.Function(sheet.V) for _ in range(3)]
+    for i, f in enumerate(e):
+        f.interpolate(lambda x, i=i: np.vstack([float(i == j) + 0 * x[0] for j in range(3)]))
+    want = 7e-4 / 0.007 * speed * 1.0
+    for lift, expected in ((-0.01, want), (0.01, 0.0)):  # the tool (z > lift) pressed 0.01 mm in, or clear
+        tool = Translated(Plane((0.0, 0.0, 0.0), (0.0, 0.0, -1.0)), (0.0, 0.0, lift))
+        contact = PenaltyContact(sheet, tool, 1.0)
+        energy = law.on_tool(contact, u_n, step, dt)
+        for riding in (False, True):
+            sheet.u.interpolate(lambda x: np.vstack([(speed * dt if riding else 0.0) + 0 * x[0], 0 * x[0],
+                                                     0 * x[0]]))
+            contact.update(sheet.u)
+            f = [comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(ufl.derivative(energy, sheet.u, d))),
+                                op=MPI.SUM) for d in e]
+            assert f[0] == pytest.approx(0.0 if riding else -expected, abs=1e-12)
+            assert abs(f[1]) < 1e-14 and abs(f[2]) < 1e-14
+
+
+def test_fibre_compression_factor(comm):
+    """In fibre compression the fibre term's modulus is compression_factor E_fibre, in tension
+    E_fibre: a step that shortens the fibres by 1e-6 at a fixed width reads sigma_11 = f E_fibre E11
+    (plus the viscous part, as in tension); (0, 1] only."""
+    mesh = dolfinx.mesh.create_unit_square(comm, 2, 2)
+    sheet = Sheet(mesh)
+    u_n = dolfinx.fem.Function(sheet.V)
+    f = 0.02
+    for eps in (1e-6, -1e-6):
+        _homogeneous(sheet, [[eps, 0.0], [0.0, 0.0], [0.0, 0.0]])
+        E11 = eps + 0.5 * eps**2
+        D = np.diag([E11 / DT, 0.0])
+        sym = ViscousFibreFluid(eta_L=ETA_L, eta_T=ETA_T, thickness=T, E_fibre=E_FIB)
+        soft = ViscousFibreFluid(eta_L=ETA_L, eta_T=ETA_T, thickness=T, E_fibre=E_FIB, compression_factor=f)
+        s_sym = _stress(sheet, sym.energy(sheet, u_n, DT) * sheet.dx, comm)[0, 0]
+        s_soft = _stress(sheet, soft.energy(sheet, u_n, DT) * sheet.dx, comm)[0, 0]
+        viscous = _closed_form(D, np.array([1.0, 0.0]), 0 * D)[0, 0]
+        factor = 1.0 if eps > 0 else f
+        # (the stress read from R is the first Piola's, (1 + eps) times the second's)
+        assert s_soft == pytest.approx((1 + eps) * (viscous + factor * E_FIB * E11), rel=1e-4)
+        assert s_sym == pytest.approx((1 + eps) * (viscous + E_FIB * E11), rel=1e-4)
+    for bad in (0.0, 1.5):
+        with pytest.raises(ValueError, match="compression_factor"):
+            ViscousFibreFluid(compression_factor=bad)

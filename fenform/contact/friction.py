@@ -292,11 +292,20 @@ class ViscousFriction:
 
             Pi_f = int H(-g) eta / (2 film dt) |(I - n n)(u - u_n - s_tool)|^2 dA,
 
+        H the step, or with the contact's smoothing length eps > 0 the logistic function
+        1 / (1 + exp(g / eps)), the slope of its smoothed ramp (so that the film comes on as
+        smoothly as the pressure, and Newton does not cycle on points crossing g = 0),
+
         ``tool_step`` the tool's displacement over the step (a UFL 3-vector, e.g. a Constant; zero
         for a tool at rest: a sheet riding with its tool feels nothing), n the tool's normal.
         ``u``: default the contact's sheet displacement."""
         u = contact.u if u is None else u
         at = contact.at_points
         g, n = contact.gap_ufl(u, at_points=at), contact.normal_ufl(u, at_points=at)
-        touching = ufl.conditional(ufl.lt(g, 0.0), 1.0, 0.0)
+        if contact.smoothing > 0:
+            eps = contact._eps  # (a Constant of its forms)
+            touching = ufl.conditional(ufl.ge(g, 0.0), ufl.exp(-g / eps) / (1.0 + ufl.exp(-g / eps)),
+                                       1.0 / (1.0 + ufl.exp(g / eps)))
+        else:
+            touching = ufl.conditional(ufl.lt(g, 0.0), 1.0, 0.0)
         return touching * self.energy(u - u_n - tool_step, 0 * tool_step, dt, n) * contact.dx

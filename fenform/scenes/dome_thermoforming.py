@@ -11,21 +11,33 @@ from ``start_distance`` to ``final_distance``, the distance between the tools be
 thickness (0: closed). Both act on the stack's mid-surface by penalty contact
 (``contact_stiffness``, the paper's "1.0 MPa" read as MPa per mm of penetration) and a resin
 film's viscous friction where they touch (``contact.ViscousFriction.on_tool``, relative to the
-tool's own motion). Four blank holders (``holder_angles``), each the cells within
-``holder_radius`` of a point on the rim, are rigid bodies free to move in the blank's plane (a
-stiff isotropic membrane and bending patch; the paper couples their nodes into one rigid body
-each) and support the blank: a spring (``holder_support``) holds each at its support's height,
-which stays level until the female's flange comes down to it and then rides with the flange. A small in-plane
-drag on the blank's velocity (``drag``, N s/mm^3; still air) holds its rigid motion, which the
-tools do not fix while the blank rests on the pole (it would roll on the dome).
+tool's own motion).
 
-Every step is an implicit (backward-Euler) time step of the viscous stack: quasi-static, the
-forming's inertia neglected. At each distance of ``snapshots`` the run writes
-``snapshot_<d>mm.vtu`` (per ply the fibre's top-view angle, the intra-ply shear angle and the
-fibre strain; the out-of-plane deviation from the smoothed surface; the holders) and the
-figures of ``summary.json``: wrinkles (``wrinkles.wrinkles``: count, amplitude, crest angles
-from the holders, folded triangles), the footprint's radius r(theta) and its Fourier modes
-(``wrinkles.footprint_modes``), the tools' penetration and forces.
+Four blank holders (``holder_angles``), each the cells within ``holder_radius`` of a point on
+the rim, are rigid bodies free to move in the blank's plane (a stiff isotropic membrane and
+bending patch; the paper couples their nodes into one rigid body each) and carry the blank: a
+spring (``holder_support``) holds each at its support's height, which stays level until the
+female's flange comes down to it and then rides with the flange. The tools and holders exert no
+net in-plane force or torque about the axis, so the blank's in-plane rigid motion is fixed
+without a reaction: the vertex nearest the centre is held in x and y, the one nearest (R/2, 0)
+in y.
+
+Every step is an implicit (backward-Euler) time step of the viscous stack, with the blank's
+inertia (``inertia``; m = rho t per reference area, the potential m/(2 dt^2) |u - u_n - dt v_n|^2):
+set A's plies, whose fibres carry little compression (``fibre_compression``), hold nothing
+against gravity between the holders, and without inertia they would fall as fast as any drag
+let them. It also gives the flat blank's first Newton steps an out-of-plane stiffness m/dt^2,
+which the flat membrane's own tangent lacks. An optional drag on the velocity (``drag``,
+N s/mm^3) may be added.
+
+At each distance of ``snapshots`` the run writes ``snapshot_<d>mm.vtu`` (per ply the fibre's
+top-view angle, the intra-ply shear angle and the fibre strain; the out-of-plane deviation from
+the smoothed surface; the holders; the contact pressure) and the figures of ``summary.json``:
+wrinkles (``wrinkles.wrinkles``: count, amplitude, crest angles from the holders, folded
+triangles), the footprint's radius r(theta) and its Fourier modes
+(``wrinkles.footprint_modes``), the plies' shear and fibre strain ranges. Every step records
+the vertical forces on the blank (male, female, holders, film, inertia and drag) and the tools'
+penetration. A run that fails writes its last converged state as ``last.vtu``.
 """
 
 from __future__ import annotations
@@ -42,6 +54,7 @@ from petsc4py import PETSc
 from .. import compat, meshing, post, wrinkles
 from ..bending import OrthotropicBending
 from ..config import ConfigError, Param
+from ..continuation import point_constraints
 from ..contact import PenaltyContact, ViscousFriction, all_checks
 from ..kinematics import Sheet
 from ..laminate import PlyStack
@@ -65,6 +78,8 @@ class DomeThermoforming:
         Param("ply_thickness", 0.14, "mm", "thickness of one ply", min=0.0, min_inclusive=False),
         Param("E_fibre", 1000.0, "MPa", "the stiff elastic fibre term holding the fibres' length", min=0.0,
               min_inclusive=False),
+        Param("fibre_compression", 0.02, "", "the fibre term's modulus in compression, as a fraction of E_fibre",
+              min=0.0, min_inclusive=False, max=1.0),
         Param("h", 8.0, "mm", "element size of the blank (P2)", min=1.0, max=30.0),
         Param("blank_diameter", 217.5, "mm", "diameter of the circular blank", min=0.0, min_inclusive=False),
         Param("dome_radius", 50.0, "mm", "radius of the male dome's spherical cap", min=0.0, min_inclusive=False),
@@ -95,8 +110,8 @@ class DomeThermoforming:
         Param("film_viscosity", 7e-4, "MPa s", "viscosity of the resin film between tool and ply", min=0.0,
               min_inclusive=False),
         Param("film_thickness", 0.007, "mm", "thickness of that film", min=0.0, min_inclusive=False),
-        Param("drag", 1e-8, "N s/mm^3", "drag on the whole blank's velocity (holds its rigid motion off the tools)", min=0.0,
-              min_inclusive=False),
+        Param("inertia", True, "", "the blank's inertia (backward Euler)", kind="bool"),
+        Param("drag", 0.0, "N s/mm^3", "drag on the whole blank's velocity (still air)", min=0.0),
         Param("wrinkle_length", 20.0, "mm", "features shorter than this are wrinkles (the smoothing length)",
               min=0.0, min_inclusive=False),
         Param("wrinkle_threshold", 0.5, "mm", "a crest counts as a wrinkle above this deviation", min=0.0,
@@ -130,7 +145,7 @@ class DomeThermoforming:
         comm = out.comm
         eta_T, eta_L = VISCOSITY_SETS[v["viscosity"]]
         stack = PlyStack(v["layup"], ViscousFibreFluid(eta_L=eta_L, eta_T=eta_T, thickness=v["ply_thickness"],
-                                                       E_fibre=v["E_fibre"]))
+                                                       E_fibre=v["E_fibre"], compression_factor=v["fibre_compression"]))
         t_s = stack.thickness
         R_blank = 0.5 * v["blank_diameter"]
         with out.stage("mesh"):
@@ -143,7 +158,8 @@ class DomeThermoforming:
 
         # the tools, for the stack's mid-surface: the male's surface grown by half the stack, the
         # female the complement of the same, moved up by the distance d (d = 0: closed)
-        male = Dome(v["dome_radius"], v["dome_height"], v["dome_fillet"], center=(0.0, 0.0, -v["dome_height"] - t_s / 2))
+        male = Dome(v["dome_radius"], v["dome_height"], v["dome_fillet"],
+                    center=(0.0, 0.0, -v["dome_height"] - t_s / 2))
         male_mid = Offset(male, t_s / 2, name="male")
         female_mid = Translated(Inverted(Offset(male, t_s / 2)), (0.0, 0.0, v["start_distance"]), name="female")
         contacts = [PenaltyContact(sheet, tool, v["contact_stiffness"], smoothing=v["contact_smoothing"])
@@ -173,29 +189,41 @@ class DomeThermoforming:
         weight = v["density"] * 1e-9 * v["gravity"] * t_s  # N/mm^2 per reference area
         ez = ufl.as_vector([0.0, 0.0, 1.0])
         du = u - u_n
+        # inertia, backward Euler: m / (2 dt^2) |u - u_n - dt v_n|^2, m = rho t per reference area
+        mass = v["density"] * 1e-9 * t_s if v["inertia"] else 0.0  # t/mm^2
+        velocity = dolfinx.fem.Function(V, name="velocity")
+        inertia = mass / (2 * dt**2) * ufl.dot(du - dt * velocity, du - dt * velocity)
         Pi = (stack.membrane_energy(sheet, u_n, dt) + holder * stiff_membrane.energy(sheet)
-              + v["drag"] / (2 * dt) * ufl.dot(du, du) + weight * ufl.dot(u, ez)
+              + v["drag"] / (2 * dt) * ufl.dot(du, du) + inertia + weight * ufl.dot(u, ez)
               + holder * v["holder_support"] / 2 * (u[2] - support_z) ** 2) * sheet.dx
         Pi += stack.bending_form(sheet) + stiff_bending.energy_form(sheet, region=holder)
-        Pi += film.on_tool(contacts[0], u_n, 0 * female_step, dt) + film.on_tool(contacts[1], u_n, female_step, dt)
+        film_energy = (film.on_tool(contacts[0], u_n, 0 * female_step, dt)
+                       + film.on_tool(contacts[1], u_n, female_step, dt))
+        Pi += film_energy
         vtest = ufl.TestFunction(V)
         residual = ufl.derivative(Pi, u, vtest) + sum(c.residual(vtest) for c in contacts)
+
+        holder_force = compat.form(holder * v["holder_support"] * (support_z - u[2]) * sheet.dx)
+        weight_N = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(weight * sheet.dx)), op=MPI.SUM)
 
         def update(w):
             for c in contacts:
                 c.update(w)
 
+        pins = point_constraints(sheet, [(_nearest_vertex(mesh, (0.0, 0.0)), (0, 1)),
+                                         (_nearest_vertex(mesh, (R_blank / 2, 0.0)), (1,))])
         dofs = compat.num_global_dofs(V)
         out.summary.update(scene=DomeThermoforming.name, parameters=v, dofs=dofs,
                            cells=mesh.topology.index_map(2).size_global, stack_thickness_mm=t_s,
-                           viscosity_MPa_s={"eta_T": eta_T, "eta_L": eta_L}, steps=[], snapshots=[])
+                           viscosity_MPa_s={"eta_T": eta_T, "eta_L": eta_L}, weight_N=weight_N, steps=[],
+                           snapshots=[])
         with out.stage("compile"):
             options = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
                        "snes_rtol": 1e-8, "snes_atol": 1e-9, "snes_max_it": 25, "snes_linesearch_type": "basic"}
-            problem = NonlinearProblem(residual, u, [], prefix="dome_", options=options, update=update,
+            problem = NonlinearProblem(residual, u, pins, prefix="dome_", options=options, update=update,
                                        check=all_checks(sheet.degeneracy_check(),
                                                         *[c.penetration_check(max(2.0 * t_s, 0.5)) for c in contacts]),
-                                       max_step=2.0)
+                                       max_step=0.5)
         out.write_summary()
 
         d0, d1 = v["start_distance"], v["final_distance"]
@@ -213,8 +241,17 @@ class DomeThermoforming:
             female_mid.offset = (0.0, 0.0, distance(t))
             female_step.value[:] = [0.0, 0.0, distance(t) - distance(state["t"])]
 
+        # the z components of the other external forces on the blank, for its balance
+        e_z = dolfinx.fem.Function(V)
+        e_z.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], 1.0 + 0 * x[0]]))
+        film_z = compat.form(-ufl.derivative(film_energy, u, e_z))
+        drag_z = compat.form(-(v["drag"] * (u[2] - u_n[2]) / dt
+                               + mass * (u[2] - u_n[2] - dt * velocity[2]) / dt**2) * sheet.dx)
+
         def on_step(t, its):
             state["t"] = t
+            extra_z = [comm.allreduce(dolfinx.fem.assemble_scalar(f), op=MPI.SUM) for f in (film_z, drag_z)]
+            velocity.x.array[:] = (u.x.array - u_n.x.array) / float(dt.value)
             u_n.x.array[:] = u.x.array
             rec = stepper.history[-1]
             forces = [c.contact_force() for c in contacts]
@@ -222,7 +259,9 @@ class DomeThermoforming:
                 "time_s": t * duration, "distance_mm": distance(t), "newton_iterations": its,
                 "cutbacks": rec.cutbacks, "wall_time_s": rec.wall_time,
                 "penetration_mm": [c.max_penetration() for c in contacts],
-                "female_force_z_N": float(forces[1][2]), "male_force_z_N": float(forces[0][2])})
+                "female_force_z_N": float(forces[1][2]), "male_force_z_N": float(forces[0][2]),
+                "holder_force_z_N": comm.allreduce(dolfinx.fem.assemble_scalar(holder_force), op=MPI.SUM),
+                "film_force_z_N": extra_z[0], "inertia_and_drag_force_z_N": extra_z[1]})
             out.write_summary()
 
         marks = sorted({*v["snapshots"], d1}, reverse=True)
@@ -237,8 +276,9 @@ class DomeThermoforming:
                     span = t_mark - state["t"]
                     step = min(span, v["travel_step"] / (d0 - d1))
                     stepper = LoadStepper(problem, set_load, dt0=step, dt_max=step, dt_min=1e-4 * step,
-                                          t0=state["t"], t_end=t_mark,
-                                          describe=lambda t: f"distance {distance(t):.4g} mm (t = {t * duration:.4g} s)")
+                                          easy_iterations=8, t0=state["t"], t_end=t_mark,
+                                          describe=lambda t: f"distance {distance(t):.4g} mm "
+                                                             f"(t = {t * duration:.4g} s)")
                     try:
                         stepper.run(on_step, converged_start=u.x.array.copy())
                     except SolverError:  # the last converged state, written and measured, then the error
@@ -300,3 +340,12 @@ def _snapshot(out, sheet, stack, contacts, holder, distance, v, stem=None) -> di
 def _range(x) -> dict:
     x = np.asarray(x, dtype=float)
     return {"min": float(x.min()), "max": float(x.max()), "mean_abs": float(np.mean(np.abs(x)))}
+
+
+def _nearest_vertex(mesh, point) -> tuple:
+    """The mesh vertex nearest ``point`` (x, y) over all ranks (ties: the lowest coordinates)."""
+    x = mesh.geometry.x[:, :2]
+    d = np.linalg.norm(x - np.asarray(point), axis=1)
+    i = int(np.argmin(d)) if len(d) else -1
+    mine = (float(d[i]), tuple(float(c) for c in x[i])) if i >= 0 else (np.inf, (0.0, 0.0))
+    return min(mesh.comm.allgather(mine))[1]

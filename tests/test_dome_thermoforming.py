@@ -1,0 +1,92 @@
+"""The ``dome-thermoforming`` scene on a coarse blank, set A, over the first millimetres of the
+female's travel (the blank resting on the pole, held by its four holders, sagging under gravity):
+
+* the vertical forces on the blank balance its weight, A rho g t (A the meshed disc's, a polygon;
+  the male's contact, the
+  female's, the holders' springs; to the drag and the film's small vertical part);
+* the holders stay level with their support (their springs carry the blank), and the rim sags
+  between them (Haanappel et al.: set A's edges sag between the holders), not at them;
+* the sagging rim draws in (its top view inside the blank's);
+* the fibres keep their length (fibre strain in tension below 1e-3) while the plies shear;
+* the snapshot VTU holds the per-ply fields; bad input is refused naming the parameter.
+
+One run (about a minute) shared by the tests; the same on 2 ranks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import meshio
+import numpy as np
+import pytest
+
+from fenform import scenes, wrinkles
+from fenform.config import ConfigError
+
+RUN = {"h": 16.0, "start_distance": 52.0, "final_distance": 46.0, "snapshots": (48.0, 46.0), "pictures": False}
+
+
+@pytest.fixture(scope="module")
+def dome_run(tmp_path_factory, comm):
+    folder = tmp_path_factory.mktemp("dome") if comm.rank == 0 else None
+    folder = comm.bcast(str(folder) if folder else None, root=0)
+    summary = scenes.run("dome-thermoforming", folder, comm=comm, **RUN)
+    return folder, summary
+
+
+def test_the_blank_is_carried_by_the_dome_and_its_holders(dome_run):
+    folder, s = dome_run
+    assert s["status"] == "completed"
+    R, t = 217.5 / 2, 2 * 0.14
+    # the meshed disc is the polygon of its N rim edges: area N R^2 sin(2 pi / N) / 2
+    N = len(wrinkles.rim_vertices(meshio.read(f"{folder}/snapshot_46mm.vtu").cells[0].data))
+    area = 0.5 * N * R**2 * math.sin(2 * math.pi / N)
+    assert s["weight_N"] == pytest.approx(area * 1.6e-9 * 9810.0 * t, rel=1e-9)
+    for step in s["steps"]:
+        carried = sum(step[k] for k in ("male_force_z_N", "female_force_z_N", "holder_force_z_N", "film_force_z_N",
+                                        "inertia_and_drag_force_z_N"))
+        assert carried == pytest.approx(s["weight_N"], rel=1e-6)
+    # at rest on its supports before the flange comes down: the holders carry most of it
+    first = s["steps"][0]
+    assert first["female_force_z_N"] == 0.0 and first["holder_force_z_N"] > 0.0
+
+
+def test_the_rim_sags_between_the_holders_not_at_them(dome_run):
+    folder, s = dome_run
+    m = meshio.read(f"{folder}/snapshot_46mm.vtu")
+    x, tri = m.points, m.cells[0].data
+    holder = m.cell_data["holder"][0] > 0.5
+    z_holder = x[np.unique(tri[holder])][:, 2]
+    # level with their support, which the flange (at d - H for the mid-surface) has pressed to -4 mm
+    assert np.max(np.abs(z_holder + 4.0)) < 0.1
+    rim = wrinkles.rim_vertices(tri)
+    angle = np.degrees(np.arctan2(x[rim, 1], x[rim, 0])) % 90.0
+    low = np.argmin(x[rim, 2])
+    assert x[rim, 2][low] < -4.0 - 5.0  # the rim sags more than 5 mm below the holders ...
+    assert 10.0 < angle[low] < 80.0  # ... between them (at 0, 90, 180, 270 deg, 5.3 deg wide)
+    # the sagging rim draws in: its top view lies inside the blank's (the fibres keep their length)
+    foot = s["snapshots"][-1]["footprint"]
+    assert foot["max_radius_mm"] < 217.5 / 2 + 0.05 and foot["mean_radius_mm"] < 217.5 / 2 - 1.0
+
+
+def test_the_fibres_keep_their_length_and_the_fields_are_written(dome_run):
+    folder, s = dome_run
+    snap = s["snapshots"][-1]
+    for k in ("ply0", "ply1"):
+        assert snap["fibre_strain"][k]["max"] < 1e-3
+        assert snap["shear_deg"][k]["mean_abs"] > 0.0
+    m = meshio.read(f"{folder}/{snap['file']}")
+    for name in ("ply0_fibre_angle_deg", "ply1_shear_deg", "ply1_fibre_strain", "deviation_mm",
+                 "contact_pressure_MPa"):
+        assert np.all(np.isfinite(m.cell_data[name][0]))
+    assert {"count", "amplitude_mm", "crests", "folded_triangles"} <= set(snap["wrinkles"])
+
+
+@pytest.mark.parametrize("key, value, match", [
+    ("dome_height", 60.0, "dome_height"), ("dome_fillet", 0.2, "dome_fillet"),
+    ("final_distance", 60.0, "final_distance"),
+    ("snapshots", (70.0,), "snapshots"), ("viscosity", "C", "viscosity")])
+def test_bad_input_is_refused_naming_the_parameter(key, value, match, tmp_path):
+    with pytest.raises(ConfigError, match=match):
+        scenes.run("dome-thermoforming", str(tmp_path), **{key: value})
