@@ -179,3 +179,29 @@ def top_view_map(path, points, triangles, values, label: str, title: str = "", v
         fig.savefig(path, dpi=130, bbox_inches="tight")
         plt.close(fig)
     comm.Barrier()
+
+
+def wrinkle_map(path, points, triangles, values, label: str, marks=(), title: str = "", comm=MPI.COMM_WORLD):
+    """A top view (x, y) of triangles coloured by signed per-cell ``values`` (e.g. the deviation
+    from the smoothed surface, mm) on a diverging scale symmetric about 0, with ``marks`` (an
+    (n, 2) array of points, e.g. the holders) drawn as black rings (rank 0; mm, equal axes)."""
+    if comm.rank == 0:
+        import matplotlib.tri as mtri
+
+        P, T, v = np.asarray(points), np.asarray(triangles), np.asarray(values, dtype=float)
+        lim = float(np.nanmax(np.abs(v))) or 1.0
+        fig, ax = plt.subplots(figsize=(7, 6.5))
+        pc = ax.tripcolor(mtri.Triangulation(P[:, 0], P[:, 1], T), facecolors=v, cmap="coolwarm", vmin=-lim,
+                          vmax=lim)
+        fig.colorbar(pc, ax=ax, label=label, shrink=0.8)
+        m = np.asarray(marks, dtype=float).reshape(-1, 2)
+        if len(m):
+            ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="k", ms=12, mew=1.5, label="holders")
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(title, fontsize=9)
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+        plt.close(fig)
+    comm.Barrier()

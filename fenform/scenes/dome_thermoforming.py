@@ -51,7 +51,7 @@ import ufl
 from mpi4py import MPI
 from petsc4py import PETSc
 
-from .. import compat, meshing, post, wrinkles
+from .. import compat, meshing, plot, post, wrinkles
 from ..bending import OrthotropicBending
 from ..config import ConfigError, Param
 from ..continuation import point_constraints
@@ -332,6 +332,18 @@ def _snapshot(out, sheet, stack, contacts, holder, distance, v, stem=None) -> di
                    "fibre_strain": strain, "file": f"{stem}.vtu"}
     figures = comm.bcast(figures, root=0)
     out.write_surface(stem, points, tris, data, formats=("vtu",))
+    if v["pictures"]:
+        R = 0.5 * v["blank_diameter"]
+        holders = [(R * np.cos(np.radians(a)), R * np.sin(np.radians(a)))
+                   for a in (v["holder_angles"] if v["holders"] else ())]
+        w = figures["wrinkles"]
+        plot.wrinkle_map(out.path(f"{stem}_wrinkles.png"), points, tris,
+                         data["deviation_mm"] if comm.rank == 0 else None,
+                         "deviation from the surface smoothed over %g mm (mm)" % v["wrinkle_length"],
+                         marks=holders, comm=comm,
+                         title=f"[{'/'.join(f'{a:g}' for a in stack.angles)}], set {v['viscosity']}, distance "
+                               f"{distance:g} mm: {w['count']} crests above {v['wrinkle_threshold']:g} mm, "
+                               f"amplitude {w['amplitude_mm']:.2f} mm (holders' rest positions marked)")
     log.info("snapshot at %g mm: %d wrinkles, amplitude %.3g mm, footprint mode 4 %.4f", distance,
              figures["wrinkles"]["count"], figures["wrinkles"]["amplitude_mm"], figures["footprint"]["mode_4"])
     return figures
