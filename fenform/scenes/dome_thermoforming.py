@@ -80,7 +80,7 @@ class DomeThermoforming:
               min_inclusive=False),
         Param("fibre_compression", 0.02, "", "the fibre term's modulus in compression, as a fraction of E_fibre",
               min=0.0, min_inclusive=False, max=1.0),
-        Param("h", 8.0, "mm", "element size of the blank (P2)", min=1.0, max=30.0),
+        Param("h", 16.0, "mm", "element size of the blank (P2)", min=1.0, max=30.0),
         Param("blank_diameter", 217.5, "mm", "diameter of the circular blank", min=0.0, min_inclusive=False),
         Param("dome_radius", 50.0, "mm", "radius of the male dome's spherical cap", min=0.0, min_inclusive=False),
         Param("dome_height", 50.0, "mm", "height of the cap above the base plane (at most its radius)",
@@ -223,7 +223,7 @@ class DomeThermoforming:
             problem = NonlinearProblem(residual, u, pins, prefix="dome_", options=options, update=update,
                                        check=all_checks(sheet.degeneracy_check(),
                                                         *[c.penetration_check(max(2.0 * t_s, 0.5)) for c in contacts]),
-                                       max_step=0.5)
+                                       max_step=0.5, stagnation=5)
         out.write_summary()
 
         d0, d1 = v["start_distance"], v["final_distance"]
