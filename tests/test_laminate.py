@@ -1,7 +1,8 @@
 """A tied stack of viscous plies (``laminate.PlyStack``) against closed forms.
 
 * the stack's membrane stress in a homogeneous step is the sum of its plies' (each the ideal
-  fibre-reinforced Newtonian fluid at its own angle: ``test_viscous_membrane``'s closed form):
+  fibre-reinforced Newtonian fluid at its own angle: ``test_viscous_membrane``'s closed form and
+  constants):
   a [0/45/90/-45] stack off axis, component by component, and a [0/90] stack in simple shear,
   2 t eta_L gamma_dot; a ply's ``fibre`` equals a sheet built with that fibre;
 * the stack's bending in a cylindrical bend of small curvature kappa along x: the plies' own
@@ -19,15 +20,14 @@ import dolfinx.fem
 import dolfinx.mesh
 import numpy as np
 import pytest
-import ufl
 from mpi4py import MPI
 
 from fenform import compat
 from fenform.kinematics import Sheet
 from fenform.laminate import PlyStack
 from fenform.materials import ViscousFibreFluid
+from test_viscous_membrane import DT, E_FIB, ETA_L, ETA_T, T, _closed_form, _stress
 
-ETA_L, ETA_T, T, E_FIB, DT = 0.006, 0.004, 0.14, 1000.0, 1e-3
 
 
 def _assemble(form, comm):
@@ -40,21 +40,7 @@ def _stack(angles):
 
 def _stress_resultant(sheet, energy, comm):
     """N (2x2, N/mm) read from R(v) for homogeneous virtual modes on the unit square."""
-    N = np.zeros((2, 2))
-    v = dolfinx.fem.Function(sheet.V)
-    for i, j in ((0, 0), (1, 1), (0, 1)):
-        G = np.zeros((3, 2))
-        G[i, j] = 1.0
-        v.interpolate(lambda x, G=G: G @ x[:2])
-        N[i, j] = _assemble(ufl.derivative(energy, sheet.u, v), comm)
-    N[1, 0] = N[0, 1]
-    return N
-
-
-def _ply_stress(D, a, E):
-    A = np.outer(a, a)
-    return (2 * ETA_T * (D + np.trace(D) * np.eye(2)) + 2 * (ETA_L - ETA_T) * (A @ D + D @ A)
-            + E_FIB * float(a @ E @ a) * A)
+    return T * _stress(sheet, energy, comm)  # (``_stress`` divides by the ply thickness T)
 
 
 def test_stack_stress_is_the_sum_of_its_plies(comm):
@@ -68,7 +54,7 @@ def test_stack_stress_is_the_sum_of_its_plies(comm):
     sheet.u.interpolate(lambda x: np.vstack([G @ x[:2], 0 * x[0]]))
     E = 0.5 * (G + G.T)
     D = E / DT
-    expected = sum(T * _ply_stress(D, np.array([math.cos(math.radians(a)), math.sin(math.radians(a))]), E)
+    expected = sum(T * _closed_form(D, np.array([math.cos(math.radians(a)), math.sin(math.radians(a))]), E)
                    for a in angles)
     N = _stress_resultant(sheet, energy, comm)
     assert np.allclose(N, expected, rtol=1e-5, atol=1e-6 * np.abs(expected).max())
