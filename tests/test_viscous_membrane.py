@@ -300,3 +300,28 @@ def test_fibre_compression_factor(comm):
     for bad in (0.0, 1.5):
         with pytest.raises(ValueError, match="compression_factor"):
             ViscousFibreFluid(compression_factor=bad)
+
+
+def test_viscous_friction_gate(comm):
+    """With a gate length eps the film fades in as 1 / (1 + exp(g / eps)) of the gap g: at
+    g = -0.01 and +0.01 mm with eps = 0.1 mm the force is that fraction of (eta/film) V A."""
+    from fenform.contact import PenaltyContact, ViscousFriction
+    from fenform.kinematics import Sheet
+    from fenform.tools import Plane, Translated
+
+    mesh = dolfinx.mesh.create_unit_square(comm, 2, 2)
+    sheet = Sheet(mesh)
+    u_n = dolfinx.fem.Function(sheet.V)
+    speed, dt, eps = 2.0, 0.01, 0.1
+    step = dolfinx.fem.Constant(mesh, np.array([speed * dt, 0.0, 0.0]))
+    law = ViscousFriction(eta=7e-4, film=0.007)
+    ex = dolfinx.fem.Function(sheet.V)
+    ex.interpolate(lambda x: np.vstack([1.0 + 0 * x[0], 0 * x[0], 0 * x[0]]))
+    for g in (-0.01, 0.01):
+        contact = PenaltyContact(sheet, Translated(Plane((0.0, 0.0, 0.0), (0.0, 0.0, -1.0)), (0.0, 0.0, g)), 1.0)
+        contact.update(sheet.u)
+        energy = law.on_tool(contact, u_n, step, dt, gate=eps)
+        f = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(ufl.derivative(energy, sheet.u, ex))), op=MPI.SUM)
+        assert f == pytest.approx(-7e-4 / 0.007 * speed / (1.0 + math.exp(g / eps)), rel=1e-12)
+    with pytest.raises(ValueError, match="film gate"):
+        law.on_tool(contact, u_n, step, dt, gate=-1.0)

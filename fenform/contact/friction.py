@@ -286,15 +286,16 @@ class ViscousFriction:
             g = g - ufl.dot(g, n) * n
         return self.eta / (2.0 * self.film * dt) * ufl.dot(g, g)
 
-    def on_tool(self, contact, u_n, tool_step, dt, u=None):
+    def on_tool(self, contact, u_n, tool_step, dt, u=None, gate=None):
         """The film's potential against a rigid tool as a UFL form, over the contact's measure
         where the sheet touches it (g < 0 at the contact's points: ``PenaltyContact``),
 
             Pi_f = int H(-g) eta / (2 film dt) |(I - n n)(u - u_n - s_tool)|^2 dA,
 
-        H the step, or with the contact's smoothing length eps > 0 the logistic function
-        1 / (1 + exp(g / eps)), the slope of its smoothed ramp (so that the film comes on as
-        smoothly as the pressure, and Newton does not cycle on points crossing g = 0),
+        H the step, or with a length eps > 0 the logistic function 1 / (1 + exp(g / eps)) (so that
+        Newton does not cycle on points crossing g = 0): eps = ``gate`` (mm), by default the
+        contact's smoothing length (the slope of its smoothed ramp: the film comes on as the
+        pressure does),
 
         ``tool_step`` the tool's displacement over the step (a UFL 3-vector, e.g. a Constant; zero
         for a tool at rest: a sheet riding with its tool feels nothing), n the tool's normal.
@@ -302,8 +303,8 @@ class ViscousFriction:
         u = contact.u if u is None else u
         at = contact.at_points
         g, n = contact.gap_ufl(u, at_points=at), contact.normal_ufl(u, at_points=at)
-        if contact.smoothing > 0:
-            eps = contact._eps  # (a Constant of its forms)
+        if gate is not None or contact.smoothing > 0:
+            eps = contact._eps if gate is None else _check_number("film gate", gate, "mm", positive=True)
             touching = ufl.conditional(ufl.ge(g, 0.0), ufl.exp(-g / eps) / (1.0 + ufl.exp(-g / eps)),
                                        1.0 / (1.0 + ufl.exp(g / eps)))
         else:

@@ -11,7 +11,8 @@ from ``start_distance`` to ``final_distance``, the distance between the tools be
 thickness (0: closed). Both act on the stack's mid-surface by penalty contact
 (``contact_stiffness``, the paper's "1.0 MPa" read as MPa per mm of penetration) and a resin
 film's viscous friction where they touch (``contact.ViscousFriction.on_tool``, relative to the
-tool's own motion).
+tool's own motion, faded in over ``film_gate`` of gap: its 10 N/mm^3 per 0.01 s step switched on
+within the contact's 0.02 mm ramp made Newton fail where the sagging rim lands on the base).
 
 Four blank holders (``holder_angles``), each the cells within ``holder_radius`` of a point on
 the rim, are rigid bodies free to move in the blank's plane (a stiff isotropic membrane and
@@ -111,6 +112,8 @@ class DomeThermoforming:
               min_inclusive=False),
         Param("film_thickness", 0.007, "mm", "thickness of that film", min=0.0, min_inclusive=False),
         Param("inertia", True, "", "the blank's inertia (backward Euler)", kind="bool"),
+        Param("film_gate", 0.1, "mm", "the gap over which the film's friction fades in (0: the contact's "
+              "smoothing)", min=0.0),
         Param("drag", 0.0, "N s/mm^3", "drag on the whole blank's velocity (still air)", min=0.0),
         Param("wrinkle_length", 20.0, "mm", "features shorter than this are wrinkles (the smoothing length)",
               min=0.0, min_inclusive=False),
@@ -197,8 +200,9 @@ class DomeThermoforming:
               + v["drag"] / (2 * dt) * ufl.dot(du, du) + inertia + weight * ufl.dot(u, ez)
               + holder * v["holder_support"] / 2 * (u[2] - support_z) ** 2) * sheet.dx
         Pi += stack.bending_form(sheet) + stiff_bending.energy_form(sheet, region=holder)
-        film_energy = (film.on_tool(contacts[0], u_n, 0 * female_step, dt)
-                       + film.on_tool(contacts[1], u_n, female_step, dt))
+        gate = v["film_gate"] if v["film_gate"] > 0 else None
+        film_energy = (film.on_tool(contacts[0], u_n, 0 * female_step, dt, gate=gate)
+                       + film.on_tool(contacts[1], u_n, female_step, dt, gate=gate))
         Pi += film_energy
         vtest = ufl.TestFunction(V)
         residual = ufl.derivative(Pi, u, vtest) + sum(c.residual(vtest) for c in contacts)
