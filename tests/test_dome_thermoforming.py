@@ -1,9 +1,9 @@
 """The ``dome-thermoforming`` scene on a coarse blank, set A, over the first millimetres of the
 female's travel (the blank resting on the pole, held by its four holders, sagging under gravity):
 
-* the vertical forces on the blank balance its weight, A rho g t (A the meshed disc's, a polygon;
-  the male's contact, the
-  female's, the holders' springs; to the drag and the film's small vertical part);
+* the vertical forces on the blank (the male's contact, the female's, the holders' springs, the
+  film's and the inertia's) balance its weight A rho g t, A the meshed disc's area (a polygon),
+  to the Newton tolerance (1e-5 N);
 * the holders stay level with their support (their springs carry the blank), and the rim sags
   between them (Haanappel et al.: set A's edges sag between the holders), not at them;
 * the sagging rim draws in (its top view inside the blank's);
@@ -46,10 +46,14 @@ def test_the_blank_is_carried_by_the_dome_and_its_holders(dome_run):
     for step in s["steps"]:
         carried = sum(step[k] for k in ("male_force_z_N", "female_force_z_N", "holder_force_z_N", "film_force_z_N",
                                         "inertia_and_drag_force_z_N"))
-        assert carried == pytest.approx(s["weight_N"], rel=1e-6)
-    # at rest on its supports before the flange comes down: the holders carry most of it
-    first = s["steps"][0]
-    assert first["female_force_z_N"] == 0.0 and first["holder_force_z_N"] > 0.0
+        # Newton stops at |R| < 1e-8 |R_0| (|R_0| up to ~10 N at a step's start), and the sum of
+        # the z residuals of n ~ 800 nodes is at most sqrt(n) |R|: 1e-5 N of 0.16 N
+        assert carried == pytest.approx(s["weight_N"], abs=1e-5)
+    # before the flange comes down (d > 50 mm) the female touches nothing, and the holders carry
+    # most of the weight by the time the flange arrives
+    before = [st for st in s["steps"] if st["distance_mm"] > 50.2]
+    assert all(st["female_force_z_N"] == 0.0 for st in before[:3])
+    assert before[-1]["holder_force_z_N"] > 0.5 * s["weight_N"]
 
 
 def test_the_rim_sags_between_the_holders_not_at_them(dome_run):
@@ -64,7 +68,7 @@ def test_the_rim_sags_between_the_holders_not_at_them(dome_run):
     angle = np.degrees(np.arctan2(x[rim, 1], x[rim, 0])) % 90.0
     low = np.argmin(x[rim, 2])
     assert x[rim, 2][low] < -4.0 - 5.0  # the rim sags more than 5 mm below the holders ...
-    assert 10.0 < angle[low] < 80.0  # ... between them (at 0, 90, 180, 270 deg, 5.3 deg wide)
+    assert 10.0 < angle[low] < 80.0  # ... between them (at 0, 90, 180, 270 deg, 5.3 deg half-width)
     # the sagging rim draws in: its top view lies inside the blank's (the fibres keep their length)
     foot = s["snapshots"][-1]["footprint"]
     assert foot["max_radius_mm"] < 217.5 / 2 + 0.05 and foot["mean_radius_mm"] < 217.5 / 2 - 1.0
@@ -75,7 +79,7 @@ def test_the_fibres_keep_their_length_and_the_fields_are_written(dome_run):
     snap = s["snapshots"][-1]
     for k in ("ply0", "ply1"):
         assert snap["fibre_strain"][k]["max"] < 1e-3
-        assert snap["shear_deg"][k]["mean_abs"] > 0.0
+        assert snap["shear_deg"][k]["mean_abs"] > 1.0  # (4.5 deg measured: the plies shear as they sag)
     m = meshio.read(f"{folder}/{snap['file']}")
     for name in ("ply0_fibre_angle_deg", "ply1_shear_deg", "ply1_fibre_strain", "deviation_mm",
                  "contact_pressure_MPa"):
@@ -85,7 +89,7 @@ def test_the_fibres_keep_their_length_and_the_fields_are_written(dome_run):
 
 @pytest.mark.parametrize("key, value, match", [
     ("dome_height", 60.0, "dome_height"), ("dome_fillet", 0.2, "dome_fillet"),
-    ("final_distance", 60.0, "final_distance"),
+    ("final_distance", 60.0, "final_distance"), ("start_distance", 40.0, "start_distance"),
     ("snapshots", (70.0,), "snapshots"), ("viscosity", "C", "viscosity")])
 def test_bad_input_is_refused_naming_the_parameter(key, value, match, tmp_path):
     with pytest.raises(ConfigError, match=match):

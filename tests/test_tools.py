@@ -934,7 +934,8 @@ def test_dome_gap_is_the_signed_distance_to_its_profile():
     # the side: above the cap and the plane outside, below inside
     assert q.gap[rz[:, 1] < 0].max() < 0
     # C1: the normal is continuous at the cap-fillet and fillet-base joins (profile sampled finely)
-    x = np.c_[pr[:20001, 0], np.zeros(20001), pr[:20001, 1]] + dome.center
+    k = 40001 + 200  # the cap, the fillet, the first stretch of the base plane
+    x = np.c_[pr[:k, 0], np.zeros(k), pr[:k, 1]] + dome.center
     n = dome.query(x).normal
     assert np.max(np.linalg.norm(np.diff(n, axis=0), axis=1)) < 1e-2
 

@@ -276,7 +276,7 @@ def test_viscous_friction_on_a_moving_tool(comm, degree):
             assert abs(f[1]) < 1e-14 and abs(f[2]) < 1e-14
 
 
-def test_fibre_compression_factor(comm):
+def test_viscous_fibre_compression_factor(comm):
     """In fibre compression the fibre term's modulus is compression_factor E_fibre, in tension
     E_fibre: a step that shortens the fibres by 1e-6 at a fixed width reads sigma_11 = f E_fibre E11
     (plus the viscous part, as in tension); (0, 1] only."""
@@ -304,7 +304,8 @@ def test_fibre_compression_factor(comm):
 
 def test_viscous_friction_gate(comm):
     """With a gate length eps the film fades in as 1 / (1 + exp(g / eps)) of the gap g: at
-    g = -0.01 and +0.01 mm with eps = 0.1 mm the force is that fraction of (eta/film) V A."""
+    g = -0.01 and +0.01 mm with eps = 0.1 mm the force is that fraction of (eta/film) V A, and
+    nothing acts along the normal."""
     from fenform.contact import PenaltyContact, ViscousFriction
     from fenform.kinematics import Sheet
     from fenform.tools import Plane, Translated
@@ -315,13 +316,16 @@ def test_viscous_friction_gate(comm):
     speed, dt, eps = 2.0, 0.01, 0.1
     step = dolfinx.fem.Constant(mesh, np.array([speed * dt, 0.0, 0.0]))
     law = ViscousFriction(eta=7e-4, film=0.007)
-    ex = dolfinx.fem.Function(sheet.V)
+    ex, ez = dolfinx.fem.Function(sheet.V), dolfinx.fem.Function(sheet.V)
     ex.interpolate(lambda x: np.vstack([1.0 + 0 * x[0], 0 * x[0], 0 * x[0]]))
+    ez.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], 1.0 + 0 * x[0]]))
     for g in (-0.01, 0.01):
         contact = PenaltyContact(sheet, Translated(Plane((0.0, 0.0, 0.0), (0.0, 0.0, -1.0)), (0.0, 0.0, g)), 1.0)
         contact.update(sheet.u)
         energy = law.on_tool(contact, u_n, step, dt, gate=eps)
-        f = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(ufl.derivative(energy, sheet.u, ex))), op=MPI.SUM)
+        f, fz = (comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(ufl.derivative(energy, sheet.u, e))),
+                                op=MPI.SUM) for e in (ex, ez))
         assert f == pytest.approx(-7e-4 / 0.007 * speed / (1.0 + math.exp(g / eps)), rel=1e-12)
+        assert abs(fz) < 1e-14  # the gate pushes nothing along the normal
     with pytest.raises(ValueError, match="film gate"):
         law.on_tool(contact, u_n, step, dt, gate=-1.0)

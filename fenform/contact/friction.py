@@ -295,14 +295,16 @@ class ViscousFriction:
         H the step, or with a length eps > 0 the logistic function 1 / (1 + exp(g / eps)) (so that
         Newton does not cycle on points crossing g = 0): eps = ``gate`` (mm), by default the
         contact's smoothing length (the slope of its smoothed ramp: the film comes on as the
-        pressure does),
+        pressure does). The gate takes the gap at the contact's last update (a coefficient, not
+        differentiated): a gate of the unknown gap would add a normal force -H'(g) Pi_f, pushing
+        a sliding sheet off its tool. (Newton's tangent then misses the gate's own derivative.)
 
         ``tool_step`` the tool's displacement over the step (a UFL 3-vector, e.g. a Constant; zero
         for a tool at rest: a sheet riding with its tool feels nothing), n the tool's normal.
         ``u``: default the contact's sheet displacement."""
         u = contact.u if u is None else u
         at = contact.at_points
-        g, n = contact.gap_ufl(u, at_points=at), contact.normal_ufl(u, at_points=at)
+        g, n = contact.gap_ufl(contact.u_k, at_points=at), contact.normal_ufl(u, at_points=at)
         if gate is not None or contact.smoothing > 0:
             eps = contact._eps if gate is None else _check_number("film gate", gate, "mm", positive=True)
             touching = ufl.conditional(ufl.ge(g, 0.0), ufl.exp(-g / eps) / (1.0 + ufl.exp(-g / eps)),

@@ -1,5 +1,5 @@
 """Scene ``dome-thermoforming``: a hot UD thermoplastic blank pressed between a male dome and a
-female mould closing at a prescribed speed (Haanappel et al.; docs/design.md section 13).
+female mould closing at a prescribed speed (Haanappel et al.; docs/design.md section 15).
 
 The blank: a disc of ``blank_diameter`` (217.5 mm) of plies at ``layup`` (degrees from x),
 *tied* to each other (``laminate.PlyStack``: the plies' viscous membranes, IFRM, and their
@@ -11,21 +11,23 @@ from ``start_distance`` to ``final_distance``, the distance between the tools be
 thickness (0: closed). Both act on the stack's mid-surface by penalty contact
 (``contact_stiffness``, the paper's "1.0 MPa" read as MPa per mm of penetration) and a resin
 film's viscous friction where they touch (``contact.ViscousFriction.on_tool``, relative to the
-tool's own motion, faded in over ``film_gate`` of gap: its 10 N/mm^3 per 0.01 s step switched on
-within the contact's 0.02 mm ramp made Newton fail where the sagging rim lands on the base).
+tool's own motion, faded in over ``film_gate`` of gap: its stiffness per step, 10 N/mm^3 at
+0.01 s, switched on within the contact's 0.02 mm ramp instead, takes four times the steps where
+the sagging rim lands on the base).
 
 Four blank holders (``holder_angles``), each the cells within ``holder_radius`` of a point on
 the rim, are rigid bodies free to move in the blank's plane (a stiff isotropic membrane and
 bending patch; the paper couples their nodes into one rigid body each) and carry the blank: a
 spring (``holder_support``) holds each at its support's height, which stays level until the
 female's flange comes down to it and then rides with the flange. The tools and holders exert no
-net in-plane force or torque about the axis, so the blank's in-plane rigid motion is fixed
-without a reaction: the vertex nearest the centre is held in x and y, the one nearest (R/2, 0)
-in y.
+net in-plane force or torque about the axis (for a lay-up symmetric about x and y), so the
+blank's in-plane rigid motion is fixed with little reaction: the vertex nearest the centre (on
+the pole, where the blank hardly moves in its plane) is held in x and y, the rim's vertex at
+(R, 0), inside the first holder, in y.
 
 Every step is an implicit (backward-Euler) time step of the viscous stack, with the blank's
 inertia (``inertia``; m = rho t per reference area, the potential m/(2 dt^2) |u - u_n - dt v_n|^2):
-set A's plies, whose fibres carry little compression (``fibre_compression``), hold nothing
+set A's plies, whose fibres carry little compression (``compression_factor``), hold nothing
 against gravity between the holders, and without inertia they would fall as fast as any drag
 let them. It also gives the flat blank's first Newton steps an out-of-plane stiffness m/dt^2,
 which the flat membrane's own tangent lacks. An optional drag on the velocity (``drag``,
@@ -79,7 +81,7 @@ class DomeThermoforming:
         Param("ply_thickness", 0.14, "mm", "thickness of one ply", min=0.0, min_inclusive=False),
         Param("E_fibre", 1000.0, "MPa", "the stiff elastic fibre term holding the fibres' length", min=0.0,
               min_inclusive=False),
-        Param("fibre_compression", 0.02, "", "the fibre term's modulus in compression, as a fraction of E_fibre",
+        Param("compression_factor", 0.02, "", "the fibre term's modulus in compression, as a fraction of E_fibre",
               min=0.0, min_inclusive=False, max=1.0),
         Param("h", 16.0, "mm", "element size of the blank (P2)", min=1.0, max=30.0),
         Param("blank_diameter", 217.5, "mm", "diameter of the circular blank", min=0.0, min_inclusive=False),
@@ -91,9 +93,9 @@ class DomeThermoforming:
         Param("speed", 10.0, "mm/s", "closing speed of the female mould", min=0.0, min_inclusive=False),
         Param("start_distance", 52.0, "mm", "distance between the tools (beyond the stack's thickness) at the start",
               min=0.0, min_inclusive=False),
-        Param("final_distance", 0.0, "mm", "distance between the tools at the end (0: closed)", min=0.0),
+        Param("final_distance", 30.0, "mm", "distance between the tools at the end (0: closed)", min=0.0),
         Param("travel_step", 1.0, "mm", "largest travel of the female per time step", min=0.0, min_inclusive=False),
-        Param("snapshots", (20.0, 12.0, 10.0, 8.0, 0.0), "mm", "distances between the tools where the shape is "
+        Param("snapshots", (40.0, 35.0, 30.0), "mm", "distances between the tools where the shape is "
               "written and measured", kind="floats"),
         Param("holders", True, "", "the blank holders (false: none)", kind="bool"),
         Param("holder_angles", (0.0, 90.0, 180.0, 270.0), "deg", "angles of the blank holders on the rim",
@@ -133,6 +135,9 @@ class DomeThermoforming:
         if v["dome_fillet"] <= t_s:
             raise ConfigError(f"parameter 'dome_fillet': {v['dome_fillet']} mm must exceed the stack's thickness "
                               f"{t_s:g} mm (the female's rim radius is the fillet less it)")
+        if v["start_distance"] <= v["dome_height"]:
+            raise ConfigError(f"parameter 'start_distance': {v['start_distance']} mm must exceed 'dome_height' "
+                              f"{v['dome_height']} mm (the female's flange would start below the flat blank)")
         if v["final_distance"] >= v["start_distance"]:
             raise ConfigError(f"parameter 'final_distance': {v['final_distance']} mm must be below "
                               f"'start_distance' {v['start_distance']} mm")
@@ -147,8 +152,9 @@ class DomeThermoforming:
     def run(v: dict, out):
         comm = out.comm
         eta_T, eta_L = VISCOSITY_SETS[v["viscosity"]]
-        stack = PlyStack(v["layup"], ViscousFibreFluid(eta_L=eta_L, eta_T=eta_T, thickness=v["ply_thickness"],
-                                                       E_fibre=v["E_fibre"], compression_factor=v["fibre_compression"]))
+        ply = ViscousFibreFluid(eta_L=eta_L, eta_T=eta_T, thickness=v["ply_thickness"], E_fibre=v["E_fibre"],
+                                compression_factor=v["compression_factor"])
+        stack = PlyStack(v["layup"], ply)
         t_s = stack.thickness
         R_blank = 0.5 * v["blank_diameter"]
         with out.stage("mesh"):
@@ -215,7 +221,7 @@ class DomeThermoforming:
                 c.update(w)
 
         pins = point_constraints(sheet, [(_nearest_vertex(mesh, (0.0, 0.0)), (0, 1)),
-                                         (_nearest_vertex(mesh, (R_blank / 2, 0.0)), (1,))])
+                                         (_nearest_vertex(mesh, (R_blank, 0.0)), (1,))])
         dofs = compat.num_global_dofs(V)
         out.summary.update(scene=DomeThermoforming.name, parameters=v, dofs=dofs,
                            cells=mesh.topology.index_map(2).size_global, stack_thickness_mm=t_s,
@@ -318,23 +324,17 @@ def _snapshot(out, sheet, stack, contacts, holder, distance, v, stem=None) -> di
     fields.append(holder)
     points, tris, data = post.gather_surface(sheet.u, None, fields)
     comm = mesh.comm
-    figures = None
-    if comm.rank == 0:
-        dev, xs = wrinkles.deviation(points, tris, v["wrinkle_length"])
-        w = wrinkles.wrinkles(points, tris, dev, v["wrinkle_threshold"], v["holder_angles"] if v["holders"] else (), xs)
-        rim = wrinkles.rim_vertices(tris)
-        foot = wrinkles.footprint_modes(points, rim)
-        data["deviation_mm"] = dev[tris].mean(axis=1)
-        for k in range(len(stack.angles)):  # the fibre's top-view angle from x, in (-90, 90]
-            a = data[f"ply{k}_fibre"]
-            data[f"ply{k}_fibre_angle_deg"] = (np.degrees(np.arctan2(a[:, 1], a[:, 0])) + 90.0) % 180.0 - 90.0
-        shear = {f"ply{k}": _range(data[f"ply{k}_shear_deg"]) for k in range(len(stack.angles))}
-        strain = {f"ply{k}": _range(data[f"ply{k}_fibre_strain"]) for k in range(len(stack.angles))}
     stem = stem or f"snapshot_{distance:g}mm"
-    if comm.rank == 0:
-        figures = {"distance_mm": float(distance), "wrinkles": w, "footprint": foot, "shear_deg": shear,
-                   "fibre_strain": strain, "file": f"{stem}.vtu"}
+    figures = None
+    if comm.rank == 0:  # (an error here is sent to every rank, which raise it together)
+        try:
+            figures = _measure(points, tris, data, stack, v)
+            figures.update(distance_mm=float(distance), file=f"{stem}.vtu")
+        except Exception as err:
+            figures = err
     figures = comm.bcast(figures, root=0)
+    if isinstance(figures, Exception):
+        raise figures
     out.write_surface(stem, points, tris, data, formats=("vtu",))
     if v["pictures"]:
         R = 0.5 * v["blank_diameter"]
@@ -351,6 +351,22 @@ def _snapshot(out, sheet, stack, contacts, holder, distance, v, stem=None) -> di
     log.info("snapshot at %g mm: %d wrinkles, amplitude %.3g mm, footprint mode 4 %.4f", distance,
              figures["wrinkles"]["count"], figures["wrinkles"]["amplitude_mm"], figures["footprint"]["mode_4"])
     return figures
+
+
+def _measure(points, tris, data, stack, v) -> dict:
+    """The wrinkle, footprint, shear and fibre-strain figures of a gathered surface (rank 0);
+    adds the cells' deviation and the plies' fibre angles to ``data``."""
+    dev, xs = wrinkles.deviation(points, tris, v["wrinkle_length"])
+    holders = v["holder_angles"] if v["holders"] else ()
+    w = wrinkles.wrinkles(points, tris, dev, v["wrinkle_threshold"], holders, xs)
+    foot = wrinkles.footprint_modes(points, wrinkles.rim_vertices(tris))
+    data["deviation_mm"] = dev[tris].mean(axis=1)
+    for k in range(len(stack.angles)):  # the fibre's top-view angle from x, in [-90, 90)
+        a = data[f"ply{k}_fibre"]
+        data[f"ply{k}_fibre_angle_deg"] = (np.degrees(np.arctan2(a[:, 1], a[:, 0])) + 90.0) % 180.0 - 90.0
+    plies = [f"ply{k}" for k in range(len(stack.angles))]
+    return {"wrinkles": w, "footprint": foot, "shear_deg": {p: _range(data[f"{p}_shear_deg"]) for p in plies},
+            "fibre_strain": {p: _range(data[f"{p}_fibre_strain"]) for p in plies}}
 
 
 def _range(x) -> dict:
