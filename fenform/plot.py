@@ -172,12 +172,7 @@ def top_view_map(path, points, triangles, values, label: str, title: str = "", v
         if outline is not None:
             o = np.asarray(outline)
             ax.plot(np.r_[o[:, 0], o[:1, 0]], np.r_[o[:, 1], o[:1, 1]], color="k", lw=0.8)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
-        ax.set_title(title, fontsize=9)
-        fig.savefig(path, dpi=130, bbox_inches="tight")
-        plt.close(fig)
+        _save_top_view(fig, ax, path, title)
     comm.Barrier()
 
 
@@ -198,10 +193,15 @@ def wrinkle_map(path, points, triangles, values, label: str, marks=(), title: st
         if len(m):
             ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="k", ms=12, mew=1.5, label="holders")
             ax.legend(loc="upper right", fontsize=8)
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
-        ax.set_title(title, fontsize=9)
-        fig.savefig(path, dpi=130, bbox_inches="tight")
-        plt.close(fig)
+        _save_top_view(fig, ax, path, title)
     comm.Barrier()
+
+
+def _save_top_view(fig, ax, path, title: str):
+    """A top view's equal axes in mm, its title, saved and closed (rank 0)."""
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(title, fontsize=9)
+    fig.savefig(path, dpi=130, bbox_inches="tight")
+    plt.close(fig)

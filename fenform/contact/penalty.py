@@ -379,9 +379,11 @@ class PenaltyContact(_Penalty):
     def contact_force(self) -> np.ndarray:
         """Total force of the tool on the sheet, int k <-g> n dA (N), at the last update."""
         # at_points: the residual's own force, the pressure and normal at the quadrature points
-        p, n = (self.pressure_ufl(self.u_k, at_points=True), self._qp["normal"]) if self.at_points \
-            else (self.pressure, self.normal)
-        f = [dolfinx.fem.assemble_scalar(compat.form(p * n[i] * self.dx)) for i in range(3)]
+        if not hasattr(self, "_force_forms"):  # compiled once: the scenes ask at every step
+            p, n = (self.pressure_ufl(self.u_k, at_points=True), self._qp["normal"]) if self.at_points \
+                else (self.pressure, self.normal)
+            self._force_forms = [compat.form(p * n[i] * self.dx) for i in range(3)]
+        f = [dolfinx.fem.assemble_scalar(form) for form in self._force_forms]
         return np.array([self.mesh.comm.allreduce(fi, op=MPI.SUM) for fi in f])
 
     def contact_area(self, projected_on=None) -> float:
