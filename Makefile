@@ -38,6 +38,7 @@ test-fast: setup
 bench: setup
 	$(PY) benchmarks/bench_inflation.py
 	$(PY) benchmarks/bench_design.py
+	$(PY) benchmarks/bench_design_field.py
 	$(PY) benchmarks/bench_tools.py
 	$(PY) benchmarks/bench_capstan.py
 	$(PY) benchmarks/bench_dynamics.py

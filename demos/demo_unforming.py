@@ -34,7 +34,6 @@ from mpi4py import MPI
 
 from fenform import fibres, post, scenes, unforming
 from fenform.io import read_history, read_history_mesh
-from fenform.kinematics import Sheet
 from fenform.materials import FibreMembrane
 from fenform.mould import TwistedPlate
 
@@ -86,7 +85,7 @@ if rank0:
 plate = TwistedPlate()
 offset = fp["diaphragm_thickness"] + 0.5 * fp["preform_thickness"]
 design = fibres.design_preform(plate, h=4.0, width=4.0, extend=fp["preform_margin"], comm=comm)
-a_d = post.cellwise(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh, "fibre")
+a_d = design.cell_fibres()
 x = design.mesh.geometry.x
 x[:, :3] = plate.lifted(x[:, :3], offset)
 

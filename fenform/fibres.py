@@ -15,12 +15,22 @@ M. Wardetzky, Geodesics in heat, ACM Trans. Graph. 32 (2013) 152):
 2. the normalised flux X = -grad u / |grad u| (cell-wise);
 3. the Poisson problem L phi = div X with phi = 0 on the source.
 On the manifold mesh with P2 elements by default (P1 gradients are too
-noisy for 2 % strip widths), solved with PETSc (LU).
+noisy for 2 % strip widths), solved with PETSc (LU). The heat method converges
+at first order in h: on the twisted plate its fibre direction is off by a
+95th percentile of 0.6 deg at h = 4 mm (docs/performance.md).
+
+Where the surface is analytic, ``GeodesicParallels`` gives the distance and
+the fibre direction exactly instead (to the integrator's tolerance): geodesics
+shot orthogonally from the source curve, with d their arclength (the Gauss
+lemma: they cross the level sets of d at right angles). ``design_preform``
+uses it by default (``method="geodesic"``).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import scipy.interpolate
 
 import dolfinx.fem
 import dolfinx.mesh
@@ -100,6 +110,154 @@ def fibre_direction(sheet, d: dolfinx.fem.Function, span=(0.0, 1.0, 0.0)):
 
 
 
+class GeodesicParallels:
+    """The geodesic parallels of the curve s = 0 on a parametric surface x(eta, s), by shooting.
+
+    ``surface`` has ``point(eta, s)`` and ``tangents(eta, s)`` (arrays; (.., 3) and the pair
+    (x_eta, x_s)) and ``inverse(x, y)`` -> (eta, s, valid), a first guess of the parameters of a
+    point (``mould.TwistedPlate`` has all three). From points of the source curve x(eta0, 0),
+    eta0 spaced about ``spacing`` mm apart over ``eta_range`` widened by ``reach`` mm at both
+    ends, geodesics are shot both ways, at right angles to the curve, and integrated in
+    arclength t (classical Runge-Kutta, step ``step`` mm) out to ``reach`` mm:
+
+        u'' = -G^-1 [x_eta . a, x_s . a],  a = x_,ij u'^i u'^j,  u = (eta, s),  G the metric,
+
+    the second derivatives x_,ij by central differences of the tangents. Along each geodesic
+    the signed distance to the curve is d = +-t (> 0 on the s > 0 side) and its unit tangent T
+    is grad d, so the fibres along the parallels are a = n x T. The map (eta0, d) -> (eta, s, u')
+    is kept as bicubic splines over the (eta0, d) grid, and a point is found on it by Newton
+    from its closest point on the surface. Exact where the geodesics are the shortest paths to the curve (no focal point
+    within ``reach``: on the twisted plate the Gaussian curvature is about 1e-5 / mm^2, focal
+    distances 500 mm); tests/test_fibres.py checks the distance and direction on a sphere
+    against the closed form (4e-8 mm, 1.5e-6 deg).
+
+    Raises ValueError for a non-positive ``reach``, ``step`` or ``spacing``, and (``distance``,
+    ``fibre``) for points beyond the shot region.
+    """
+
+    def __init__(self, surface, eta_range=(0.0, 1.0), reach: float = 100.0, step: float = 0.5,
+                 spacing: float = 1.0):
+        for name, value in (("reach", reach), ("step", step), ("spacing", spacing)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"GeodesicParallels: {name} must be positive, got {value!r}")
+        self.surface = surface
+        lo, hi = (float(e) for e in eta_range)
+        speed = float(np.linalg.norm(surface.tangents(0.5 * (lo + hi), 0.0)[0]))  # |x_eta|, mm per unit eta
+        lo, hi = lo - reach / speed, hi + reach / speed
+        eta0 = np.linspace(lo, hi, max(3, int(np.ceil((hi - lo) * speed / spacing)) + 1))
+        n_steps = int(np.ceil(reach / step))
+        record = max(1, int(round(spacing / step)))  # keep every record-th step
+        sides = []
+        for side in (-1.0, 1.0):
+            u = np.stack([eta0, np.zeros_like(eta0)], axis=1)
+            xe, xs = surface.tangents(u[:, 0], u[:, 1])
+            g11, g12 = np.einsum("nk,nk->n", xe, xe), np.einsum("nk,nk->n", xe, xs)
+            w = np.stack([-g12 / g11, np.ones_like(g11)], axis=1)  # x_eta . (x_eta w0 + x_s w1) = 0
+            v = side * w / self._speed(u, w)[:, None]
+            kept = []
+            for k in range(n_steps + 1):
+                if k % record == 0:
+                    kept.append(np.c_[u, side * v])  # the velocity along +d
+                if k < n_steps:
+                    u, v = self._rk4(u, v, step)
+            kept = np.stack(kept, axis=1)  # (eta0, t, [eta, s, eta', s'])
+            sides.append(kept[:, ::-1] if side < 0 else kept[:, 1:])
+        grid = np.concatenate(sides, axis=1)
+        m = (grid.shape[1] - 1) // 2
+        t = record * step * np.arange(-m, m + 1)
+        spline = scipy.interpolate.RectBivariateSpline
+        self._maps = [spline(eta0, t, grid[..., k]) for k in range(4)]  # bicubic in (eta0, d)
+        self._eta0, self._t = eta0, t
+        self.eta_range = (lo, hi)
+
+    def _speed(self, u, w):
+        xe, xs = self.surface.tangents(u[:, 0], u[:, 1])
+        return np.linalg.norm(xe * w[:, :1] + xs * w[:, 1:], axis=1)
+
+    def _acceleration(self, u, v):
+        d_eta = 1e-6
+        d_s = 1e-4
+        e, s = u[:, 0], u[:, 1]
+        xe, xs = self.surface.tangents(e, s)
+        xe_p, xs_p = self.surface.tangents(e + d_eta, s)
+        xe_m, xs_m = self.surface.tangents(e - d_eta, s)
+        _, xs_sp = self.surface.tangents(e, s + d_s)
+        _, xs_sm = self.surface.tangents(e, s - d_s)
+        x_ee = (xe_p - xe_m) / (2 * d_eta)
+        x_es = (xs_p - xs_m) / (2 * d_eta)
+        x_ss = (xs_sp - xs_sm) / (2 * d_s)
+        a = x_ee * v[:, :1] ** 2 + 2 * x_es * v[:, :1] * v[:, 1:] + x_ss * v[:, 1:] ** 2
+        G = np.stack([np.stack([np.einsum("nk,nk->n", xe, xe), np.einsum("nk,nk->n", xe, xs)], -1),
+                      np.stack([np.einsum("nk,nk->n", xs, xe), np.einsum("nk,nk->n", xs, xs)], -1)], -2)
+        b = np.stack([np.einsum("nk,nk->n", xe, a), np.einsum("nk,nk->n", xs, a)], -1)
+        return -np.linalg.solve(G, b[..., None])[..., 0]
+
+    def _rk4(self, u, v, h):
+        k1u, k1v = v, self._acceleration(u, v)
+        k2u, k2v = v + 0.5 * h * k1v, self._acceleration(u + 0.5 * h * k1u, v + 0.5 * h * k1v)
+        k3u, k3v = v + 0.5 * h * k2v, self._acceleration(u + 0.5 * h * k2u, v + 0.5 * h * k2v)
+        k4u, k4v = v + h * k3v, self._acceleration(u + h * k3u, v + h * k3v)
+        return (u + h / 6 * (k1u + 2 * k2u + 2 * k3u + k4u), v + h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v))
+
+    def foot(self, points, maxit: int = 20, tol: float = 1e-12):
+        """The parameters (eta, s) of the closest surface points to ``points`` (n, 3): Gauss-Newton
+        on |x(eta, s) - p|^2 from the surface's ``inverse`` of (x, y)."""
+        P = np.asarray(points, dtype=float).reshape(-1, 3)
+        eta, s, _ = self.surface.inverse(P[:, 0], P[:, 1])
+        for _ in range(maxit):
+            r = P - self.surface.point(eta, s)
+            xe, xs = self.surface.tangents(eta, s)
+            G = np.stack([np.stack([np.einsum("nk,nk->n", xe, xe), np.einsum("nk,nk->n", xe, xs)], -1),
+                          np.stack([np.einsum("nk,nk->n", xs, xe), np.einsum("nk,nk->n", xs, xs)], -1)], -2)
+            b = np.stack([np.einsum("nk,nk->n", xe, r), np.einsum("nk,nk->n", xs, r)], -1)
+            du = np.linalg.solve(G, b[..., None])[..., 0]
+            eta, s = eta + du[:, 0], s + du[:, 1]
+            if not np.any(np.abs(du[:, 1]) + np.linalg.norm(xe, axis=1) * np.abs(du[:, 0]) > tol):
+                break
+        return eta, s
+
+    def _values(self, points, maxit: int = 30, tol: float = 1e-11):
+        """(eta, s) of the feet of ``points`` and the (eta0, d) of the geodesic through each:
+        Newton on the bicubic map (eta0, d) -> (eta, s)."""
+        eta, s = self.foot(points)
+        e0, t = eta.copy(), s.copy()
+        map_e, map_s = self._maps[0], self._maps[1]
+        for _ in range(maxit):
+            e0 = np.clip(e0, self._eta0[0], self._eta0[-1])
+            t = np.clip(t, self._t[0], self._t[-1])
+            r = np.stack([map_e.ev(e0, t) - eta, map_s.ev(e0, t) - s], -1)
+            J = np.stack([np.stack([map_e.ev(e0, t, dx=1), map_e.ev(e0, t, dy=1)], -1),
+                          np.stack([map_s.ev(e0, t, dx=1), map_s.ev(e0, t, dy=1)], -1)], -2)
+            du = np.linalg.solve(J, r[..., None])[..., 0]
+            e0, t = e0 - du[:, 0], t - du[:, 1]
+            if not np.any(np.abs(du[:, 1]) > tol):
+                break
+        bad = ((e0 < self._eta0[0]) | (e0 > self._eta0[-1]) | (t < self._t[0]) | (t > self._t[-1])
+               | ~np.isfinite(t) | (np.abs(du[:, 1]) > 1e3 * tol))
+        if bad.any():
+            p = np.asarray(points, dtype=float).reshape(-1, 3)[np.argmax(bad)]
+            raise ValueError(f"GeodesicParallels: {int(bad.sum())} point(s) lie beyond the shot geodesics "
+                             f"(reach, eta_range), e.g. {p.tolist()}")
+        return eta, s, e0, t
+
+    def distance(self, points) -> np.ndarray:
+        """The signed geodesic distance d (mm, > 0 on the s > 0 side) to the curve s = 0 at the
+        closest surface points to ``points`` (n, 3)."""
+        return self._values(points)[3]
+
+    def fibre(self, points) -> np.ndarray:
+        """The unit fibre direction along the parallels, a = n x grad d (oriented along x_eta),
+        at the closest surface points to ``points`` (n, 3); (n, 3)."""
+        eta, s, e0, t = self._values(points)
+        xe, xs = self.surface.tangents(eta, s)
+        n = np.cross(xs, xe)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        T = xe * self._maps[2].ev(e0, t)[:, None] + xs * self._maps[3].ev(e0, t)[:, None]  # grad d
+        a = np.cross(n, T)
+        a /= np.linalg.norm(a, axis=1, keepdims=True)
+        return a * np.sign(np.einsum("nk,nk->n", a, xe))[:, None]
+
+
 @dataclass
 class DesignedPreform:
     """The as-designed preform on a parametric part: mesh, distance, fibres and the strip net.
@@ -118,6 +276,35 @@ class DesignedPreform:
     net_lines: np.ndarray | None
     net_normals: np.ndarray | None
     width: float
+    #: how d was computed: "geodesic" (then ``parallels`` is the shot ``GeodesicParallels``) or "heat"
+    method: str = "heat"
+    parallels: GeodesicParallels | None = None
+
+    def cell_fibres(self) -> dolfinx.fem.Function:
+        """The fibre direction a = n x grad d / |grad d| at each cell's midpoint (DG0, 3D); collective."""
+        from .kinematics import Sheet
+
+        return post.cellwise(fibre_direction(Sheet(self.mesh), self.d), self.mesh, "fibre")
+
+    def fibre_field(self):
+        """The designed fibre field as a function of points on the part, X (m, 3) -> unit fibres
+        (m, 3): with ``method`` "geodesic" the parallels' own (``GeodesicParallels.fibre``, on
+        every rank), else the cells' (``cell_fibres`` gathered, ``cell_field``; on rank 0, None
+        elsewhere). Collective."""
+        if self.parallels is not None:
+            return self.parallels.fibre
+        points, triangles, data = post.gather_surface(None, None, [self.cell_fibres()])
+        return cell_field(points, triangles, data["fibre"]) if self.mesh.comm.rank == 0 else None
+
+
+def cell_field(points, triangles, fibres):
+    """A per-cell fibre field on a triangulated surface as a function of points: X (m, 3) ->
+    the fibres (m, 3) of the cells closest to X (``tools.MeshTool.closest``); numpy, one rank."""
+    from .tools import MeshTool
+
+    tool = MeshTool(np.asarray(points, dtype=float), np.asarray(triangles), name="design", orientation=None)
+    a = np.asarray(fibres, dtype=float)
+    return lambda X: a[tool.closest(X)[1]]
 
 
 def part_mesh(plate, h: float, extend: float = 0.0, comm=MPI.COMM_WORLD):
@@ -146,19 +333,29 @@ def part_mesh(plate, h: float, extend: float = 0.0, comm=MPI.COMM_WORLD):
 
 
 def design_preform(plate, h: float = 4.0, width: float = 4.0, extend: float = 25.0,
-                   comm=MPI.COMM_WORLD) -> DesignedPreform:
+                   comm=MPI.COMM_WORLD, method: str = "geodesic") -> DesignedPreform:
     """Spanwise fibres in strips of constant 3D width on the part of a twisted plate (docs/design.md section 5).
 
-    The signed geodesic distance d to the mid-chord curve (heat method, P2) is
-    computed on the part continued by ``extend`` mm (the platform's surface),
-    which keeps the heat method's boundary error off the part; it gives the
-    strip edges d = k w and the fibre direction. The net of fibre lines is found
-    on rank 0 by inverting d along each span station (a mesh row) of the part.
+    The signed geodesic distance d to the mid-chord curve, a P2 field, is computed
+    on the part continued by ``extend`` mm (the platform's surface). It gives the
+    strip edges d = k w and the fibre direction a = n x grad d. ``method``:
+
+    * ``"geodesic"`` (default): d interpolated at the P2 nodes from the geodesics shot
+      orthogonally from the mid-chord curve on the analytic surface (``GeodesicParallels``);
+      its error is the P2 interpolation's, O(h^2) in the fibre direction;
+    * ``"heat"``: the heat method on the mesh (``geodesic_distance``), first order in h; the
+      extension keeps its boundary error off the part.
+
+    The net of fibre lines is found on rank 0 by inverting d along each span station (a mesh
+    row) of the part. Raises ValueError for a non-positive ``width``, a negative ``extend`` or
+    an unknown ``method``.
     """
     if not width > 0:
         raise ValueError(f"width must be positive, got {width!r}")
     if not extend >= 0:
         raise ValueError(f"extend must be non-negative, got {extend!r}")
+    if method not in ("geodesic", "heat"):
+        raise ValueError(f"method must be 'geodesic' or 'heat', got {method!r}")
     mesh, eta, sig = part_mesh(plate, h, extend, comm)
     n_sig = len(sig) - 1
 
@@ -166,8 +363,15 @@ def design_preform(plate, h: float = 4.0, width: float = 4.0, extend: float = 25
         e, s, _ = plate.inverse(x[0], x[1])
         return s / (plate.chord(e) + 2 * extend) * 2
 
-    phi = geodesic_distance(mesh, lambda x: np.abs(sigma_of(x)) < 0.01 / n_sig)
-    d = signed(phi, sigma_of)
+    parallels = None
+    if method == "heat":
+        phi = geodesic_distance(mesh, lambda x: np.abs(sigma_of(x)) < 0.01 / n_sig)
+        d = signed(phi, sigma_of)
+    else:
+        reach = 1.25 * (max(plate.chord(eta.min()), plate.chord(eta.max())) / 2 + extend) + 5.0
+        parallels = GeodesicParallels(plate, (eta.min(), eta.max()), reach=reach)
+        d = dolfinx.fem.Function(compat.function_space(mesh, "Lagrange", 2), name="signed_distance")
+        d.x.array[:] = parallels.distance(d.function_space.tabulate_dof_coordinates())
     grid = post.gather_vertex_values(post.nodal(d, mesh, name="d"))
     net = lines = normals = None
     on_part = (eta >= -1e-12) & (eta <= 1 + 1e-12)
@@ -191,7 +395,7 @@ def design_preform(plate, h: float = 4.0, width: float = 4.0, extend: float = 25
         net = np.where(ok[..., None], plate.point(e, s), np.nan)
         normals = np.where(ok[..., None], plate.normal(e, s), np.nan)
     net, lines, normals = comm.bcast((net, lines, normals), root=0)
-    return DesignedPreform(mesh, d, eta_part, net, lines, normals, width)
+    return DesignedPreform(mesh, d, eta_part, net, lines, normals, width, method, parallels)
 
 
 def strip_width_deviation(net: np.ndarray, width: float, trim: float = 0.0) -> float:

@@ -48,7 +48,7 @@ from .materials import FibreMembrane, Ogden
 from .mould import PART, PLATFORM, TwistedPlate
 from .solvers import PseudoTransient, QuasiStatic, SolverError
 from .stepping import Stepping
-from .tools import GraphTool, MeshTool, Offset, Plane
+from .tools import GraphTool, Offset, Plane
 
 log = logging.getLogger("fenform")
 
@@ -162,17 +162,18 @@ def top_view_angle_deg(a, b) -> np.ndarray:
     return post.line_angle_deg(np.asarray(a, dtype=float)[:, :2], np.asarray(b, dtype=float)[:, :2])
 
 
-def fibre_deviation(plate: TwistedPlate, points, triangles, fibres, design_points, design_triangles,
-                    design_fibres) -> dict:
+def fibre_deviation(plate: TwistedPlate, points, triangles, fibres, design) -> dict:
     """The formed fibres' deviation from the design over the part (numpy, one rank).
 
-    points, triangles, fibres: the formed preform (its cells' fibres, (m, 3)); design_*: the
-    designed preform on the part (vertices on it, its cells' fibres). Each formed cell over the
-    part (its midpoint's x, y on the part) is compared with the designed cell under it (the
-    closest to the part's point there): the angle between the fibres in the part's tangent plane
-    (``tangent_angle_deg``) and between their top views (``top_view_angle_deg``). Area-weighted
-    statistics (formed cell areas): mean, median, 95th percentile, max, the area fractions below
-    2 and 5 deg; the part area covered."""
+    points, triangles, fibres: the formed preform (its cells' fibres, (m, 3)); ``design``: the
+    designed fibre field, a function of points on the part (m, 3) -> fibres (m, 3), e.g.
+    ``fibres.DesignedPreform.fibre_field`` or ``fibres.cell_field``. Each formed cell over the part (its
+    midpoint's x, y on the part) is compared with the design at the part's point there: the
+    angle between the fibres in the part's tangent plane (``tangent_angle_deg``) and between
+    their top views (``top_view_angle_deg``). Area-weighted statistics (formed cell areas):
+    mean, median, 95th percentile, max, the area fractions below 2 and 5 deg; the part area
+    covered; ``cdf``: the tangent-plane angle's weighted quantiles at area fractions 0, 0.01, ..
+    1 (its distribution function, inverted)."""
     P, T, a = np.asarray(points, dtype=float), np.asarray(triangles), np.asarray(fibres, dtype=float)
     c = P[T].mean(axis=1)
     area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
@@ -180,14 +181,15 @@ def fibre_deviation(plate: TwistedPlate, points, triangles, fibres, design_point
     on = label == PART
     eta, s, _ = plate.inverse(c[on, 0], c[on, 1])
     X, n = plate.point(eta, s), plate.normal(eta, s)
-    tool = MeshTool(design_points, design_triangles, name="design", orientation=None)
-    _, tri, _, _ = tool.closest(X)
-    a_d = np.asarray(design_fibres, dtype=float)[tri]
+    a_d = np.asarray(design(X), dtype=float)
     w = area[on]
     out = {"cells": int(on.sum()), "area_mm2": float(w.sum())}
     tangent = tangent_angle_deg(a[on], a_d, n)
     for key, ang in (("tangent_deg", tangent), ("top_view_deg", top_view_angle_deg(a[on], a_d))):
         out[key] = post.weighted_stats(ang, w, below=(2.0, 5.0))
+    percent = np.arange(101.0)
+    out["cdf"] = {"area_fraction": (percent / 100).tolist(),
+                  "tangent_deg": np.atleast_1d(post.weighted_percentile(tangent, w, percent)).tolist()}
     cells = np.full(len(T), np.nan)
     cells[on] = tangent
     out["_cells"] = cells  # (per formed cell, NaN off the part: for a picture, not for the summary)
@@ -951,28 +953,30 @@ def fibre_field_difference(plate: TwistedPlate, formed, reference) -> dict:
     the angle between their fibres in the part's tangent plane (``fibre_deviation`` with the
     reference in the design's place). Returns the area-weighted statistics of that angle (deg:
     mean, rms, median, p95, max, fractions below 2 and 5), the cells and area compared."""
-    r = fibre_deviation(plate, *formed, *reference)
+    from .fibres import cell_field
+
+    r = fibre_deviation(plate, *formed, cell_field(*reference))
     return {"cells": r["cells"], "area_mm2": r["area_mm2"], **r["tangent_deg"]}
 
 
 def deviation_figures(stack: Stack, design_h: float, strip_width: float, margin: float) -> tuple:
     """The formed preform's fibre deviation from the design (``fibre_deviation``; collective, the
-    same on every rank): the designed strips (``fibres.design_preform`` at ``design_h``,
-    ``strip_width``, on the part continued by ``margin``) against the formed preform's cells.
+    same on every rank): the designed strips' fibre field (``fibres.design_preform`` at
+    ``design_h``, ``strip_width``, on the part continued by ``margin``; its ``fibre_field``: the
+    geodesic parallels themselves, or the heat method's cells) against the formed preform's cells.
     Returns (the figures, (points, triangles, per-cell deviation) of the formed preform: arrays on
     rank 0, Nones elsewhere; for ``deviation_picture``)."""
     from . import fibres
 
     comm = stack.mesh.comm
     design = fibres.design_preform(stack.plate, h=design_h, width=strip_width, extend=margin, comm=comm)
-    a_d = post.cellwise(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh, "fibre")
-    dp, dt, dd = post.gather_surface(None, None, [a_d])
+    design_field = design.fibre_field()
     formed_u = post.nodal(stack.u_preform, stack.mesh, (3,)) if stack.coulomb else stack.sheet.u
     direction = post.cellwise(stack.sheet.fibre(stack.u_preform), stack.mesh, "fibre_direction")
     points, triangles, data = post.gather_surface(formed_u, stack.preform_cells, [direction])
     result = on_rank0(comm, lambda: {
-        **fibre_deviation(stack.plate, points, triangles, data["fibre_direction"], dp, dt, dd["fibre"]),
-        "design_h_mm": design_h, "strip_width_mm": strip_width})
+        **fibre_deviation(stack.plate, points, triangles, data["fibre_direction"], design_field),
+        "design_h_mm": design_h, "strip_width_mm": strip_width, "design_method": design.method})
     cells = result.pop("_cells") if result is not None else None
     return comm.bcast(result, root=0), (points, triangles, cells)
 

@@ -82,12 +82,16 @@ def surface(path, u, cell_values, label: str, title: str = "", cmap: str = "viri
     comm.Barrier()
 
 
-def curves(path, series: dict, xlabel: str, ylabel: str, title: str = "", loglog: bool = False, comm=MPI.COMM_WORLD):
-    """Line plot of {label: (x, y)} series."""
+def curves(path, series: dict, xlabel: str, ylabel: str, title: str = "", loglog: bool = False,
+           markers: bool = True, vlines=(), comm=MPI.COMM_WORLD):
+    """Line plot of {label: (x, y)} series (with point markers unless ``markers`` is False), and
+    dashed vertical lines at the x values ``vlines`` (thresholds)."""
     if comm.rank == 0:
         fig, ax = plt.subplots(figsize=(6, 4.5))
         for label, (x, y) in series.items():
-            ax.plot(x, y, "o-", label=label)
+            ax.plot(x, y, "o-" if markers else "-", label=label)
+        for x in vlines:
+            ax.axvline(x, color="0.4", linestyle="--", linewidth=0.8)
         if loglog:
             ax.set_xscale("log"), ax.set_yscale("log")
         ax.set_xlabel(xlabel), ax.set_ylabel(ylabel)

@@ -201,18 +201,21 @@ def line_angle_deg(a, b) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
 
 
-def weighted_percentile(values, weights, q: float) -> float:
+def weighted_percentile(values, weights, q):
     """The q-th percentile (0-100) of ``values`` weighted by ``weights`` (e.g. areas): the smallest
     value at which the cumulative weight reaches q/100 of the total (the inverse of the weighted
-    distribution function; values of zero weight do not count). NaN without positive weight."""
+    distribution function; values of zero weight do not count). NaN without positive weight. A
+    float for a number q, an array for an array of them."""
     v, w = np.asarray(values, dtype=float), np.asarray(weights, dtype=float)
+    q = np.asarray(q, dtype=float)
     keep = w > 0
     v, w = v[keep], w[keep]
     if not len(v):
-        return float("nan")
-    order = np.argsort(v)
+        return float("nan") if q.ndim == 0 else np.full(q.shape, np.nan)
+    order = np.argsort(v, kind="stable")
     v, cum = v[order], np.cumsum(w[order])
-    return float(v[min(int(np.searchsorted(cum, q / 100.0 * cum[-1])), len(v) - 1)])
+    out = v[np.minimum(np.searchsorted(cum, q / 100.0 * cum[-1]), len(v) - 1)]
+    return float(out) if q.ndim == 0 else out
 
 
 def weighted_stats(values, weights, below=()) -> dict:

@@ -290,12 +290,60 @@ def relaxed_trajectory(line, y_target, slope_target, relaxation: float = 1.0) ->
     return np.column_stack([x - x[k] + p[k, 0], y])
 
 
-def cts_correction(line, points, triangles, fibres, weights, width: float, relaxation: float = 1.0) -> np.ndarray:
+def limit_steering(line, min_radius: float, iterations: int = 30) -> np.ndarray:
+    """The trajectory y -> x(y) (a polyline (k, 2) monotone in y) nearest to ``line`` whose steering
+    radius is nowhere below ``min_radius`` (mm; 0 or inf: no limit, the line itself), at the same
+    heights and through the same point at mid-span.
+
+    The circle through three points dy apart in y with segment slopes a, b (dx/dy) has the radius
+    dy f(a, b) / |b - a|, f = sqrt((1 + a^2) (1 + b^2) (4 + (a + b)^2)) / 2 (-> (1 + a^2)^(3/2)).
+    The slopes solve the quadratic programme: minimise sum dy_i (s_i - s_i^0)^2 subject to
+    |s_(i+1) - s_i| <= h_i f(s_i, s_(i+1)) / min_radius, h_i the spacing of the segments'
+    mid-heights and f taken from the last iterate (SLSQP, at most ``iterations`` passes, until the
+    bound holds with f of the result to 1e-6). On evenly spaced heights ``steering_radius`` of the
+    result is then ``min_radius`` to 1e-5 where the limit binds (tests/test_unforming.py). ValueError for a negative ``min_radius``."""
+    import scipy.optimize
+
+    if not min_radius >= 0:
+        raise ValueError(f"min_radius must be non-negative, got {min_radius!r}")
+    p = _monotone_in_y(line)
+    if min_radius == 0 or not np.isfinite(min_radius) or len(p) < 3:
+        return p.copy()
+    y = p[:, 1]
+    dy = np.diff(y)
+    s0 = np.diff(p[:, 0]) / dy
+    h = 0.5 * (dy[1:] + dy[:-1])
+    D = np.diff(np.eye(len(s0)), axis=0)  # (s_(i+1) - s_i) = D s
+
+    def bound(q):
+        a, b = q[:-1], q[1:]
+        return h * np.sqrt((1 + a * a) * (1 + b * b) * (4 + (a + b) ** 2)) / (2 * min_radius)
+
+    if np.all(np.abs(D @ s0) <= bound(s0)):
+        return p.copy()  # (the line meets the limit: as it is)
+    s = s0.copy()
+    for _ in range(iterations):
+        if np.all(np.abs(D @ s) <= bound(s) * (1 + 1e-6)):
+            break
+        res = scipy.optimize.minimize(
+            lambda q: float(np.sum(dy * (q - s0) ** 2)), s, jac=lambda q: 2 * dy * (q - s0), method="SLSQP",
+            constraints=[{"type": "ineq", "fun": lambda q, b=bound(s): b - D @ q, "jac": lambda q: -D},
+                         {"type": "ineq", "fun": lambda q, b=bound(s): b + D @ q, "jac": lambda q: D}],
+            options={"ftol": 1e-14, "maxiter": 500})
+        s = res.x
+    x = np.concatenate([[0.0], np.cumsum(s * dy)])
+    k = len(y) // 2
+    return np.column_stack([x - x[k] + p[k, 0], y])
+
+
+def cts_correction(line, points, triangles, fibres, weights, width: float, relaxation: float = 1.0,
+                   min_radius: float = 0.0) -> np.ndarray:
     """The correction loop's step on a CTS trajectory ``line`` (k, 2): the target flat fibres
     (per cell of the flat triangulation ``points``, ``triangles``: the design pulled back through
     the steered preform's own forming map) projected onto what CTS lays (``cts_slopes`` over rows
     of ``width``, weighted per cell by ``weights``, e.g. the cells' areas on the part and 0 off it),
-    and the trajectory relaxed towards it (``relaxed_trajectory``)."""
+    the trajectory relaxed towards it (``relaxed_trajectory``) and held to the machine's smallest
+    steering radius ``min_radius`` (``limit_steering``; 0: none)."""
     P, T = np.asarray(points, dtype=float), np.asarray(triangles)
     c = P[T].mean(axis=1)
     y0, y1 = c[:, 1].min(), c[:, 1].max()
@@ -304,7 +352,7 @@ def cts_correction(line, points, triangles, fibres, weights, width: float, relax
     y_mid, target = cts_slopes(c, fibres, weights, edges)
     if not len(y_mid):
         raise ValueError("cts_correction: no cell of positive weight (none on the part?)")
-    return relaxed_trajectory(line, y_mid, target, relaxation)
+    return limit_steering(relaxed_trajectory(line, y_mid, target, relaxation), min_radius)
 
 
 def boundary_loop(points, triangles) -> np.ndarray:

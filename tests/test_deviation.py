@@ -59,6 +59,9 @@ def test_weighted_statistics():
     assert post.weighted_percentile([0.0, 10.0], [0.9, 0.1], 50.0) == 0.0
     v = np.random.default_rng(1).normal(size=20001)
     assert post.weighted_percentile(v, np.ones_like(v), 95.0) == pytest.approx(np.percentile(v, 95.0), abs=1e-3)
+    q = np.arange(101.0)
+    assert np.array_equal(post.weighted_percentile(v, np.abs(v), q),
+                          [post.weighted_percentile(v, np.abs(v), p) for p in q])  # an array of q at once
     assert np.isnan(post.weighted_stats([1.0], [0.0])["p95"])
     with pytest.raises(ValueError, match="finite"):
         post.weighted_stats([np.nan], [1.0])

@@ -1,14 +1,16 @@
-"""As-designed fibre paths: the heat-method geodesic distance against closed forms.
+"""As-designed fibre paths: the heat-method geodesic distance and the shot geodesic parallels
+against closed forms, and the designed fibre field on the twisted plate against the parallels.
 
 Measured (P2, t = h^2): cylinder R = 50, max error 0.081, 0.039, 0.020 mm at h = 8.7, 4.4,
 2.2 mm; cone (half-angle 40 deg) 0.25, 0.12, 0.063 mm at h = 11.4, 5.7, 2.9 mm: rate 1.0.
+Shot parallels on a sphere: 4e-8 mm and 1.5e-6 deg.
 """
 
 import numpy as np
 import pytest
 from mpi4py import MPI
 
-from fenform import compat, fibres
+from fenform import compat, fibres, forming, post
 from fenform.kinematics import Sheet
 
 
@@ -117,6 +119,53 @@ def post_cellwise(expr, mesh):
     return f.x.array.reshape(-1, 3)[:nloc]
 
 
+class Sphere:
+    """A sphere of radius 100 mm, the equator the source curve s = 0, in parameters that are not
+    arclength: longitude phi = 1.2 (eta - 1/2), latitude lambda = atan(s / R). The geodesic
+    distance to the equator is R lambda and its parallels are the circles of latitude."""
+
+    R, K = 100.0, 1.2
+
+    def _angles(self, eta, s):
+        eta, s = np.broadcast_arrays(np.asarray(eta, float), np.asarray(s, float))
+        return self.K * (eta - 0.5), np.arctan(s / self.R), s
+
+    def point(self, eta, s):
+        ph, la, _ = self._angles(eta, s)
+        return self.R * np.stack([np.sin(la), np.cos(la) * np.sin(ph), np.cos(la) * np.cos(ph)], -1)
+
+    def tangents(self, eta, s):
+        ph, la, s = self._angles(eta, s)
+        x_eta = self.K * self.R * np.stack([0 * ph, np.cos(la) * np.cos(ph), -np.cos(la) * np.sin(ph)], -1)
+        x_s = np.stack([np.cos(la), -np.sin(la) * np.sin(ph), -np.sin(la) * np.cos(ph)], -1)
+        return x_eta, x_s / (1 + (s / self.R) ** 2)[..., None]
+
+    def inverse(self, x, y):
+        la = np.arcsin(np.clip(x / self.R, -1, 1))
+        ph = np.arcsin(np.clip(y / (self.R * np.cos(la)), -1, 1))
+        return ph / self.K + 0.5, self.R * np.tan(la), np.ones(np.shape(x), bool)
+
+
+def test_shot_parallels_on_a_sphere():
+    """Distance R lambda and fibres along the circles of latitude, to 3x what was measured
+    (4e-8 mm, 1.5e-6 deg), at 2000 random points up to 55 mm from the equator; beyond the
+    shot geodesics is an error naming them."""
+    sphere = Sphere()
+    parallels = fibres.GeodesicParallels(sphere, (0.0, 1.0), reach=60.0)
+    rng = np.random.default_rng(0)
+    la, ph = rng.uniform(-0.55, 0.55, 2000), rng.uniform(-0.55, 0.55, 2000)
+    X = sphere.R * np.stack([np.sin(la), np.cos(la) * np.sin(ph), np.cos(la) * np.cos(ph)], -1)
+    assert np.max(np.abs(parallels.distance(X) - sphere.R * la)) < 1.5e-7
+    east = np.stack([0 * ph, np.cos(ph), -np.sin(ph)], -1)
+    cos = np.einsum("nk,nk->n", parallels.fibre(X), east)
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 5e-6
+    far = sphere.point(0.5, sphere.R * np.tan(0.8))[None, :]
+    with pytest.raises(ValueError, match="beyond the shot geodesics"):
+        parallels.distance(far)
+    with pytest.raises(ValueError, match="reach"):
+        fibres.GeodesicParallels(sphere, reach=0.0)
+
+
 def test_no_source_is_an_error():
     mesh = cylinder(4)
     with pytest.raises(ValueError, match="source"):
@@ -135,17 +184,87 @@ def designs():
     return plate, {h: fibres.design_preform(plate, h=h, width=4.0) for h in (8.0, 4.0, 2.0)}
 
 
-def test_strip_width_within_two_percent(designs):
-    """Every strip's 3D width (distance from each point of a fibre line to the next line)
-    within 2 % of w at the default 4 mm mesh; the deviation falls with h
-    (measured 2.7, 1.5, 0.8 % at h = 8, 4, 2 mm)."""
-    plate, ds = designs
+@pytest.fixture(scope="module")
+def heat_designs():
+    plate = mould.TwistedPlate()
+    return plate, {h: fibres.design_preform(plate, h=h, width=4.0, method="heat") for h in (8.0, 4.0, 2.0)}
+
+
+def test_strip_width_within_two_percent(heat_designs):
+    """The heat method: every strip's 3D width (distance from each point of a fibre line to the
+    next line) within 2 % of w at the default 4 mm mesh; the deviation falls with h at first
+    order (measured 2.7, 1.5, 0.8 % at h = 8, 4, 2 mm)."""
+    plate, ds = heat_designs
     dev = {h: fibres.strip_width_deviation(d.net, 4.0) for h, d in ds.items()}
     print("strip width deviation", dev)
     assert dev[4.0] < 0.02
     assert dev[2.0] < dev[4.0] < dev[8.0]
     rate = _rate([8.0, 4.0, 2.0], [dev[8.0], dev[4.0], dev[2.0]])
     assert 0.6 < rate < 1.6, rate
+
+
+def test_geodesic_strip_width(designs):
+    """The shot parallels: every strip's 3D width within 0.3 % of w at 4 mm (measured 0.30,
+    0.085, 0.035 % at h = 8, 4, 2 mm: the net's own row spacing), falling with h."""
+    plate, ds = designs
+    dev = {h: fibres.strip_width_deviation(d.net, 4.0) for h, d in ds.items()}
+    print("strip width deviation", dev)
+    assert dev[4.0] < 0.003 and dev[8.0] < 0.009
+    assert dev[2.0] < dev[4.0] < dev[8.0]
+
+
+def test_parallels_on_the_twisted_plate(designs):
+    """The parallels of the mid-chord curve on the twisted plate obey the Gauss lemma: the
+    distance's derivative along the surface is 1 across the fibres and 0 along them (central
+    differences over 0.01 mm, measured 6e-9), d = 0 on the curve, and d is antisymmetric in its
+    sign: the s > 0 side positive."""
+    plate, ds = designs
+    parallels = ds[4.0].parallels
+    rng = np.random.default_rng(2)
+    e = rng.uniform(0.0, 1.0, 500)
+    s = rng.uniform(-0.5, 0.5, 500) * plate.chord(e)
+    X, n = plate.point(e, s), plate.normal(e, s)
+    a = parallels.fibre(X)
+    across = np.cross(a, n)
+    step = 0.01
+    for direction, want in ((across, 1.0), (a, 0.0)):
+        slope = (parallels.distance(X + step * direction) - parallels.distance(X - step * direction)) / (2 * step)
+        assert np.max(np.abs(np.abs(slope) - want)) < 2e-8
+    assert np.max(np.abs(parallels.distance(plate.point(e, 0 * e)))) < 1e-10
+    assert np.all(np.sign(parallels.distance(X)) == np.sign(s))
+
+
+def _fibre_error_at_centroids(plate, design, parallels):
+    """The angle (deg) between the design's cell fibres and the parallels' at the cells'
+    centroids over the part, and the cells' areas."""
+    nloc = design.mesh.topology.index_map(2).size_local
+    a = post_cellwise(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh)
+    x, g = design.mesh.geometry.x, compat.geometry_dofmap(design.mesh)[:nloc, :3]
+    c = x[g].mean(axis=1)
+    e, s, _ = plate.inverse(c[:, 0], c[:, 1])
+    on = (e >= 0) & (e <= 1) & (np.abs(s) <= plate.chord(e) / 2)
+    area = 0.5 * np.linalg.norm(np.cross(x[g[:, 1]] - x[g[:, 0]], x[g[:, 2]] - x[g[:, 0]]), axis=1)
+    ang = forming.tangent_angle_deg(a[on], parallels.fibre(c[on]), plate.normal(e[on], s[on]))
+    return ang, area[on]
+
+
+def test_designed_fibre_field_against_the_parallels(designs, heat_designs):
+    """At 4 mm the geodesic design's cell fibres are within 0.003 deg of the shot parallels at
+    the 95th percentile over the part (measured 0.0010 deg): it is the P2 interpolant of the
+    exact distance. The heat method's are 0.2-0.6 deg off (measured p95 0.35 deg): the test
+    tells them apart. Gathered over ranks."""
+    plate, ds = designs
+    parallels = ds[4.0].parallels
+    comm = MPI.COMM_WORLD
+    p95 = {}
+    for name, design in (("geodesic", ds[4.0]), ("heat", heat_designs[1][4.0])):
+        ang, w = _fibre_error_at_centroids(plate, design, parallels)
+        ang, w = np.concatenate(comm.allgather(ang)), np.concatenate(comm.allgather(w))
+        p95[name] = post.weighted_percentile(ang, w, 95.0)
+    print("design fibres against the parallels, p95 (deg)", p95)
+    assert p95["geodesic"] < 0.003
+    assert 0.2 < p95["heat"] < 0.6
+    assert ds[4.0].fibre_field()(plate.point(np.array([0.3]), np.array([10.0]))).shape == (1, 3)
 
 
 def test_design_lines_span_the_part(designs):

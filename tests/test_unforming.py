@@ -166,6 +166,40 @@ def test_steering_radius_boundary_loop_and_rigid_fit():
     assert np.allclose(R_fit, rot) and np.allclose(t_fit, [2.0, -1.0]) and worst < 1e-12
 
 
+def test_steering_is_held_to_the_machines_smallest_radius():
+    """A sine trajectory (amplitude 20 mm, wavelength 120 mm: radius 18.2 mm at its crests) held
+    to 50 mm: its steering radius is 50 mm where the limit binds (to 1e-5, the stopping rule), it
+    keeps its mid-span point and heights, and its slopes are the least-squares nearest to the
+    original with the slope changes bounded: an independent bounded least-squares solve
+    (scipy's lsq_linear, in the slope changes) at the result's bounds gives the same slopes to
+    1e-6. A trajectory that already meets the limit is returned as it is; a negative limit is
+    refused."""
+    import scipy.optimize
+
+    y = np.linspace(0.0, 240.0, 61)
+    line = np.column_stack([20.0 * np.sin(2 * np.pi * y / 120.0), y])
+    held = unforming.limit_steering(line, 50.0)
+    assert unforming.steering_radius(line) < 20.0
+    assert 50.0 * (1 - 1e-5) <= unforming.steering_radius(held) <= 50.0 * (1 + 1e-3)
+    assert np.array_equal(held[:, 1], y) and held[30, 0] == pytest.approx(line[30, 0], abs=1e-12)
+    dy = np.diff(y)
+    s0, s = np.diff(line[:, 0]) / dy, np.diff(held[:, 0]) / dy
+    a, b = s[:-1], s[1:]
+    bound = dy[1:] * np.sqrt((1 + a * a) * (1 + b * b) * (4 + (a + b) ** 2)) / (2 * 50.0)
+    # s = s_1 + cumulative changes: a least-squares problem with box bounds on the changes
+    n = len(s0)
+    M = np.tril(np.ones((n, n)))  # s_i = q_0 + sum_(j <= i, j >= 1) q_j
+    w = np.sqrt(dy)[:, None]
+    lo, hi = np.concatenate([[-np.inf], -bound]), np.concatenate([[np.inf], bound])
+    q = scipy.optimize.lsq_linear(w * M, w[:, 0] * s0, bounds=(lo, hi), tol=1e-14, method="bvls").x
+    assert np.max(np.abs(M @ q - s)) < 1e-6
+    phi = np.linspace(0, 0.8, 81)
+    arc = 300.0 * np.column_stack([1 - np.cos(phi), np.sin(phi)])
+    assert np.array_equal(unforming.limit_steering(arc, 50.0), arc)
+    with pytest.raises(ValueError, match="min_radius"):
+        unforming.limit_steering(line, -1.0)
+
+
 def test_the_correction_loop_converges_at_its_relaxation_rate():
     """A synthetic forming: the flat plane mapped affinely onto a tilted, sheared plane (x = A X),
     the design the image of a CTS field of slope s*(y) = 0.2 sin(y / 40). Pulling the design back

@@ -7,6 +7,8 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
   CTS trajectory.
 * ``pass0/``: ``twisted-plate-forming`` of that CTS preform (``preform=unforming/``): the first
   pass, measured against the design.
+* ``kinematic/`` (``kinematic_baseline``): the same outline with the kinematic un-drape's
+  trajectory (``kinematic_preform/``), formed and measured: the fast baseline.
 * the correction loop, for k = 1 .. ``max_iterations``: ``correction<k>/`` pulls the design
   back through the last pass's own forming map (``twisted-plate-unforming``, ``pullback``); its
   flat fibres over the part, projected onto what CTS lays, move the trajectory by
@@ -18,7 +20,8 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
 ``summary.json``: every stage's folder, time and status; per pass the deviation (tangent plane
 and top view: mean, median, p95, max, the area fractions under 2 and 5 deg), the formed fibre
 angle, coverage, dofs and solve time; the best pass. ``convergence.png``: the p95 and the
-mean per pass, the surrogate's p95 for contrast.
+mean per pass, the surrogate's p95 for contrast; ``deviation_cdf.png``: the deviation's
+distribution over the part for the UD surrogate, the kinematic baseline and every pass.
 """
 
 from __future__ import annotations
@@ -52,8 +55,12 @@ class TwistedPlatePipeline:
               kind="int", min=0, max=20),
         Param("relaxation", 1.0, "", "the correction's step: the fraction of the way to the CTS projection of "
               "the pulled-back design", min=0.0, min_inclusive=False, max=1.0),
+        Param("min_steering_radius", 50.0, "mm", "the smallest radius the tow-steering machine lays: every "
+              "trajectory, un-formed or corrected, is held to it (0: no limit)", min=0.0),
         Param("tolerance", 0.1, "deg", "stop when the deviation's 95th percentile improves by less than this",
               min=0.0),
+        Param("kinematic_baseline", True, "", "also form the kinematic un-drape's trajectory (the fast "
+              "baseline the FE un-forming must beat; ``kinematic/``)", kind="bool"),
         Param("pictures", True, "", "write PNG pictures in every stage", kind="bool"),
     ]
 
@@ -94,9 +101,14 @@ class TwistedPlatePipeline:
         out.summary["surrogate"] = surrogate
         stage("unforming", TwistedPlateUnforming,
               [f"forming={out.path('surrogate')}", f"method={v['method']}", f"design_h={v['design_h']}",
-               f"strip_width={v['strip_width']}", f"pictures={pictures}"])
+               f"strip_width={v['strip_width']}", f"min_steering_radius={v['min_steering_radius']}",
+               f"pictures={pictures}"])
         _, first = forming("pass0", "unforming")
         out.summary["passes"].append(first)
+        if v["kinematic_baseline"]:
+            on_rank0(comm, _kinematic_preform, out.path("unforming"), out.path("kinematic_preform"))
+            comm.Barrier()
+            _, out.summary["kinematic"] = forming("kinematic", "kinematic_preform")
         best, preform = first, "unforming"
         for k in range(1, v["max_iterations"] + 1):
             last = out.summary["passes"][-1]
@@ -127,6 +139,14 @@ class TwistedPlatePipeline:
                              "UD surrogate, p95 (deg)": (np.arange(len(p)), [surrogate["p95_deg"]] * len(p))},
                             "pass (0: the first, then corrections)", "fibre deviation from the design (deg)",
                             title="the design loop: deviation over the part per pass", comm=comm)
+                runs = {"UD surrogate": surrogate, **({"kinematic un-drape": out.summary["kinematic"]}
+                                                       if v["kinematic_baseline"] else {}),
+                        **{("first pass" if r["stage"] == "pass0" else f"correction {r['iteration']}"): r for r in p}}
+                plot.curves(out.path("deviation_cdf.png"),
+                            {name: (r["cdf_deg"], r["cdf_area_fraction"]) for name, r in runs.items()},
+                            "fibre deviation from the design (deg)", "fraction of the part area",
+                            title="the deviation's distribution over the part", markers=False,
+                            vlines=(2.0, 5.0), comm=comm)
         return out.summary
 
 
@@ -138,7 +158,23 @@ def _pass_figures(s: dict) -> dict:
             "below_2": t["below_2"], "below_5": t["below_5"], "top_view_p95_deg": top["p95"],
             "top_view_below_5": top["below_5"], "fibre_angle_mean_deg": s["formed"]["fibre_angle_deg"]["mean"],
             "part_coverage": s["formed"]["part_coverage"], "dofs": s["dofs"], "solve_time_s": s["solve_time_s"],
-            "load_steps": s["load_steps"]}
+            "load_steps": s["load_steps"], "cdf_deg": d["cdf"]["tangent_deg"],
+            "cdf_area_fraction": d["cdf"]["area_fraction"]}
+
+
+def _kinematic_preform(unforming_run: Path, target: Path):
+    """The kinematic baseline's preform (rank 0): the un-forming run's outline with the kinematic
+    un-drape's trajectory (``kinematic_fibre_path.csv``), written to ``target`` as an un-forming
+    run's preform files (``forming.FlatPreform.from_unforming``), its design recorded."""
+    import shutil
+
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copy(unforming_run / "outline.csv", target / "outline.csv")
+    shutil.copy(unforming_run / "kinematic_fibre_path.csv", target / "fibre_path.csv")
+    p = json.loads((unforming_run / "summary.json").read_text())["parameters"]
+    (target / "summary.json").write_text(json.dumps({
+        "scene": "kinematic preform", "source": str(unforming_run),
+        "parameters": {"design_h": p["design_h"], "strip_width": p["strip_width"]}}, indent=2) + "\n")
 
 
 def _corrected_preform(correction: Path, previous: Path, target: Path, v: dict):
@@ -157,7 +193,8 @@ def _corrected_preform(correction: Path, previous: Path, target: Path, v: dict):
     on = flat.cell_data["on_part"][0] > 0.5
     area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
     line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
-    new = unforming.cts_correction(line, P, T, a0, area * on, v["strip_width"], v["relaxation"])
+    new = unforming.cts_correction(line, P, T, a0, area * on, v["strip_width"], v["relaxation"],
+                                   v["min_steering_radius"])
     target.mkdir(parents=True, exist_ok=True)
     shutil.copy(correction / "outline.csv", target / "outline.csv")
     with open(target / "fibre_path.csv", "w") as f:
@@ -166,5 +203,7 @@ def _corrected_preform(correction: Path, previous: Path, target: Path, v: dict):
     shift = float(np.max(np.abs(new[:, 0] - line[:, 0])))
     (target / "summary.json").write_text(json.dumps({
         "scene": "correction", "parameters": {"design_h": v["design_h"], "strip_width": v["strip_width"],
-                                              "relaxation": v["relaxation"]},
-        "trajectory_change_max_mm": shift}, indent=2) + "\n")
+                                              "relaxation": v["relaxation"],
+                                              "min_steering_radius": v["min_steering_radius"]},
+        "trajectory_change_max_mm": shift,
+        "steering_radius_min_mm": unforming.steering_radius(new, smoothing=v["strip_width"])}, indent=2) + "\n")

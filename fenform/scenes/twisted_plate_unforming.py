@@ -28,8 +28,10 @@ the designed preform back to the flat preform a tow-steering machine must lay do
   un-formed one (the error of the translation assumption).
 
 Writes ``flat_preform.vtu`` / ``.stl`` / ``.xdmf`` (the flat preform of the chosen method, per
-cell its fibre, the fibre strain from the design, the residual in-plane shear, the slip), ``fibre_path.csv`` (the flat mid-chord
-trajectory, mm), ``outline.csv`` and ``outline.dxf`` (outline, strips and trajectory for a
+cell its fibre, the fibre strain from the design, the residual in-plane shear, the slip),
+``fibre_path.csv`` (the flat mid-chord trajectory, mm, held to ``min_steering_radius``),
+``kinematic_fibre_path.csv`` (the kinematic un-drape's, placed on it by the rigid fit),
+``outline.csv`` and ``outline.dxf`` (outline, strips and trajectory for a
 cutting table or a path planner), ``cts_preform.vtu``, the pictures ``flat_preform.png``,
 ``trajectories.png`` and ``unforming_sequence.png``, and ``summary.json``.
 """
@@ -117,6 +119,8 @@ class TwistedPlateUnforming:
               "diaphragms", min=0.0, min_inclusive=False),
         Param("cts_margin", 10.0, "mm", "the CTS preform's extent beyond the flat preform, along and across "
               "the span", min=0.0),
+        Param("min_steering_radius", 50.0, "mm", "the smallest radius the tow-steering machine lays: the "
+              "un-formed trajectory is held to it (unforming.limit_steering; 0: no limit)", min=0.0),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
     ]
 
@@ -163,7 +167,7 @@ class TwistedPlateUnforming:
             # the designed preform: the part and the forming's preform margin (the heat method's
             # boundary error stays at the margin's edge), then lifted to its mid-surface
             design = fibres.design_preform(plate, h=v["design_h"], width=w, extend=margin, comm=comm)
-            a_d = post.cellwise(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh, "fibre")
+            a_d = design.cell_fibres()
             points, tris, _ = post.gather_surface(None, None, [a_d])  # (on the part, rank 0)
             x = design.mesh.geometry.x
             x[:, :3] = plate.lifted(x[:, :3], offset)
@@ -201,11 +205,14 @@ class TwistedPlateUnforming:
         comparison = comm.bcast(on_rank0(comm, _compare_with_kinematic, chosen["net_flat"], kin, mask, j0), root=0)
         fit = comparison.pop("_fit")
 
-        with out.stage("cts"):
-            cts = _cts(chosen, j0, w, v["cts_margin"])
-
         flat_lines = chosen["net_flat"]
-        trajectory = flat_lines[:, j0][np.all(np.isfinite(flat_lines[:, j0]), axis=1)]
+        with out.stage("cts"):
+            unlimited = flat_lines[:, j0][np.all(np.isfinite(flat_lines[:, j0]), axis=1)]
+            trajectory = unforming.limit_steering(unlimited, v["min_steering_radius"])
+            cts = _cts(chosen, trajectory, w, v["cts_margin"])
+            cts["summary"]["min_steering_radius_mm"] = v["min_steering_radius"]
+            cts["summary"]["unlimited_steering_radius_min_mm"] = unforming.steering_radius(unlimited, smoothing=w)
+            cts["summary"]["steering_limit_shift_mm"] = float(np.max(np.abs(trajectory[:, 0] - unlimited[:, 0])))
         out.summary["design"] = {"h_mm": v["design_h"], "strip_width_mm": w, "strips": int(len(lines) - 1),
                                  "cells": int(chosen["cells"]), "nodes": int(chosen["nodes"]),
                                  "dofs": compat.num_global_dofs(sheet.V)}
@@ -236,6 +243,10 @@ class TwistedPlateUnforming:
             out.write_surface("cts_preform", cts["points"], cts["triangles"], {"fibre_direction": cts["fibres"]},
                               formats=("vtu",))
             out.write_csv("fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in trajectory])
+            R, t = fit  # the kinematic un-drape's trajectory, placed on the chosen method's
+            kin_mid = kin[:, j0][mask[:, j0]] @ R.T + t
+            kin_path = unforming.limit_steering(kin_mid, v["min_steering_radius"])
+            out.write_csv("kinematic_fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b in kin_path])
             outline = chosen["outline"]
             out.write_csv("outline.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in outline])
             strips = [flat_lines[:, j][np.all(np.isfinite(flat_lines[:, j]), axis=1)]
@@ -250,8 +261,6 @@ class TwistedPlateUnforming:
                 plot.flat_lines(out.path("flat_preform.png"), strips[::step], outline=outline,
                                 highlight=trajectory, comm=comm,
                                 title=f"flat preform ({method}): {len(strips)} fibre lines, w = {w:g} mm")
-                R, t = fit
-                kin_mid = kin[:, j0][mask[:, j0]] @ R.T + t
                 curves = {}
                 for name, r in results.items():
                     line = r["net_flat"][:, j0][np.all(np.isfinite(r["net_flat"][:, j0]), axis=1)]
@@ -435,11 +444,10 @@ def _compare_with_kinematic(net_flat, kin, mask, j0) -> dict:
             "fibre_angle_difference_deg": {"mean": float(ang.mean()), "max": float(ang.max())}, "_fit": (R, t)}
 
 
-def _cts(result, j0, width, margin) -> dict:
-    """The CTS preform from the flat mid-chord trajectory (``unforming.cts_strips``) over the flat
-    preform's extent plus ``margin``, and its figures."""
-    net_flat, flat = result["net_flat"], result["flat"]
-    line = net_flat[:, j0][np.all(np.isfinite(net_flat[:, j0]), axis=1)]
+def _cts(result, line, width, margin) -> dict:
+    """The CTS preform from the flat mid-chord trajectory ``line`` (``unforming.cts_strips``) over
+    the flat preform's extent plus ``margin``, and its figures."""
+    flat = result["flat"]
     lo, hi = flat.min(axis=0), flat.max(axis=0)
     points, triangles, fib = unforming.cts_strips(line, width, (lo[0] - margin, hi[0] + margin),
                                                   (lo[1] - margin, hi[1] + margin))
