@@ -98,7 +98,7 @@ def test_unforming_figures_agree_with_each_other(unformed, pulled_back, comm):
 def test_the_steered_preform_forms_closer_to_the_design(formed_16mm, unformed, tmp_path_factory, comm):
     """The CTS preform of the un-forming, formed again at 16 mm: its fibres lie within 5 deg of
     the design over at least 90 % of the part and its 95th percentile is under half the UD
-    surrogate's (measured 4.8 deg and 96 %; UD 14.9 deg and 9 %); both measures, tangent plane
+    surrogate's (measured 6.0 deg and 92 %; UD 15.8 deg and 9 %); both measures, tangent plane
     and top view, agree within 1 deg on the mean; it covers the part."""
     from fenform.scenes import run as run_scene
 
