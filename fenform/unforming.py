@@ -24,8 +24,11 @@ needs and what the translation assumption costs.
 
 from __future__ import annotations
 
+import json
 import logging
+import shutil
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -248,12 +251,18 @@ def cts_strips(line, width: float, x_range, y_range, dy: float | None = None):
     return points, triangles, np.hstack([d, np.zeros((len(d), 1))])
 
 
-def cts_slopes(points, fibres, weights, y_edges) -> tuple[np.ndarray, np.ndarray]:
+def cts_slopes(points, fibres, weights, y_edges, statistic: str = "mean") -> tuple[np.ndarray, np.ndarray]:
     """The CTS projection of a flat fibre field: per row y_edges[i] <= y < y_edges[i + 1], the
     slope dx/dy of the one trajectory whose translates fit the fibres (k, 3) at the flat points
-    (k, 2 or 3) best, weighted (e.g. by area): the weighted mean of a_x / a_y over the row (a
-    fibre's sign does not count). Returns (the rows' mid-heights, the slopes) of the rows that hold
-    points; ValueError for fibres across the span (a_y = 0)."""
+    (k, 2 or 3) best, weighted (e.g. by area), a fibre's sign not counting: with ``statistic``
+    "mean" the weighted mean of a_x / a_y over the row (the least-squares fit in the slope),
+    with "midrange" the midpoint of the row's weighted 5th and 95th percentiles (what narrows the
+    row's tail). Returns (the rows' mid-heights, the slopes) of the rows that hold points;
+    ValueError for fibres across the span (a_y = 0) or an unknown ``statistic``."""
+    from .post import weighted_percentile
+
+    if statistic not in ("mean", "midrange"):
+        raise ValueError(f"statistic must be 'mean' or 'midrange', got {statistic!r}")
     P, a, w = np.asarray(points, dtype=float), np.asarray(fibres, dtype=float), np.asarray(weights, dtype=float)
     keep = w > 0  # (cells of no weight do not count, whatever their fibre)
     P, a, w = P[keep], a[keep], w[keep]
@@ -266,7 +275,10 @@ def cts_slopes(points, fibres, weights, y_edges) -> tuple[np.ndarray, np.ndarray
         m = row == i
         if m.any() and w[m].sum() > 0:
             mids.append(0.5 * (y_edges[i] + y_edges[i + 1]))
-            out.append(float(np.sum(w[m] * slope[m]) / w[m].sum()))
+            if statistic == "mean":
+                out.append(float(np.sum(w[m] * slope[m]) / w[m].sum()))
+            else:
+                out.append(0.5 * float(np.sum(weighted_percentile(slope[m], w[m], [5.0, 95.0]))))
     return np.asarray(mids), np.asarray(out)
 
 
@@ -301,7 +313,8 @@ def limit_steering(line, min_radius: float, iterations: int = 30) -> np.ndarray:
     |s_(i+1) - s_i| <= h_i f(s_i, s_(i+1)) / min_radius, h_i the spacing of the segments'
     mid-heights and f taken from the last iterate (SLSQP, at most ``iterations`` passes, until the
     bound holds with f of the result to 1e-6). On evenly spaced heights ``steering_radius`` of the
-    result is then ``min_radius`` to 1e-5 where the limit binds (tests/test_unforming.py). ValueError for a negative ``min_radius``."""
+    result is then ``min_radius`` to 1e-5 where the limit binds (tests/test_unforming.py).
+    ValueError for a negative ``min_radius``."""
     import scipy.optimize
 
     if not min_radius >= 0:
@@ -337,11 +350,12 @@ def limit_steering(line, min_radius: float, iterations: int = 30) -> np.ndarray:
 
 
 def cts_correction(line, points, triangles, fibres, weights, width: float, relaxation: float = 1.0,
-                   min_radius: float = 0.0) -> np.ndarray:
+                   min_radius: float = 0.0, statistic: str = "mean") -> np.ndarray:
     """The correction loop's step on a CTS trajectory ``line`` (k, 2): the target flat fibres
     (per cell of the flat triangulation ``points``, ``triangles``: the design pulled back through
     the steered preform's own forming map) projected onto what CTS lays (``cts_slopes`` over rows
-    of ``width``, weighted per cell by ``weights``, e.g. the cells' areas on the part and 0 off it),
+    of ``width``, weighted per cell by ``weights``, e.g. the cells' areas on the part and 0 off it,
+    by the row ``statistic``),
     the trajectory relaxed towards it (``relaxed_trajectory``) and held to the machine's smallest
     steering radius ``min_radius`` (``limit_steering``; 0: none)."""
     P, T = np.asarray(points, dtype=float), np.asarray(triangles)
@@ -349,7 +363,7 @@ def cts_correction(line, points, triangles, fibres, weights, width: float, relax
     y0, y1 = c[:, 1].min(), c[:, 1].max()
     edges = np.arange(y0, y1 + width, width)
     edges[-1] = max(edges[-1], np.nextafter(y1, np.inf))  # (the last centroid inside the last row)
-    y_mid, target = cts_slopes(c, fibres, weights, edges)
+    y_mid, target = cts_slopes(c, fibres, weights, edges, statistic)
     if not len(y_mid):
         raise ValueError("cts_correction: no cell of positive weight (none on the part?)")
     return limit_steering(relaxed_trajectory(line, y_mid, target, relaxation), min_radius)
@@ -669,3 +683,55 @@ def pullback_displacement(fmap: FormedMap, V, name: str = "u_pullback"):
     u = dolfinx.fem.Function(V, name=name)
     u.x.array[:] = (pb.flat - P).ravel()
     return u, pb
+
+
+# ------------------------------------------------------------------ preform folders
+def _write_preform_summary(target: Path, scene: str, parameters: dict, **figures):
+    target.mkdir(parents=True, exist_ok=True)
+    (target / "summary.json").write_text(json.dumps({"scene": scene, "parameters": parameters, **figures},
+                                                    indent=2) + "\n")
+
+
+def write_kinematic_preform(unforming_run, target):
+    """The kinematic baseline's preform folder (numpy, one rank): a ``twisted-plate-unforming``
+    run's outline (``outline.csv``) with its kinematic un-drape's trajectory
+    (``kinematic_fibre_path.csv``) as ``fibre_path.csv``, and the run's design
+    (``design_h``, ``strip_width``) in ``summary.json``: what ``forming.FlatPreform.from_unforming``
+    reads. FileNotFoundError naming a missing file."""
+    src, target = Path(unforming_run), Path(target)
+    p = json.loads((src / "summary.json").read_text())["parameters"]
+    _write_preform_summary(target, "kinematic preform", {"design_h": p["design_h"], "strip_width": p["strip_width"]},
+                           source=str(src))
+    shutil.copy(src / "outline.csv", target / "outline.csv")
+    shutil.copy(src / "kinematic_fibre_path.csv", target / "fibre_path.csv")
+
+
+def write_corrected_preform(correction, previous, target, width: float, relaxation: float = 1.0,
+                            min_radius: float = 0.0, statistic: str = "mean") -> np.ndarray:
+    """The correction loop's preform folder (numpy, one rank): the previous trajectory
+    (``previous/fibre_path.csv``) corrected by ``cts_correction`` towards the design pulled back
+    through the last pass (``correction/flat_preform.vtu`` of a ``pullback`` un-forming of that
+    pass: its fibres on the part, weighted by the cells' flat areas), over rows of ``width`` mm
+    (the rows' ``statistic``), by ``relaxation`` of the way, held to ``min_radius``; its outline the pulled-back design's
+    (``correction/outline.csv``). Written to ``target`` as ``forming.FlatPreform.from_unforming``
+    reads it; returns the new trajectory (k, 2). FileNotFoundError naming a missing file."""
+    import meshio
+
+    correction, previous, target = Path(correction), Path(previous), Path(target)
+    flat = meshio.read(correction / "flat_preform.vtu")
+    P, T = flat.points, flat.cells[0].data
+    a0 = flat.cell_data["fibre_direction"][0]
+    on = flat.cell_data["on_part"][0] > 0.5
+    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
+    new = cts_correction(line, P, T, a0, area * on, width, relaxation, min_radius, statistic)
+    design = json.loads((correction / "summary.json").read_text())["parameters"]
+    _write_preform_summary(target, "correction", {
+        "design_h": design["design_h"], "strip_width": design["strip_width"], "relaxation": relaxation,
+        "min_steering_radius": min_radius, "projection": statistic}, trajectory_change_max_mm=float(np.max(np.abs(new[:, 0] - line[:, 0]))),
+        steering_radius_min_mm=steering_radius(new, smoothing=width))
+    shutil.copy(correction / "outline.csv", target / "outline.csv")
+    with open(target / "fibre_path.csv", "w") as f:
+        f.write("x_mm,y_mm\n")
+        f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in new)
+    return new

@@ -9,7 +9,8 @@ import pytest
 DEMOS = sorted((pathlib.Path(__file__).parents[1] / "demos").glob("demo_*.py"))
 #: FENFORM_DEMO_H per demo (mm): the forming demos at their default, 16 mm (a P2 stack), the dome
 #: demo at its own default (16 mm), the others coarser than theirs
-SIZES = {"demo_forming": "16.0", "demo_mould": "16.0", "demo_unforming": "16.0", "demo_dome": "16.0"}
+SIZES = {"demo_forming": "16.0", "demo_mould": "16.0", "demo_unforming": "16.0", "demo_dome": "16.0",
+         "demo_pipeline": "16.0"}
 
 
 @pytest.mark.parametrize("path", DEMOS, ids=[p.stem for p in DEMOS])

@@ -200,6 +200,19 @@ def test_steering_is_held_to_the_machines_smallest_radius():
         unforming.limit_steering(line, -1.0)
 
 
+def test_cts_projection_by_mean_or_midrange():
+    """One row of fibres, 90 % of its area at slope 0 and 10 % at slope 1: the least-squares
+    projection is the mean slope 0.1, the midrange the midpoint of the 5th and 95th
+    percentiles, 0.5; an unknown statistic is refused."""
+    P = np.column_stack([np.zeros(10), np.linspace(1.0, 9.0, 10)])
+    a = np.array([[0.0, 1.0, 0.0]] * 9 + [[1.0, 1.0, 0.0]])
+    for statistic, want in (("mean", 0.1), ("midrange", 0.5)):
+        y, slope = unforming.cts_slopes(P, a, np.ones(10), np.array([0.0, 10.0]), statistic)
+        assert y.tolist() == [5.0] and slope[0] == pytest.approx(want, abs=1e-15), statistic
+    with pytest.raises(ValueError, match="statistic"):
+        unforming.cts_slopes(P, a, np.ones(10), np.array([0.0, 10.0]), "median")
+
+
 def test_the_correction_loop_converges_at_its_relaxation_rate():
     """A synthetic forming: the flat plane mapped affinely onto a tilted, sheared plane (x = A X),
     the design the image of a CTS field of slope s*(y) = 0.2 sin(y / 40). Pulling the design back

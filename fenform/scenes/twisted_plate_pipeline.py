@@ -12,7 +12,7 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
 * the correction loop, for k = 1 .. ``max_iterations``: ``correction<k>/`` pulls the design
   back through the last pass's own forming map (``twisted-plate-unforming``, ``pullback``); its
   flat fibres over the part, projected onto what CTS lays, move the trajectory by
-  ``relaxation`` of the way (``unforming.cts_correction``); ``preform<k>/`` holds the new
+  ``relaxation`` of the way (``unforming.write_corrected_preform``); ``preform<k>/`` holds the new
   preform (the design's pulled-back outline and the corrected trajectory) and ``pass<k>/`` its
   forming. The loop stops when the 95th percentile of the deviation improves by less than
   ``tolerance`` (or grows), or after ``max_iterations``; the best pass is reported.
@@ -26,9 +26,7 @@ distribution over the part for the UD surrogate, the kinematic baseline and ever
 
 from __future__ import annotations
 
-import json
 import logging
-from pathlib import Path
 
 import numpy as np
 
@@ -55,6 +53,9 @@ class TwistedPlatePipeline:
               kind="int", min=0, max=20),
         Param("relaxation", 1.0, "", "the correction's step: the fraction of the way to the CTS projection of "
               "the pulled-back design", min=0.0, min_inclusive=False, max=1.0),
+        Param("projection", "mean", "", "the correction's projection onto CTS, per row of one strip width: "
+              "'mean' (least squares in the slope) or 'midrange' (the middle of the row's 5th and 95th "
+              "percentiles)", kind="str", choices=("mean", "midrange")),
         Param("min_steering_radius", 50.0, "mm", "the smallest radius the tow-steering machine lays: every "
               "trajectory, un-formed or corrected, is held to it (0: no limit)", min=0.0),
         Param("tolerance", 0.1, "deg", "stop when the deviation's 95th percentile improves by less than this",
@@ -106,7 +107,7 @@ class TwistedPlatePipeline:
         _, first = forming("pass0", "unforming")
         out.summary["passes"].append(first)
         if v["kinematic_baseline"]:
-            on_rank0(comm, _kinematic_preform, out.path("unforming"), out.path("kinematic_preform"))
+            on_rank0(comm, unforming.write_kinematic_preform, out.path("unforming"), out.path("kinematic_preform"))
             comm.Barrier()
             _, out.summary["kinematic"] = forming("kinematic", "kinematic_preform")
         best, preform = first, "unforming"
@@ -115,8 +116,9 @@ class TwistedPlatePipeline:
             stage(f"correction{k}", TwistedPlateUnforming,
                   [f"forming={out.path(last['stage'])}", "method=pullback", f"design_h={v['design_h']}",
                    f"strip_width={v['strip_width']}", "pictures=false"])
-            on_rank0(comm, _corrected_preform, out.path(f"correction{k}"), out.path(preform),
-                     out.path(f"preform{k}"), v)
+            on_rank0(comm, unforming.write_corrected_preform, out.path(f"correction{k}"), out.path(preform),
+                     out.path(f"preform{k}"), v["strip_width"], v["relaxation"], v["min_steering_radius"],
+                     v["projection"])
             comm.Barrier()
             preform = f"preform{k}"
             _, record = forming(f"pass{k}", preform)
@@ -160,50 +162,3 @@ def _pass_figures(s: dict) -> dict:
             "part_coverage": s["formed"]["part_coverage"], "dofs": s["dofs"], "solve_time_s": s["solve_time_s"],
             "load_steps": s["load_steps"], "cdf_deg": d["cdf"]["tangent_deg"],
             "cdf_area_fraction": d["cdf"]["area_fraction"]}
-
-
-def _kinematic_preform(unforming_run: Path, target: Path):
-    """The kinematic baseline's preform (rank 0): the un-forming run's outline with the kinematic
-    un-drape's trajectory (``kinematic_fibre_path.csv``), written to ``target`` as an un-forming
-    run's preform files (``forming.FlatPreform.from_unforming``), its design recorded."""
-    import shutil
-
-    target.mkdir(parents=True, exist_ok=True)
-    shutil.copy(unforming_run / "outline.csv", target / "outline.csv")
-    shutil.copy(unforming_run / "kinematic_fibre_path.csv", target / "fibre_path.csv")
-    p = json.loads((unforming_run / "summary.json").read_text())["parameters"]
-    (target / "summary.json").write_text(json.dumps({
-        "scene": "kinematic preform", "source": str(unforming_run),
-        "parameters": {"design_h": p["design_h"], "strip_width": p["strip_width"]}}, indent=2) + "\n")
-
-
-def _corrected_preform(correction: Path, previous: Path, target: Path, v: dict):
-    """The corrected preform (rank 0): the previous trajectory (``previous/fibre_path.csv``)
-    relaxed towards the CTS projection of the design pulled back through the last pass
-    (``correction/flat_preform.vtu``: its fibres on the part, weighted by the cells' flat areas);
-    its outline the pulled-back design's (``correction/outline.csv``). Written to ``target`` as
-    an un-forming run's preform files (``forming.FlatPreform.from_unforming``)."""
-    import shutil
-
-    import meshio
-
-    flat = meshio.read(correction / "flat_preform.vtu")
-    P, T = flat.points, flat.cells[0].data
-    a0 = flat.cell_data["fibre_direction"][0]
-    on = flat.cell_data["on_part"][0] > 0.5
-    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
-    line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
-    new = unforming.cts_correction(line, P, T, a0, area * on, v["strip_width"], v["relaxation"],
-                                   v["min_steering_radius"])
-    target.mkdir(parents=True, exist_ok=True)
-    shutil.copy(correction / "outline.csv", target / "outline.csv")
-    with open(target / "fibre_path.csv", "w") as f:
-        f.write("x_mm,y_mm\n")
-        f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in new)
-    shift = float(np.max(np.abs(new[:, 0] - line[:, 0])))
-    (target / "summary.json").write_text(json.dumps({
-        "scene": "correction", "parameters": {"design_h": v["design_h"], "strip_width": v["strip_width"],
-                                              "relaxation": v["relaxation"],
-                                              "min_steering_radius": v["min_steering_radius"]},
-        "trajectory_change_max_mm": shift,
-        "steering_radius_min_mm": unforming.steering_radius(new, smoothing=v["strip_width"])}, indent=2) + "\n")
