@@ -714,7 +714,9 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     pass: its fibres on the part, weighted by the cells' flat areas), over rows of ``width`` mm
     (the rows' ``statistic``), by ``relaxation`` of the way, held to ``min_radius``; its outline the pulled-back design's
     (``correction/outline.csv``). Written to ``target`` as ``forming.FlatPreform.from_unforming``
-    reads it; returns the new trajectory (k, 2). FileNotFoundError naming a missing file."""
+    reads it, with the angle between the pulled-back fibres and the new tows over the part
+    (``cts_fibre_error_on_part_deg``, area-weighted) in ``summary.json``; returns the new
+    trajectory (k, 2). FileNotFoundError naming a missing file."""
     import meshio
 
     correction, previous, target = Path(correction), Path(previous), Path(target)
@@ -725,11 +727,14 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
     line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
     new = cts_correction(line, P, T, a0, area * on, width, relaxation, min_radius, statistic)
+    from .post import weighted_stats
+
+    floor = weighted_stats(cts_fibre_error(new, P[T].mean(axis=1), a0), area * on, below=(2.0, 5.0))
     design = json.loads((correction / "summary.json").read_text())["parameters"]
     _write_preform_summary(target, "correction", {
         "design_h": design["design_h"], "strip_width": design["strip_width"], "relaxation": relaxation,
         "min_steering_radius": min_radius, "projection": statistic}, trajectory_change_max_mm=float(np.max(np.abs(new[:, 0] - line[:, 0]))),
-        steering_radius_min_mm=steering_radius(new, smoothing=width))
+        steering_radius_min_mm=steering_radius(new, smoothing=width), cts_fibre_error_on_part_deg=floor)
     shutil.copy(correction / "outline.csv", target / "outline.csv")
     with open(target / "fibre_path.csv", "w") as f:
         f.write("x_mm,y_mm\n")

@@ -33,6 +33,8 @@ def test_pipeline_first_pass_and_correction(tmp_path_factory, comm):
     gain = first["p95_deg"] - second["p95_deg"]
     assert len(s["passes"]) == (2 if gain < 0.1 else 3)
     assert s["best"]["p95_deg"] == min(p["p95_deg"] for p in s["passes"])
+    for r in s["passes"]:  # the CTS floor: the tows against the flat fibres that would form onto the design
+        assert 0 < r["cts_floor_deg"]["p95"] < r["cts_floor_deg"]["max"] < 90
     for r in (ud, kinematic, *s["passes"]):
         q, f = np.array(r["cdf_deg"]), np.array(r["cdf_area_fraction"])
         assert np.all(np.diff(q) >= 0) and q[0] >= 0 and q[-1] == r["max_deg"]

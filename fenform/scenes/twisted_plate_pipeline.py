@@ -18,14 +18,18 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
   ``tolerance`` (or grows), or after ``max_iterations``; the best pass is reported.
 
 ``summary.json``: every stage's folder, time and status; per pass the deviation (tangent plane
-and top view: mean, median, p95, max, the area fractions under 2 and 5 deg), the formed fibre
-angle, coverage, dofs and solve time; the best pass. ``convergence.png``: the p95 and the
-mean per pass, the surrogate's p95 for contrast; ``deviation_cdf.png``: the deviation's
-distribution over the part for the UD surrogate, the kinematic baseline and every pass.
+and top view: mean, median, p95, max, the area fractions under 2 and 5 deg, the quantiles), the
+formed fibre angle, coverage, dofs and solve time, and the CTS floor (``cts_floor_deg``: the
+angle, over the part, between the flat fibres that would form onto the design and the tows the
+pass lays; a CTS preform's deviation cannot be expected below it); the best pass.
+``convergence.png``: the p95 and the mean per pass, the CTS floor's p95, the surrogate's p95
+for contrast; ``deviation_cdf.png``: the deviation's distribution over the part for the UD
+surrogate, the kinematic baseline and every pass.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 
 import numpy as np
@@ -100,11 +104,12 @@ class TwistedPlatePipeline:
 
         _, surrogate = forming("surrogate")
         out.summary["surrogate"] = surrogate
-        stage("unforming", TwistedPlateUnforming,
+        unformed = stage("unforming", TwistedPlateUnforming,
               [f"forming={out.path('surrogate')}", f"method={v['method']}", f"design_h={v['design_h']}",
                f"strip_width={v['strip_width']}", f"min_steering_radius={v['min_steering_radius']}",
                f"pictures={pictures}"])
         _, first = forming("pass0", "unforming")
+        first["cts_floor_deg"] = unformed["cts"]["fibre_error_on_part_deg"]
         out.summary["passes"].append(first)
         if v["kinematic_baseline"]:
             on_rank0(comm, unforming.write_kinematic_preform, out.path("unforming"), out.path("kinematic_preform"))
@@ -123,6 +128,8 @@ class TwistedPlatePipeline:
             preform = f"preform{k}"
             _, record = forming(f"pass{k}", preform)
             record["iteration"] = k
+            record["cts_floor_deg"] = json.loads((out.path(preform) / "summary.json").read_text())[
+                "cts_fibre_error_on_part_deg"]
             out.summary["passes"].append(record)
             gain = last["p95_deg"] - record["p95_deg"]
             if record["p95_deg"] < best["p95_deg"]:
@@ -138,6 +145,7 @@ class TwistedPlatePipeline:
                 plot.curves(out.path("convergence.png"),
                             {"steered, p95 (deg)": (np.arange(len(p)), [r["p95_deg"] for r in p]),
                              "steered, mean (deg)": (np.arange(len(p)), [r["mean_deg"] for r in p]),
+                             "CTS floor, p95 (deg)": (np.arange(len(p)), [r["cts_floor_deg"]["p95"] for r in p]),
                              "UD surrogate, p95 (deg)": (np.arange(len(p)), [surrogate["p95_deg"]] * len(p))},
                             "pass (0: the first, then corrections)", "fibre deviation from the design (deg)",
                             title="the design loop: deviation over the part per pass", comm=comm)

@@ -451,12 +451,16 @@ def _cts(result, line, width, margin) -> dict:
     lo, hi = flat.min(axis=0), flat.max(axis=0)
     points, triangles, fib = unforming.cts_strips(line, width, (lo[0] - margin, hi[0] + margin),
                                                   (lo[1] - margin, hi[1] + margin))
-    mid = flat[result["triangles"]].mean(axis=1)
-    err = unforming.cts_fibre_error(line, mid, result["a0"])
+    T = result["triangles"]
+    err = unforming.cts_fibre_error(line, flat[T].mean(axis=1), result["a0"])
+    area = 0.5 * np.abs(np.cross(flat[T[:, 1], :2] - flat[T[:, 0], :2], flat[T[:, 2], :2] - flat[T[:, 0], :2]))
     first_row = np.isclose(points[:, 1], points[:, 1].min())
     return {"points": points, "triangles": triangles, "fibres": fib, "summary": {
         "strips": int(first_row.sum()) - 1,
         "steering_radius_min_mm": unforming.steering_radius(line, smoothing=width),
         "lateral_shift_mm": float(line[:, 0].max() - line[:, 0].min()),
-        "fibre_error_deg": {"mean": float(err.mean()), "p95": float(np.percentile(err, 95)), "max": float(err.max())},
+        # the angle between the un-formed fibres and the CTS tows, area-weighted: over the flat
+        # preform, and over the part alone (the floor under a CTS preform's deviation from the design)
+        "fibre_error_deg": post.weighted_stats(err, area, below=(2.0, 5.0)),
+        "fibre_error_on_part_deg": post.weighted_stats(err, area * (result["on_part"] > 0.5), below=(2.0, 5.0)),
     }}
