@@ -92,27 +92,32 @@ class FlatPreform:
     repeated, in the chamber's coordinates, counter-clockwise or not) and its fibres: along the
     span (UD, ``trajectory`` None) or the tangent of a CTS ``trajectory`` (k, 2; y -> x(y), monotone
     in y) at the point's y (``unforming.trajectory_tangent``: tows translated across the chord).
-    ``source``: where it came from (a folder), for messages and the summary."""
+    With ``courses`` (a list of such trajectories, one per CTS course across the chord) a point's
+    fibre is that of the course nearest to it (``unforming.cts_tangent``), and ``trajectory`` is
+    the middle course's. ``source``: where it came from (a folder), for messages and the summary."""
 
     outline: np.ndarray
     trajectory: np.ndarray | None = None
     source: str = ""
     #: the design it was made for (``design_h``, ``strip_width``, mm), when known
     design: dict | None = None
+    courses: list | None = None
 
     def fibre_angle(self, x, y) -> np.ndarray:
         """The fibre angle from the x axis (radians) at the flat points (x, y)."""
         if self.trajectory is None:
             return np.full(np.shape(x), math.pi / 2)
-        from .unforming import trajectory_tangent
+        from .unforming import cts_tangent
 
-        t = trajectory_tangent(self.trajectory, np.asarray(y, dtype=float))
+        t = cts_tangent(self.courses or [self.trajectory], np.column_stack(np.broadcast_arrays(
+            np.asarray(x, dtype=float), np.asarray(y, dtype=float))))
         return np.arctan2(t[:, 1], t[:, 0])
 
     @classmethod
     def from_unforming(cls, folder) -> "FlatPreform":
         """The CTS preform of a ``twisted-plate-unforming`` run: its ``outline.csv`` (the flat
-        preform's outline) and ``fibre_path.csv`` (the flat mid-chord trajectory). Raises ValueError
+        preform's outline), ``fibre_path.csv`` (the flat mid-chord trajectory) and, with more than
+        one CTS course, ``course_paths.csv`` (``unforming.read_courses``). Raises ValueError
         naming the folder or file that is missing or malformed."""
         folder = Path(folder)
         arrays = {}
@@ -141,7 +146,9 @@ class FlatPreform:
             p = json.loads(summary.read_text()).get("parameters", {})
             if "design_h" in p and "strip_width" in p:
                 design = {"design_h": float(p["design_h"]), "strip_width": float(p["strip_width"])}
-        return cls(outline=outline, trajectory=line, source=str(folder), design=design)
+        from .unforming import read_courses
+
+        return cls(outline=outline, trajectory=line, source=str(folder), design=design, courses=read_courses(folder))
 
 
 def tangent_angle_deg(a, b, normals) -> np.ndarray:

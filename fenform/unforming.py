@@ -203,12 +203,49 @@ def trajectory_tangent(line, y):
     return np.hstack([d, np.zeros((len(d), 1))])
 
 
+def _x_of(p, y):
+    """x(y) of a trajectory (monotone in y), continued straight beyond its ends."""
+    x = np.interp(y, p[:, 1], p[:, 0])
+    s0 = (p[1, 0] - p[0, 0]) / (p[1, 1] - p[0, 1])
+    s1 = (p[-1, 0] - p[-2, 0]) / (p[-1, 1] - p[-2, 1])
+    x = np.where(y < p[0, 1], p[0, 0] + s0 * (y - p[0, 1]), x)
+    return np.where(y > p[-1, 1], p[-1, 0] + s1 * (y - p[-1, 1]), x)
+
+
+def course_of(courses, points) -> np.ndarray:
+    """Which CTS course lays each flat point (k, 2 or 3): ``courses`` is a list of trajectories
+    y -> x(y) (polylines monotone in y), one per course, each course the band of its own
+    trajectory's translates nearest to it; a point belongs to the course whose trajectory is
+    nearest in x at the point's y (continued straight beyond its ends). Returns indices (k,)."""
+    P = np.asarray(points, dtype=float)
+    if len(courses) == 1:
+        return np.zeros(len(P), dtype=int)
+    x = np.stack([_x_of(_monotone_in_y(c), P[:, 1]) for c in courses], axis=1)
+    return np.argmin(np.abs(x - P[:, :1]), axis=1)
+
+
+def cts_tangent(courses, points) -> np.ndarray:
+    """The CTS fibre (k, 3) at flat points (k, 2 or 3): the tangent at the point's y of the
+    trajectory of the course that lays it (``course_of``; a single trajectory (n, 2) is one
+    course)."""
+    courses = [courses] if np.ndim(courses[0]) == 1 else list(courses)
+    P = np.asarray(points, dtype=float)
+    k = course_of(courses, P)
+    t = np.zeros((len(P), 3))
+    for i, c in enumerate(courses):
+        m = k == i
+        if m.any():
+            t[m] = trajectory_tangent(c, P[m, 1])
+    return t
+
+
 def cts_fibre_error(line, points, fibres) -> np.ndarray:
     """The angle (deg, in [0, 90]) between flat fibres (k, 3) at flat points (k, 2 or 3) and the
-    CTS fibre there: the trajectory's tangent at the point's y (``trajectory_tangent``)."""
+    CTS fibre there (``cts_tangent``: the trajectory's tangent at the point's y; ``line`` one
+    trajectory or a list of courses' trajectories)."""
     from .post import line_angle_deg
 
-    t = trajectory_tangent(line, np.asarray(points)[:, 1])
+    t = cts_tangent(line, points)
     return line_angle_deg(t[:, :2], np.asarray(fibres, dtype=float)[:, :2])
 
 
@@ -225,15 +262,7 @@ def cts_strips(line, width: float, x_range, y_range, dy: float | None = None):
     dy = width if dy is None else dy
     ys = np.linspace(y_range[0], y_range[1], max(2, int(np.ceil((y_range[1] - y_range[0]) / dy)) + 1))
 
-    def x_of(y):  # linear extension beyond the ends
-        x = np.interp(y, p[:, 1], p[:, 0])
-        lo, hi = y < p[0, 1], y > p[-1, 1]
-        s0 = (p[1, 0] - p[0, 0]) / (p[1, 1] - p[0, 1])
-        s1 = (p[-1, 0] - p[-2, 0]) / (p[-1, 1] - p[-2, 1])
-        x = np.where(lo, p[0, 0] + s0 * (y - p[0, 1]), x)
-        return np.where(hi, p[-1, 0] + s1 * (y - p[-1, 1]), x)
-
-    xc = x_of(ys)
+    xc = _x_of(p, ys)
     k_lo = int(np.floor((x_range[0] - xc.max()) / width))
     k_hi = int(np.ceil((x_range[1] - xc.min()) / width))
     ks = np.arange(k_lo, k_hi + 1)
@@ -686,6 +715,37 @@ def pullback_displacement(fmap: FormedMap, V, name: str = "u_pullback"):
 
 
 # ------------------------------------------------------------------ preform folders
+def write_courses(path, courses):
+    """``course_paths.csv``: each CTS course's trajectory, rows (course, x_mm, y_mm)."""
+    with open(path, "w") as f:
+        f.write("course,x_mm,y_mm\n")
+        for k, c in enumerate(courses):
+            f.writelines(f"{k},{x:.10g},{y:.10g}\n" for x, y in np.asarray(c, dtype=float)[:, :2])
+
+
+def read_courses(folder) -> list | None:
+    """The CTS courses' trajectories of a preform folder (``course_paths.csv``, ``write_courses``),
+    a list of (k, 2) arrays in course order; None where the folder has no such file (one course,
+    its ``fibre_path.csv``). ValueError naming the file if it is malformed."""
+    path = Path(folder) / "course_paths.csv"
+    if not path.exists():
+        return None
+    try:
+        a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    except ValueError as err:
+        raise ValueError(f"'{path}' is not a CSV table of course, x_mm, y_mm ({err})") from err
+    if a.shape[1] != 3 or not np.all(np.isfinite(a)):
+        raise ValueError(f"'{path}' must hold finite (course, x_mm, y_mm) rows")
+    ks = np.unique(a[:, 0])
+    if not np.array_equal(ks, np.arange(len(ks))):
+        raise ValueError(f"'{path}': the courses must be numbered 0, 1, ...")
+    courses = [a[a[:, 0] == k, 1:] for k in ks]
+    for k, c in enumerate(courses):
+        if len(c) < 3 or np.any(np.diff(c[:, 1]) <= 0):
+            raise ValueError(f"'{path}': course {k} needs three or more points running monotonically along y")
+    return courses
+
+
 def _write_preform_summary(target: Path, scene: str, parameters: dict, **figures):
     target.mkdir(parents=True, exist_ok=True)
     (target / "summary.json").write_text(json.dumps({"scene": scene, "parameters": parameters, **figures},
@@ -695,7 +755,7 @@ def _write_preform_summary(target: Path, scene: str, parameters: dict, **figures
 def write_kinematic_preform(unforming_run, target):
     """The kinematic baseline's preform folder (numpy, one rank): a ``twisted-plate-unforming``
     run's outline (``outline.csv``) with its kinematic un-drape's trajectory
-    (``kinematic_fibre_path.csv``) as ``fibre_path.csv``, and the run's design
+    (``kinematic_fibre_path.csv``) as ``fibre_path.csv`` (and its courses', if any), and the run's design
     (``design_h``, ``strip_width``) in ``summary.json``: what ``forming.FlatPreform.from_unforming``
     reads. FileNotFoundError naming a missing file."""
     src, target = Path(unforming_run), Path(target)
@@ -704,6 +764,8 @@ def write_kinematic_preform(unforming_run, target):
                            source=str(src))
     shutil.copy(src / "outline.csv", target / "outline.csv")
     shutil.copy(src / "kinematic_fibre_path.csv", target / "fibre_path.csv")
+    if (src / "kinematic_course_paths.csv").exists():
+        shutil.copy(src / "kinematic_course_paths.csv", target / "course_paths.csv")
 
 
 def write_corrected_preform(correction, previous, target, width: float, relaxation: float = 1.0,
@@ -711,12 +773,13 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     """The correction loop's preform folder (numpy, one rank): the previous trajectory
     (``previous/fibre_path.csv``) corrected by ``cts_correction`` towards the design pulled back
     through the last pass (``correction/flat_preform.vtu`` of a ``pullback`` un-forming of that
-    pass: its fibres on the part, weighted by the cells' flat areas), over rows of ``width`` mm
+    pass: its fibres on the part, weighted by the cells' flat areas), course by course (the
+    previous ``course_paths.csv``, ``course_of``; one course without it), over rows of ``width`` mm
     (the rows' ``statistic``), by ``relaxation`` of the way, held to ``min_radius``; its outline the pulled-back design's
     (``correction/outline.csv``). Written to ``target`` as ``forming.FlatPreform.from_unforming``
     reads it, with the angle between the pulled-back fibres and the new tows over the part
-    (``cts_fibre_error_on_part_deg``, area-weighted) in ``summary.json``; returns the new
-    trajectory (k, 2). FileNotFoundError naming a missing file."""
+    (``cts_fibre_error_on_part_deg``, area-weighted) in ``summary.json``; ``fibre_path.csv`` is
+    the middle course's trajectory (course n // 2). Returns the courses' new trajectories. FileNotFoundError naming a missing file."""
     import meshio
 
     correction, previous, target = Path(correction), Path(previous), Path(target)
@@ -725,18 +788,26 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     a0 = flat.cell_data["fibre_direction"][0]
     on = flat.cell_data["on_part"][0] > 0.5
     area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
-    line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
-    new = cts_correction(line, P, T, a0, area * on, width, relaxation, min_radius, statistic)
     from .post import weighted_stats
 
-    floor = weighted_stats(cts_fibre_error(new, P[T].mean(axis=1), a0), area * on, below=(2.0, 5.0))
+    line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
+    old = read_courses(previous) or [line]
+    c = P[T].mean(axis=1)
+    k = course_of(old, c)
+    courses = [cts_correction(o, P, T, a0, area * on * (k == i), width, relaxation, min_radius, statistic)
+               for i, o in enumerate(old)]
+    new = courses[len(courses) // 2]
+    floor = weighted_stats(cts_fibre_error(courses, c, a0), area * on, below=(2.0, 5.0))
     design = json.loads((correction / "summary.json").read_text())["parameters"]
     _write_preform_summary(target, "correction", {
         "design_h": design["design_h"], "strip_width": design["strip_width"], "relaxation": relaxation,
-        "min_steering_radius": min_radius, "projection": statistic}, trajectory_change_max_mm=float(np.max(np.abs(new[:, 0] - line[:, 0]))),
-        steering_radius_min_mm=steering_radius(new, smoothing=width), cts_fibre_error_on_part_deg=floor)
+        "min_steering_radius": min_radius, "projection": statistic},
+        trajectory_change_max_mm=max(float(np.max(np.abs(n[:, 0] - o[:, 0]))) for n, o in zip(courses, old)),
+        steering_radius_min_mm=min(steering_radius(c, smoothing=width) for c in courses),
+        cts_fibre_error_on_part_deg=floor)
     shutil.copy(correction / "outline.csv", target / "outline.csv")
     with open(target / "fibre_path.csv", "w") as f:
         f.write("x_mm,y_mm\n")
         f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in new)
-    return new
+    write_courses(target / "course_paths.csv", courses)
+    return courses

@@ -213,6 +213,34 @@ def test_cts_projection_by_mean_or_midrange():
         unforming.cts_slopes(P, a, np.ones(10), np.array([0.0, 10.0]), "median")
 
 
+def test_cts_courses_each_lay_their_own_trajectory(tmp_path):
+    """Two courses, trajectories x = -30 + 0.1 y and x = 30 - 0.2 y: a point is laid by the course
+    whose trajectory is nearest in x at its y (also beyond the trajectories' ends, continued
+    straight), with that trajectory's tangent; the courses' file reads back as written; a
+    preform folder with it forms with both; a malformed file is refused, naming it."""
+    from fenform.forming import FlatPreform
+
+    y = np.linspace(0.0, 200.0, 21)
+    courses = [np.column_stack([-30 + 0.1 * y, y]), np.column_stack([30 - 0.2 * y, y])]
+    P = np.array([[-20.0, 50.0], [10.0, 50.0], [-1.0, 190.0], [-40.0, 300.0]])
+    assert unforming.course_of(courses, P).tolist() == [0, 1, 1, 1]
+    t = unforming.cts_tangent(courses, P)
+    want = np.array([[0.1, 1.0], [-0.2, 1.0], [-0.2, 1.0], [-0.2, 1.0]])
+    assert np.allclose(t[:, :2], want / np.linalg.norm(want, axis=1, keepdims=True), atol=1e-12)
+    assert np.allclose(unforming.cts_fibre_error(courses, P, t), 0.0, atol=1e-6)
+    unforming.write_courses(tmp_path / "course_paths.csv", courses)
+    back = unforming.read_courses(tmp_path)
+    assert len(back) == 2 and all(np.allclose(a, b, atol=1e-9) for a, b in zip(back, courses))
+    (tmp_path / "outline.csv").write_text("x_mm,y_mm\n-60,0\n60,0\n60,200\n-60,200\n")
+    (tmp_path / "fibre_path.csv").write_text("x_mm,y_mm\n" + "".join(f"{a},{b}\n" for a, b in courses[1]))
+    pre = FlatPreform.from_unforming(tmp_path)
+    angle = pre.fibre_angle(P[:, 0], P[:, 1])
+    assert np.allclose(np.column_stack([np.cos(angle), np.sin(angle)]), t[:, :2], atol=1e-12)
+    (tmp_path / "course_paths.csv").write_text("course,x_mm,y_mm\n0,0,0\n0,1,2\n2,0,0\n")
+    with pytest.raises(ValueError, match="course_paths.csv"):
+        unforming.read_courses(tmp_path)
+
+
 def test_the_correction_loop_converges_at_its_relaxation_rate():
     """A synthetic forming: the flat plane mapped affinely onto a tilted, sheared plane (x = A X),
     the design the image of a CTS field of slope s*(y) = 0.2 sin(y / 40). Pulling the design back

@@ -57,6 +57,8 @@ class TwistedPlatePipeline:
               kind="int", min=0, max=20),
         Param("relaxation", 1.0, "", "the correction's step: the fraction of the way to the CTS projection of "
               "the pulled-back design", min=0.0, min_inclusive=False, max=1.0),
+        Param("courses", 1, "", "CTS courses across the chord, each with its own trajectory (twisted-plate-"
+              "unforming's courses); every correction corrects each course", kind="int", min=1, max=8),
         Param("projection", "mean", "", "the correction's projection onto CTS, per row of one strip width: "
               "'mean' (least squares in the slope) or 'midrange' (the middle of the row's 5th and 95th "
               "percentiles)", kind="str", choices=("mean", "midrange")),
@@ -107,6 +109,7 @@ class TwistedPlatePipeline:
         unformed = stage("unforming", TwistedPlateUnforming,
               [f"forming={out.path('surrogate')}", f"method={v['method']}", f"design_h={v['design_h']}",
                f"strip_width={v['strip_width']}", f"min_steering_radius={v['min_steering_radius']}",
+               f"courses={v['courses']}",
                f"pictures={pictures}"])
         _, first = forming("pass0", "unforming")
         first["cts_floor_deg"] = unformed["cts"]["fibre_error_on_part_deg"]

@@ -121,6 +121,9 @@ class TwistedPlateUnforming:
               "the span", min=0.0),
         Param("min_steering_radius", 50.0, "mm", "the smallest radius the tow-steering machine lays: the "
               "un-formed trajectory is held to it (unforming.limit_steering; 0: no limit)", min=0.0),
+        Param("courses", 1, "", "CTS courses across the chord, each laying translates of its own trajectory "
+              "(the flat image of the design's fibre line at its centre); a point's tows are those of the "
+              "nearest course", kind="int", min=1, max=8),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
     ]
 
@@ -207,12 +210,17 @@ class TwistedPlateUnforming:
 
         flat_lines = chosen["net_flat"]
         with out.stage("cts"):
-            unlimited = flat_lines[:, j0][np.all(np.isfinite(flat_lines[:, j0]), axis=1)]
-            trajectory = unforming.limit_steering(unlimited, v["min_steering_radius"])
-            cts = _cts(chosen, trajectory, w, v["cts_margin"])
-            cts["summary"]["min_steering_radius_mm"] = v["min_steering_radius"]
-            cts["summary"]["unlimited_steering_radius_min_mm"] = unforming.steering_radius(unlimited, smoothing=w)
-            cts["summary"]["steering_limit_shift_mm"] = float(np.max(np.abs(trajectory[:, 0] - unlimited[:, 0])))
+            js = _course_lines(lines, flat_lines, v["courses"], float(plate.chord(1.0)))
+            unlimited = [flat_lines[:, j][np.all(np.isfinite(flat_lines[:, j]), axis=1)] for j in js]
+            courses = [unforming.limit_steering(c, v["min_steering_radius"]) for c in unlimited]
+            trajectory = courses[len(courses) // 2]
+            cts = _cts(chosen, courses, w, v["cts_margin"])
+            cts["summary"].update(
+                courses=len(courses), course_centres_mm=[float(lines[j]) for j in js],
+                min_steering_radius_mm=v["min_steering_radius"],
+                unlimited_steering_radius_min_mm=min(unforming.steering_radius(c, smoothing=w) for c in unlimited),
+                steering_limit_shift_mm=max(float(np.max(np.abs(c[:, 0] - u[:, 0])))
+                                            for c, u in zip(courses, unlimited)))
         out.summary["design"] = {"h_mm": v["design_h"], "strip_width_mm": w, "strips": int(len(lines) - 1),
                                  "cells": int(chosen["cells"]), "nodes": int(chosen["nodes"]),
                                  "dofs": compat.num_global_dofs(sheet.V)}
@@ -243,16 +251,21 @@ class TwistedPlateUnforming:
             out.write_surface("cts_preform", cts["points"], cts["triangles"], {"fibre_direction": cts["fibres"]},
                               formats=("vtu",))
             out.write_csv("fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in trajectory])
-            R, t = fit  # the kinematic un-drape's trajectory, placed on the chosen method's
-            kin_mid = kin[:, j0][mask[:, j0]] @ R.T + t
-            kin_path = unforming.limit_steering(kin_mid, v["min_steering_radius"])
-            out.write_csv("kinematic_fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b in kin_path])
+            out.write_csv("course_paths.csv", ["course", "x_mm", "y_mm"],
+                          [(k, float(a), float(b)) for k, c in enumerate(courses) for a, b, *_ in c])
+            R, t = fit  # the kinematic un-drape's trajectories, placed on the chosen method's
+            kin_courses = [unforming.limit_steering(kin[:, j][mask[:, j]] @ R.T + t, v["min_steering_radius"])
+                           for j in js]
+            out.write_csv("kinematic_fibre_path.csv", ["x_mm", "y_mm"],
+                          [(float(a), float(b)) for a, b in kin_courses[len(js) // 2]])
+            out.write_csv("kinematic_course_paths.csv", ["course", "x_mm", "y_mm"],
+                          [(k, float(a), float(b)) for k, c in enumerate(kin_courses) for a, b in c])
             outline = chosen["outline"]
             out.write_csv("outline.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in outline])
             strips = [flat_lines[:, j][np.all(np.isfinite(flat_lines[:, j]), axis=1)]
                       for j in range(flat_lines.shape[1])]
             out.write_dxf("outline.dxf", {"OUTLINE": [outline], "STRIPS": [s for s in strips if len(s) > 1],
-                                          "TRAJECTORY": [trajectory]})
+                                          "TRAJECTORY": list(courses)})
         out.write_summary()
 
         if v["pictures"]:
@@ -265,6 +278,7 @@ class TwistedPlateUnforming:
                 for name, r in results.items():
                     line = r["net_flat"][:, j0][np.all(np.isfinite(r["net_flat"][:, j0]), axis=1)]
                     curves[name] = (line[:, 1], line[:, 0])
+                kin_mid = kin_courses[len(js) // 2]
                 curves[f"kinematic un-drape (fitted to {method})"] = (kin_mid[:, 1], kin_mid[:, 0])
                 plot.curves(out.path("trajectories.png"), curves, "y (mm)", "x (mm)",
                             title="flat mid-chord trajectory by three methods", comm=comm)
@@ -444,20 +458,38 @@ def _compare_with_kinematic(net_flat, kin, mask, j0) -> dict:
             "fibre_angle_difference_deg": {"mean": float(ang.mean()), "max": float(ang.max())}, "_fit": (R, t)}
 
 
-def _cts(result, line, width, margin) -> dict:
-    """The CTS preform from the flat mid-chord trajectory ``line`` (``unforming.cts_strips``) over
-    the flat preform's extent plus ``margin``, and its figures."""
+def _course_lines(lines, flat_lines, n: int, chord: float) -> list:
+    """The net lines (indices into ``lines``, the fibre lines' d values) at the centres of n CTS
+    courses of equal width across ``chord`` (the part's narrowest), among the lines that run root
+    to tip: d_k = chord ((k + 1/2)/n - 1/2); one course is the mid-chord line."""
+    full = np.flatnonzero(np.all(np.isfinite(flat_lines[..., 0]), axis=0))
+    centres = chord * ((np.arange(n) + 0.5) / n - 0.5)
+    return [int(full[np.argmin(np.abs(lines[full] - d))]) for d in centres]
+
+
+def _cts(result, courses, width, margin) -> dict:
+    """The CTS preform of the courses' trajectories (``unforming.cts_strips`` of each, each cell
+    kept by the course that lays it, ``unforming.course_of``) over the flat preform's extent plus
+    ``margin``, and its figures."""
     flat = result["flat"]
     lo, hi = flat.min(axis=0), flat.max(axis=0)
-    points, triangles, fib = unforming.cts_strips(line, width, (lo[0] - margin, hi[0] + margin),
-                                                  (lo[1] - margin, hi[1] + margin))
+    parts, offset = [], 0
+    for k, line in enumerate(courses):
+        points, triangles, fib = unforming.cts_strips(line, width, (lo[0] - margin, hi[0] + margin),
+                                                      (lo[1] - margin, hi[1] + margin))
+        keep = unforming.course_of(courses, points[triangles].mean(axis=1)) == k
+        parts.append((points, triangles[keep] + offset, fib[keep]))
+        offset += len(points)
+        if k == 0:
+            first_row = np.isclose(points[:, 1], points[:, 1].min())
+    points, triangles, fib = (np.concatenate([p[i] for p in parts]) for i in range(3))
     T = result["triangles"]
-    err = unforming.cts_fibre_error(line, flat[T].mean(axis=1), result["a0"])
+    err = unforming.cts_fibre_error(courses, flat[T].mean(axis=1), result["a0"])
     area = 0.5 * np.abs(np.cross(flat[T[:, 1], :2] - flat[T[:, 0], :2], flat[T[:, 2], :2] - flat[T[:, 0], :2]))
-    first_row = np.isclose(points[:, 1], points[:, 1].min())
+    line = courses[len(courses) // 2]
     return {"points": points, "triangles": triangles, "fibres": fib, "summary": {
         "strips": int(first_row.sum()) - 1,
-        "steering_radius_min_mm": unforming.steering_radius(line, smoothing=width),
+        "steering_radius_min_mm": min(unforming.steering_radius(c, smoothing=width) for c in courses),
         "lateral_shift_mm": float(line[:, 0].max() - line[:, 0].min()),
         # the angle between the un-formed fibres and the CTS tows, area-weighted: over the flat
         # preform, and over the part alone (the floor under a CTS preform's deviation from the design)
