@@ -16,7 +16,8 @@
 #
 # 1. the design: the geodesic parallels of the mid-chord curve (`fibres.design_preform`);
 # 2. the UD surrogate formed (`twisted-plate-forming`);
-# 3. the un-forming through its history (`twisted-plate-unforming`): the flat CTS preform;
+# 3. the un-forming through its history (`twisted-plate-unforming`): the flat CTS preform, in
+#    two courses;
 # 4. that preform formed again (the first pass), and the kinematic un-drape's trajectory formed
 #    on the same outline (the fast baseline);
 # 5. one correction (`unforming.write_corrected_preform`) and its pass.
@@ -71,15 +72,18 @@ assert np.max(np.abs(np.abs(slope) - 1)) < 1e-6
 
 # %% [markdown]
 # ## 2.–3. The surrogate forming and the un-forming
-# Each stage is a scene run in its own folder. The un-forming reads the forming's history.
+# Each stage is a scene run in its own folder. The un-forming reads the forming's history. The
+# flat preform is laid in two CTS courses across the chord, each translating its own trajectory
+# (the flat image of the design's fibre line at its centre).
 
 # %%
-forming = dict(h=h, degree=1, fields=False, pictures=False, design_h=design_h)
+forming = dict(h=h, degree=1, fields=False, pictures=False, design_h=design_h, ramp_smoothing=0.05)
 ud = scenes.run("twisted-plate-forming", out / "surrogate", comm=comm, **forming)
 flat = scenes.run("twisted-plate-unforming", out / "unforming", comm=comm, forming=str(out / "surrogate"),
-                  design_h=design_h, pictures=False)
-say(f"un-formed: trajectory radius >= {flat['cts']['steering_radius_min_mm']:.0f} mm, "
-    f"{flat['cts']['strips']} CTS strips")
+                  design_h=design_h, courses=2, pictures=False)
+say(f"un-formed: two CTS courses, trajectory radius >= {flat['cts']['steering_radius_min_mm']:.0f} mm; the "
+    f"tows against the flat fibres that would form onto the design: p95 "
+    f"{flat['cts']['fibre_error_on_part_deg']['p95']:.2f} deg over the part")
 
 # %% [markdown]
 # ## 4. The first pass, and the kinematic baseline

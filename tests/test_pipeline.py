@@ -16,11 +16,11 @@ def test_pipeline_first_pass_and_correction(tmp_path_factory, comm):
     """At h = 16 mm (design_h 8 mm), two CTS courses: the first pass forms within 5 deg of the
     design over 90 % of the part with a p95 under half the surrogate's (measured 97 %, 4.38
     against 15.79 deg); the kinematic un-drape's trajectories, formed the same way, do too
-    (measured 94 %, 5.30 deg); the CTS floor of the first pass (the two courses' tows against the
+    (measured 94 %, 5.29 deg); the CTS floor of the first pass (the two courses' tows against the
     flat fibres that would form onto the design) is under 3 deg at the p95 (measured 2.43; one
     course: 4.9 at 8 mm); the correction, a least-squares CTS projection of the design pulled
     back through the first pass, course by course, lowers the mean deviation (measured 1.95 ->
-    0.87 deg); the loop stops when the p95 does not improve by the tolerance or after
+    0.88 deg); the loop stops when the p95 does not improve by the tolerance or after
     max_iterations; every stage completed, in its own folder. Each run's deviation distribution
     is the inverse of its area-weighted CDF: non-decreasing, from 0 to the max, through the p95
     and the median."""

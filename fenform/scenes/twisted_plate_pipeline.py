@@ -57,8 +57,12 @@ class TwistedPlatePipeline:
               kind="int", min=0, max=20),
         Param("relaxation", 1.0, "", "the correction's step: the fraction of the way to the CTS projection of "
               "the pulled-back design", min=0.0, min_inclusive=False, max=1.0),
-        Param("courses", 1, "", "CTS courses across the chord, each with its own trajectory (twisted-plate-"
-              "unforming's courses); every correction corrects each course", kind="int", min=1, max=8),
+        Param("courses", 2, "", "CTS courses across the chord, each with its own trajectory (twisted-plate-"
+              "unforming's courses; Sun et al. laid two tapes); every correction corrects each course",
+              kind="int", min=1, max=8),
+        Param("ramp_smoothing", 0.05, "mm", "every forming run's contact smoothing while the pressure rises "
+              "(twisted-plate-forming's ramp_smoothing; at 8 mm a preform of two or three courses finds its "
+              "final equilibrium from 0.05 mm, not from that scene's 0.1)", min=0.0),
         Param("projection", "mean", "", "the correction's projection onto CTS, per row of one strip width: "
               "'mean' (least squares in the slope) or 'midrange' (the middle of the row's 5th and 95th "
               "percentiles)", kind="str", choices=("mean", "midrange")),
@@ -98,6 +102,7 @@ class TwistedPlatePipeline:
 
         def forming(name, preform=""):
             s = stage(name, TwistedPlateForming, [f"h={v['h']}", f"degree={v['degree']}", "fields=false",
+                                                  f"ramp_smoothing={v['ramp_smoothing']}",
                                                   f"pictures={pictures}",
                                                   f"design_h={v['design_h']}", f"strip_width={v['strip_width']}",
                                                   *([f"preform={out.path(preform)}"] if preform else [])])
