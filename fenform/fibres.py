@@ -16,8 +16,8 @@ M. Wardetzky, Geodesics in heat, ACM Trans. Graph. 32 (2013) 152):
 3. the Poisson problem L phi = div X with phi = 0 on the source.
 On the manifold mesh with P2 elements by default (P1 gradients are too
 noisy for 2 % strip widths), solved with PETSc (LU). The heat method converges
-at first order in h: on the twisted plate its fibre direction is off by a
-95th percentile of 0.6 deg at h = 4 mm (docs/performance.md).
+at first order in h: on the twisted plate its cell fibres are off by a
+95th percentile of 0.35 deg at h = 4 mm (docs/performance.md, section 4).
 
 Where the surface is analytic, ``GeodesicParallels`` gives the distance and
 the fibre direction exactly instead (to the integrator's tolerance): geodesics

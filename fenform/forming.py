@@ -116,8 +116,9 @@ class FlatPreform:
     @classmethod
     def from_unforming(cls, folder) -> "FlatPreform":
         """The CTS preform of a ``twisted-plate-unforming`` run: its ``outline.csv`` (the flat
-        preform's outline), ``fibre_path.csv`` (the flat mid-chord trajectory) and, with more than
-        one CTS course, ``course_paths.csv`` (``unforming.read_courses``). Raises ValueError
+        preform's outline), ``fibre_path.csv`` (the flat trajectory: the mid-chord line, or with
+        courses the middle course's) and ``course_paths.csv`` (every course's, when there is one:
+        ``unforming.read_courses``). Raises ValueError
         naming the folder or file that is missing or malformed."""
         folder = Path(folder)
         arrays = {}

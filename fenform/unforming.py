@@ -336,13 +336,14 @@ def limit_steering(line, min_radius: float, iterations: int = 30) -> np.ndarray:
     radius is nowhere below ``min_radius`` (mm; 0 or inf: no limit, the line itself), at the same
     heights and through the same point at mid-span.
 
-    The circle through three points dy apart in y with segment slopes a, b (dx/dy) has the radius
-    dy f(a, b) / |b - a|, f = sqrt((1 + a^2) (1 + b^2) (4 + (a + b)^2)) / 2 (-> (1 + a^2)^(3/2)).
-    The slopes solve the quadratic programme: minimise sum dy_i (s_i - s_i^0)^2 subject to
-    |s_(i+1) - s_i| <= h_i f(s_i, s_(i+1)) / min_radius, h_i the spacing of the segments'
-    mid-heights and f taken from the last iterate (SLSQP, at most ``iterations`` passes, until the
-    bound holds with f of the result to 1e-6). On evenly spaced heights ``steering_radius`` of the
-    result is then ``min_radius`` to 1e-5 where the limit binds (tests/test_unforming.py).
+    The circle through three consecutive points, d1 and d2 apart in y, with segment slopes a, b
+    (dx/dy), has the radius sqrt((1 + a^2) (1 + b^2) ((a d1 + b d2)^2 + (d1 + d2)^2)) / (2 |b - a|)
+    (on even heights dy f(a, b) / |b - a|, f -> (1 + a^2)^(3/2)). The slopes solve the quadratic
+    programme: minimise sum dy_i (s_i - s_i^0)^2 subject to that radius >= ``min_radius`` at
+    every interior point, linear in the slope change with the square root taken from the last
+    iterate (SLSQP, at most ``iterations`` passes, until the bound holds for the result to 1e-6).
+    ``steering_radius`` of the result is then ``min_radius`` to 1e-5 where the limit binds
+    (tests/test_unforming.py).
     ValueError for a negative ``min_radius``."""
     import scipy.optimize
 
@@ -354,12 +355,12 @@ def limit_steering(line, min_radius: float, iterations: int = 30) -> np.ndarray:
     y = p[:, 1]
     dy = np.diff(y)
     s0 = np.diff(p[:, 0]) / dy
-    h = 0.5 * (dy[1:] + dy[:-1])
+    d1, d2 = dy[:-1], dy[1:]
     D = np.diff(np.eye(len(s0)), axis=0)  # (s_(i+1) - s_i) = D s
 
-    def bound(q):
+    def bound(q):  # |b - a| at which the circle through the three points has radius min_radius
         a, b = q[:-1], q[1:]
-        return h * np.sqrt((1 + a * a) * (1 + b * b) * (4 + (a + b) ** 2)) / (2 * min_radius)
+        return np.sqrt((1 + a * a) * (1 + b * b) * ((a * d1 + b * d2) ** 2 + (d1 + d2) ** 2)) / (2 * min_radius)
 
     if np.all(np.abs(D @ s0) <= bound(s0)):
         return p.copy()  # (the line meets the limit: as it is)
@@ -746,6 +747,13 @@ def read_courses(folder) -> list | None:
     return courses
 
 
+def _require(folder: Path, names):
+    """FileNotFoundError naming the first of ``names`` missing from ``folder``."""
+    for name in names:
+        if not (folder / name).exists():
+            raise FileNotFoundError(f"'{folder / name}' is missing")
+
+
 def _write_preform_summary(target: Path, scene: str, parameters: dict, **figures):
     target.mkdir(parents=True, exist_ok=True)
     (target / "summary.json").write_text(json.dumps({"scene": scene, "parameters": parameters, **figures},
@@ -759,13 +767,15 @@ def write_kinematic_preform(unforming_run, target):
     (``design_h``, ``strip_width``) in ``summary.json``: what ``forming.FlatPreform.from_unforming``
     reads. FileNotFoundError naming a missing file."""
     src, target = Path(unforming_run), Path(target)
+    _require(src, ("summary.json", "outline.csv", "kinematic_fibre_path.csv"))
     p = json.loads((src / "summary.json").read_text())["parameters"]
-    _write_preform_summary(target, "kinematic preform", {"design_h": p["design_h"], "strip_width": p["strip_width"]},
-                           source=str(src))
+    target.mkdir(parents=True, exist_ok=True)
     shutil.copy(src / "outline.csv", target / "outline.csv")
     shutil.copy(src / "kinematic_fibre_path.csv", target / "fibre_path.csv")
     if (src / "kinematic_course_paths.csv").exists():
         shutil.copy(src / "kinematic_course_paths.csv", target / "course_paths.csv")
+    _write_preform_summary(target, "kinematic preform", {"design_h": p["design_h"], "strip_width": p["strip_width"]},
+                           source=str(src))
 
 
 def write_corrected_preform(correction, previous, target, width: float, relaxation: float = 1.0,
@@ -774,7 +784,8 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     (``previous/fibre_path.csv``) corrected by ``cts_correction`` towards the design pulled back
     through the last pass (``correction/flat_preform.vtu`` of a ``pullback`` un-forming of that
     pass: its fibres on the part, weighted by the cells' flat areas), course by course (the
-    previous ``course_paths.csv``, ``course_of``; one course without it), over rows of ``width`` mm
+    previous ``course_paths.csv``, ``course_of``; one course without it; a course with no cell on
+    the part keeps its trajectory), over rows of ``width`` mm
     (the rows' ``statistic``), by ``relaxation`` of the way, held to ``min_radius``; its outline the pulled-back design's
     (``correction/outline.csv``). Written to ``target`` as ``forming.FlatPreform.from_unforming``
     reads it, with the angle between the pulled-back fibres and the new tows over the part
@@ -783,6 +794,8 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     import meshio
 
     correction, previous, target = Path(correction), Path(previous), Path(target)
+    _require(correction, ("flat_preform.vtu", "outline.csv", "summary.json"))
+    _require(previous, ("fibre_path.csv",))
     flat = meshio.read(correction / "flat_preform.vtu")
     P, T = flat.points, flat.cells[0].data
     a0 = flat.cell_data["fibre_direction"][0]
@@ -794,20 +807,22 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     old = read_courses(previous) or [line]
     c = P[T].mean(axis=1)
     k = course_of(old, c)
+    # (a course with no cell on the part keeps its trajectory)
     courses = [cts_correction(o, P, T, a0, area * on * (k == i), width, relaxation, min_radius, statistic)
-               for i, o in enumerate(old)]
+               if np.any(on & (k == i)) else np.asarray(o, dtype=float) for i, o in enumerate(old)]
     new = courses[len(courses) // 2]
     floor = weighted_stats(cts_fibre_error(courses, c, a0), area * on, below=(2.0, 5.0))
     design = json.loads((correction / "summary.json").read_text())["parameters"]
+    target.mkdir(parents=True, exist_ok=True)
+    shutil.copy(correction / "outline.csv", target / "outline.csv")
+    with open(target / "fibre_path.csv", "w") as f:
+        f.write("x_mm,y_mm\n")
+        f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in new)
+    write_courses(target / "course_paths.csv", courses)
     _write_preform_summary(target, "correction", {
         "design_h": design["design_h"], "strip_width": design["strip_width"], "relaxation": relaxation,
         "min_steering_radius": min_radius, "projection": statistic},
         trajectory_change_max_mm=max(float(np.max(np.abs(n[:, 0] - o[:, 0]))) for n, o in zip(courses, old)),
         steering_radius_min_mm=min(steering_radius(c, smoothing=width) for c in courses),
         cts_fibre_error_on_part_deg=floor)
-    shutil.copy(correction / "outline.csv", target / "outline.csv")
-    with open(target / "fibre_path.csv", "w") as f:
-        f.write("x_mm,y_mm\n")
-        f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in new)
-    write_courses(target / "course_paths.csv", courses)
     return courses

@@ -169,8 +169,8 @@ def test_steering_radius_boundary_loop_and_rigid_fit():
 def test_steering_is_held_to_the_machines_smallest_radius():
     """A sine trajectory (amplitude 20 mm, wavelength 120 mm: radius 18.2 mm at its crests) held
     to 50 mm: its steering radius is 50 mm where the limit binds (to 1e-5, the stopping rule), it
-    keeps its mid-span point and heights, and its slopes are the least-squares nearest to the
-    original with the slope changes bounded: an independent bounded least-squares solve
+    keeps its mid-span point and heights (on uneven heights too, the limit holds), and its slopes
+    are the least-squares nearest to the original with the slope changes bounded: an independent bounded least-squares solve
     (scipy's lsq_linear, in the slope changes) at the result's bounds gives the same slopes to
     1e-6. A trajectory that already meets the limit is returned as it is; a negative limit is
     refused."""
@@ -193,6 +193,9 @@ def test_steering_is_held_to_the_machines_smallest_radius():
     lo, hi = np.concatenate([[-np.inf], -bound]), np.concatenate([[np.inf], bound])
     q = scipy.optimize.lsq_linear(w * M, w[:, 0] * s0, bounds=(lo, hi), tol=1e-14, method="bvls").x
     assert np.max(np.abs(M @ q - s)) < 1e-6
+    uneven = np.sort(np.concatenate([[0.0, 240.0], np.random.default_rng(3).uniform(0, 240, 59)]))
+    bumpy = np.column_stack([20.0 * np.sin(2 * np.pi * uneven / 120.0), uneven])  # (uneven heights too)
+    assert unforming.steering_radius(unforming.limit_steering(bumpy, 50.0)) >= 50.0 * (1 - 1e-5)
     phi = np.linspace(0, 0.8, 81)
     arc = 300.0 * np.column_stack([1 - np.cos(phi), np.sin(phi)])
     assert np.array_equal(unforming.limit_steering(arc, 50.0), arc)

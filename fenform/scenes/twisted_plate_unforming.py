@@ -167,8 +167,8 @@ class TwistedPlateUnforming:
         out.summary["history"]["read_time_s"] = out.summary["wall_time_s"]["history"]
 
         with out.stage("design"):
-            # the designed preform: the part and the forming's preform margin (the heat method's
-            # boundary error stays at the margin's edge), then lifted to its mid-surface
+            # the designed preform: the part and the forming's preform margin, then lifted to its
+            # mid-surface
             design = fibres.design_preform(plate, h=v["design_h"], width=w, extend=margin, comm=comm)
             a_d = design.cell_fibres()
             points, tris, _ = post.gather_surface(None, None, [a_d])  # (on the part, rank 0)
@@ -278,7 +278,7 @@ class TwistedPlateUnforming:
                 for name, r in results.items():
                     line = r["net_flat"][:, j0][np.all(np.isfinite(r["net_flat"][:, j0]), axis=1)]
                     curves[name] = (line[:, 1], line[:, 0])
-                kin_mid = kin_courses[len(js) // 2]
+                kin_mid = kin[:, j0][mask[:, j0]] @ fit[0].T + fit[1]  # (the mid-chord line, as the others)
                 curves[f"kinematic un-drape (fitted to {method})"] = (kin_mid[:, 1], kin_mid[:, 0])
                 plot.curves(out.path("trajectories.png"), curves, "y (mm)", "x (mm)",
                             title="flat mid-chord trajectory by three methods", comm=comm)
@@ -464,7 +464,11 @@ def _course_lines(lines, flat_lines, n: int, chord: float) -> list:
     to tip: d_k = chord ((k + 1/2)/n - 1/2); one course is the mid-chord line."""
     full = np.flatnonzero(np.all(np.isfinite(flat_lines[..., 0]), axis=0))
     centres = chord * ((np.arange(n) + 0.5) / n - 0.5)
-    return [int(full[np.argmin(np.abs(lines[full] - d))]) for d in centres]
+    js = [int(full[np.argmin(np.abs(lines[full] - d))]) for d in centres]
+    if len(set(js)) < n:
+        raise ValueError(f"parameter 'courses': {n} courses need {n} distinct fibre lines running root to tip, "
+                         f"and the design has {len(full)} (fewer courses or a narrower strip_width)")
+    return js
 
 
 def _cts(result, courses, width, margin) -> dict:
@@ -485,7 +489,8 @@ def _cts(result, courses, width, margin) -> dict:
     points, triangles, fib = (np.concatenate([p[i] for p in parts]) for i in range(3))
     T = result["triangles"]
     err = unforming.cts_fibre_error(courses, flat[T].mean(axis=1), result["a0"])
-    area = 0.5 * np.abs(np.cross(flat[T[:, 1], :2] - flat[T[:, 0], :2], flat[T[:, 2], :2] - flat[T[:, 0], :2]))
+    e1, e2 = flat[T[:, 1], :2] - flat[T[:, 0], :2], flat[T[:, 2], :2] - flat[T[:, 0], :2]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
     line = courses[len(courses) // 2]
     return {"points": points, "triangles": triangles, "fibres": fib, "summary": {
         "strips": int(first_row.sum()) - 1,
