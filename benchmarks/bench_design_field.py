@@ -1,8 +1,8 @@
 """Accuracy against time of the designed fibre field on the twisted plate: `make bench`.
 
 The design's fibres (``fibres.design_preform`` at h = 8, 4, 2 mm, by the heat method and by the
-shot geodesic parallels) against a reference: the parallels shot four times finer (step
-0.125 mm, geodesics 0.5 mm apart; tests/test_fibres.py checks the shooting on a sphere). The
+shot geodesic parallels) against a reference: the parallels shot finer (step 0.125 mm against
+0.5, geodesics 0.5 mm apart against 1; tests/test_fibres.py checks the shooting on a sphere). The
 angle between the fibres in the part's tangent plane, area-weighted over the part:
 
 * at the design cells' centroids: the cell fibres, a = n x grad d of the P2 distance;

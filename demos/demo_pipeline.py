@@ -101,8 +101,8 @@ kinematic = scenes.run("twisted-plate-forming", out / "kinematic", comm=comm, pr
 # %% [markdown]
 # ## 5. One correction
 # The design is pulled back through the first pass's own forming (the `pullback` un-forming
-# of its history). Its flat fibres, projected onto what CTS lays (one trajectory translated
-# across the chord), move the trajectory.
+# of its history). Its flat fibres, projected course by course onto what CTS lays (each
+# course's trajectory translated across its band), move each course's trajectory.
 
 # %%
 scenes.run("twisted-plate-unforming", out / "correction1", comm=comm, forming=str(out / "pass0"), method="pullback",

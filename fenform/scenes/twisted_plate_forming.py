@@ -57,7 +57,8 @@ class TwistedPlateForming:
     params = [
         Param("preform", "", "", "the flat preform: empty for the UD surrogate (fibres along the span, the part "
               "plus preform_margin), or the output folder of a twisted-plate-unforming run: its outline "
-              "(outline.csv) with the CTS fibres of its trajectory (fibre_path.csv), steered", kind="str"),
+              "(outline.csv) with the CTS fibres of its trajectory (fibre_path.csv), or of its courses' "
+              "(course_paths.csv), steered", kind="str"),
         Param("design_h", 4.0, "mm", "the design the formed fibres are measured against: its mesh size (an "
               "un-forming run's preform brings its own)", min=0.5, max=20.0),
         Param("strip_width", 4.0, "mm", "the design's strip width (an un-forming run's preform brings its own)",

@@ -29,8 +29,10 @@ the designed preform back to the flat preform a tow-steering machine must lay do
 
 Writes ``flat_preform.vtu`` / ``.stl`` / ``.xdmf`` (the flat preform of the chosen method, per
 cell its fibre, the fibre strain from the design, the residual in-plane shear, the slip),
-``fibre_path.csv`` (the flat mid-chord trajectory, mm, held to ``min_steering_radius``),
-``kinematic_fibre_path.csv`` (the kinematic un-drape's, placed on it by the rigid fit),
+``fibre_path.csv`` (the flat trajectory, mm, held to ``min_steering_radius``: the mid-chord
+line, or with ``courses`` the middle course's), ``course_paths.csv`` (every course's),
+``kinematic_fibre_path.csv`` and ``kinematic_course_paths.csv`` (the kinematic un-drape's,
+placed by the rigid fit),
 ``outline.csv`` and ``outline.dxf`` (outline, strips and trajectory for a
 cutting table or a path planner), ``cts_preform.vtu``, the pictures ``flat_preform.png``,
 ``trajectories.png`` and ``unforming_sequence.png``, and ``summary.json``.
