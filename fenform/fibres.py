@@ -110,6 +110,14 @@ def fibre_direction(sheet, d: dolfinx.fem.Function, span=(0.0, 1.0, 0.0)):
 
 
 
+def _solve_metric(xe, xs, w):
+    """The parameter components (n, 2) of the tangent-plane part of 3D vectors w (n, 3):
+    G^-1 [x_eta . w, x_s . w], G the metric of the tangents (n, 3) x_eta and x_s."""
+    dot = lambda a, b: np.einsum("nk,nk->n", a, b)  # noqa: E731
+    G = np.stack([np.stack([dot(xe, xe), dot(xe, xs)], -1), np.stack([dot(xs, xe), dot(xs, xs)], -1)], -2)
+    return np.linalg.solve(G, np.stack([dot(xe, w), dot(xs, w)], -1)[..., None])[..., 0]
+
+
 class GeodesicParallels:
     """The geodesic parallels of the curve s = 0 on a parametric surface x(eta, s), by shooting.
 
@@ -168,7 +176,6 @@ class GeodesicParallels:
         spline = scipy.interpolate.RectBivariateSpline
         self._maps = [spline(eta0, t, grid[..., k]) for k in range(4)]  # bicubic in (eta0, d)
         self._eta0, self._t = eta0, t
-        self.eta_range = (lo, hi)
 
     def _speed(self, u, w):
         xe, xs = self.surface.tangents(u[:, 0], u[:, 1])
@@ -187,10 +194,7 @@ class GeodesicParallels:
         x_es = (xs_p - xs_m) / (2 * d_eta)
         x_ss = (xs_sp - xs_sm) / (2 * d_s)
         a = x_ee * v[:, :1] ** 2 + 2 * x_es * v[:, :1] * v[:, 1:] + x_ss * v[:, 1:] ** 2
-        G = np.stack([np.stack([np.einsum("nk,nk->n", xe, xe), np.einsum("nk,nk->n", xe, xs)], -1),
-                      np.stack([np.einsum("nk,nk->n", xs, xe), np.einsum("nk,nk->n", xs, xs)], -1)], -2)
-        b = np.stack([np.einsum("nk,nk->n", xe, a), np.einsum("nk,nk->n", xs, a)], -1)
-        return -np.linalg.solve(G, b[..., None])[..., 0]
+        return -_solve_metric(xe, xs, a)
 
     def _rk4(self, u, v, h):
         k1u, k1v = v, self._acceleration(u, v)
@@ -207,10 +211,7 @@ class GeodesicParallels:
         for _ in range(maxit):
             r = P - self.surface.point(eta, s)
             xe, xs = self.surface.tangents(eta, s)
-            G = np.stack([np.stack([np.einsum("nk,nk->n", xe, xe), np.einsum("nk,nk->n", xe, xs)], -1),
-                          np.stack([np.einsum("nk,nk->n", xs, xe), np.einsum("nk,nk->n", xs, xs)], -1)], -2)
-            b = np.stack([np.einsum("nk,nk->n", xe, r), np.einsum("nk,nk->n", xs, r)], -1)
-            du = np.linalg.solve(G, b[..., None])[..., 0]
+            du = _solve_metric(xe, xs, r)
             eta, s = eta + du[:, 0], s + du[:, 1]
             if not np.any(np.abs(du[:, 1]) + np.linalg.norm(xe, axis=1) * np.abs(du[:, 0]) > tol):
                 break

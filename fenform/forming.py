@@ -184,7 +184,7 @@ def fibre_deviation(plate: TwistedPlate, points, triangles, fibres, design) -> d
     1 (its distribution function, inverted)."""
     P, T, a = np.asarray(points, dtype=float), np.asarray(triangles), np.asarray(fibres, dtype=float)
     c = P[T].mean(axis=1)
-    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    area = post.triangle_areas(P, T)
     _, label = plate.evaluate(c[:, 0], c[:, 1])
     on = label == PART
     eta, s, _ = plate.inverse(c[on, 0], c[on, 1])

@@ -193,6 +193,15 @@ def gather_surface(u: dolfinx.fem.Function | None, cells=None, cell_fields=()):
 
 
 
+def triangle_areas(points, triangles) -> np.ndarray:
+    """The areas (m,) of the triangles (m, 3) of a surface's points (n, 2 or 3)."""
+    P = np.asarray(points, dtype=float)
+    if P.shape[1] == 2:
+        P = np.column_stack([P, np.zeros(len(P))])
+    T = np.asarray(triangles)
+    return 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+
+
 def line_angle_deg(a, b) -> np.ndarray:
     """The angle (deg, in [0, 90]) between the lines of the row vectors a and b (n, k): a fibre
     has no sign."""

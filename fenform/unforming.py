@@ -800,8 +800,9 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     P, T = flat.points, flat.cells[0].data
     a0 = flat.cell_data["fibre_direction"][0]
     on = flat.cell_data["on_part"][0] > 0.5
-    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
-    from .post import weighted_stats
+    from .post import triangle_areas, weighted_stats
+
+    area = triangle_areas(P, T)
 
     line = np.loadtxt(previous / "fibre_path.csv", delimiter=",", skiprows=1, ndmin=2)
     old = read_courses(previous) or [line]

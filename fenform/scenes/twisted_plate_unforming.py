@@ -491,8 +491,7 @@ def _cts(result, courses, width, margin) -> dict:
     points, triangles, fib = (np.concatenate([p[i] for p in parts]) for i in range(3))
     T = result["triangles"]
     err = unforming.cts_fibre_error(courses, flat[T].mean(axis=1), result["a0"])
-    e1, e2 = flat[T[:, 1], :2] - flat[T[:, 0], :2], flat[T[:, 2], :2] - flat[T[:, 0], :2]
-    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    area = post.triangle_areas(flat[:, :2], T)
     line = courses[len(courses) // 2]
     return {"points": points, "triangles": triangles, "fibres": fib, "summary": {
         "strips": int(first_row.sum()) - 1,
