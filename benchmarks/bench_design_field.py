@@ -41,7 +41,7 @@ def errors(plate, design, reference, rng):
     c = x[g].mean(axis=1)
     e, s, _ = plate.inverse(c[:, 0], c[:, 1])
     on = (e >= 0) & (e <= 1) & (np.abs(s) <= plate.chord(e) / 2)
-    area = 0.5 * np.linalg.norm(np.cross(x[g[:, 1]] - x[g[:, 0]], x[g[:, 2]] - x[g[:, 0]]), axis=1)[on]
+    area = post.triangle_areas(x, g)[on]
     nrm = plate.normal(e[on], s[on])
     centroid = forming.tangent_angle_deg(a[on], reference.fibre(c[on]), nrm)
     q = np.einsum("nj,njk->nk", rng.dirichlet((1, 1, 1), size=int(on.sum())), x[g[on]])

@@ -28,7 +28,7 @@ from common import ROOT, run_scene, write_csv, write_markdown
 
 import numpy as np
 
-from fenform import forming
+from fenform import forming, post
 from fenform.mould import PART, TwistedPlate
 
 DEFAULT_RUNS = ["p1-16:h=16,degree=1", "p1-8:h=8,degree=1", "p1-4:h=4,degree=1",
@@ -55,7 +55,7 @@ def mean_angle(plate: TwistedPlate, folder: Path) -> float:
     angle = m.cell_data_dict["fibre_angle"]["triangle"]
     c = P[T].mean(axis=1)
     on = plate.evaluate(c[:, 0], c[:, 1])[1] == PART
-    area = 0.5 * np.linalg.norm(np.cross(P[T[:, 1]] - P[T[:, 0]], P[T[:, 2]] - P[T[:, 0]]), axis=1)
+    area = post.triangle_areas(P, T)
     return float(np.sum(area[on] * angle[on]) / area[on].sum())
 
 

@@ -253,15 +253,13 @@ class TwistedPlateUnforming:
             out.write_surface("cts_preform", cts["points"], cts["triangles"], {"fibre_direction": cts["fibres"]},
                               formats=("vtu",))
             out.write_csv("fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in trajectory])
-            out.write_csv("course_paths.csv", ["course", "x_mm", "y_mm"],
-                          [(k, float(a), float(b)) for k, c in enumerate(courses) for a, b, *_ in c])
+            on_rank0(out.comm, unforming.write_courses, out.path("course_paths.csv"), courses)
             R, t = fit  # the kinematic un-drape's trajectories, placed on the chosen method's
             kin_courses = [unforming.limit_steering(kin[:, j][mask[:, j]] @ R.T + t, v["min_steering_radius"])
                            for j in js]
             out.write_csv("kinematic_fibre_path.csv", ["x_mm", "y_mm"],
                           [(float(a), float(b)) for a, b in kin_courses[len(js) // 2]])
-            out.write_csv("kinematic_course_paths.csv", ["course", "x_mm", "y_mm"],
-                          [(k, float(a), float(b)) for k, c in enumerate(kin_courses) for a, b in c])
+            on_rank0(out.comm, unforming.write_courses, out.path("kinematic_course_paths.csv"), kin_courses)
             outline = chosen["outline"]
             out.write_csv("outline.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in outline])
             strips = [flat_lines[:, j][np.all(np.isfinite(flat_lines[:, j]), axis=1)]
