@@ -16,6 +16,9 @@ import gc
 import pytest
 from mpi4py import MPI
 
+# pytest's name for the widest fixture scope: built once, shared by every test of the run
+WHOLE_RUN = "session"
+
 
 def pytest_configure(config):
     comm = MPI.COMM_WORLD
@@ -46,12 +49,12 @@ def _collective_teardown():
     MPI.COMM_WORLD.Barrier()
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope=WHOLE_RUN)
 def comm():
     return MPI.COMM_WORLD
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope=WHOLE_RUN)
 def unit_square(comm):
     """A flat 2x2 unit-square triangle mesh (area 1), enough for homogeneous states."""
     import dolfinx.mesh
@@ -59,7 +62,7 @@ def unit_square(comm):
     return dolfinx.mesh.create_unit_square(comm, 2, 2)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope=WHOLE_RUN)
 def formed_16mm(tmp_path_factory, comm):
     """(folder, summary) of the forming scene at its defaults (dynamic driver, tied interface,
     0.02 MPa) but on a P1 stack (degree = 1) at h = 16 mm, without pictures and fields: the fast
