@@ -147,6 +147,8 @@ def _values(**kw):
     ({"forming_pressure": 0.2}, "forming_pressure"),
     ({"preform_margin": 30.0}, "preform_margin"),
     ({"preform_margin": 23.0}, "corners"),
+    ({"chamber": "400"}, "parameter 'chamber': expected two sides"),
+    ({"chamber": "200,400"}, "parameter 'chamber': .*do not fit in the chamber"),
     ({"volume_control_to": 0.001}, "volume_control_to"),
     ({"interface": "coulomb", "driver": "quasi-static", "degree": 1}, "interface"),
     ({"interface": "coulomb"}, "set degree = 1 with interface = coulomb"),
@@ -340,3 +342,20 @@ def test_forming_with_preform_bending_on_the_p2_stack(tmp_path_factory, coarse_d
     assert s["formed"]["fibre_angle_deg"]["mean"] == pytest.approx(p1["formed"]["fibre_angle_deg"]["mean"], abs=0.5)
     assert s["formed"]["max_penetration_part_mm"] < 0.1
     assert s["formed"]["preform_bending_energy_mJ"] > 0  # the bending term is in the run
+
+
+def test_the_chamber_parameter_moves_the_walls():
+    """``chamber`` sizes the rectangle the diaphragms are clamped on: the lower chamber's walls
+    stand at its edges, centred where the default's are (on the part's top view)."""
+    from fenform.scenes.twisted_plate_forming import _plate
+
+    default = forming.chamber_walls(TwistedPlate())
+    wide = forming.chamber_walls(_plate(_values(chamber="440,380")[1]))
+    x = [float(w.point[0]) for w in wide if w.name.startswith("wall x")]
+    y = [float(w.point[1]) for w in wide if w.name.startswith("wall y")]
+    assert x[1] - x[0] == pytest.approx(440.0) and y[1] - y[0] == pytest.approx(380.0)
+    for a, b in zip(default, wide):
+        assert a.name == b.name and np.allclose(a.normal, b.normal)
+        i = 0 if a.name.startswith("wall x") else 1
+        shift = {"wall x-": -20.0, "wall x+": 20.0, "wall y-": 10.0, "wall y+": -10.0}[a.name]
+        assert float(b.point[i]) == pytest.approx(float(a.point[i]) + shift)

@@ -69,16 +69,19 @@ class TwistedPlateForming:
         Param("tool_mesh_h", 1.0, "mm", "tool = mesh: element size of the mould's mesh (at 2 mm the skirt's "
               "tip-corner crease, 1.8 mm long, is unresolved and the P1 8 mm forming ends 0.6 deg from the "
               "analytic tool's mean fibre angle)", min=0.5, max=20.0),
+        Param("chamber", (400.0, 400.0), "mm", "the forming chamber's sides (Lx, Ly), centred on the part's "
+              "top view: the rim where the diaphragms are clamped and the lower chamber's walls",
+              kind="floats", min=100.0, max=2000.0),
     ] + PARAMS
 
-    params = in_sections(params, sections({"chamber": ("tool", "tool_mesh_h"), "preform": ("preform",),
+    params = in_sections(params, sections({"chamber": ("tool", "tool_mesh_h", "chamber"), "preform": ("preform",),
                                            "design": ("design_h", "strip_width")}))
 
     # ------------------------------------------------------------------ input checks
     @staticmethod
     def check(v: dict):
         check_common(v)
-        plate = TwistedPlate()
+        plate = _plate(v)
         if not v["preform_margin"] < plate.platform_width:
             raise ConfigError(f"parameter 'preform_margin': {v['preform_margin']} mm reaches beyond the platform "
                               f"({plate.platform_width} mm): the preform would hang off the part's platform")
@@ -104,7 +107,7 @@ class TwistedPlateForming:
         formed fibres measured against the design (``forming.deviation_figures``; the steered
         preform's formed mid-chord path, ``formed_fibre_path.csv``)."""
         comm = out.comm
-        plate = TwistedPlate()
+        plate = _plate(v)
         preform = TwistedPlateForming.preform(v)
         deviation = {}
 
@@ -129,6 +132,16 @@ class TwistedPlateForming:
                                             f"{100 * d['below_5']:.0f} % of the part under 5 deg")
 
         return form(v, out, plate, TwistedPlateForming.name, preform, evaluate, pictures)
+
+
+def _plate(v: dict) -> TwistedPlate:
+    """The twisted plate in the chamber of the parameters."""
+    if len(v["chamber"]) != 2:
+        raise ConfigError(f"parameter 'chamber': expected two sides (Lx, Ly), got {list(v['chamber'])}")
+    try:
+        return TwistedPlate(chamber=tuple(v["chamber"]))
+    except ValueError as err:
+        raise ConfigError(f"parameter 'chamber': {err}") from err
 
 
 def _flat_preform(v: dict):

@@ -63,6 +63,9 @@ class TwistedPlatePipeline:
         Param("ramp_smoothing", 0.05, "mm", "every forming run's contact smoothing while the pressure rises "
               "(twisted-plate-forming's ramp_smoothing; at 8 mm a preform of two or three courses finds its "
               "final equilibrium from 0.05 mm, not from that scene's 0.1)", min=0.0),
+        Param("chamber", (400.0, 400.0), "mm", "every forming run's chamber sides (Lx, Ly), centred on the part "
+              "(twisted-plate-forming's chamber: the lower chamber's walls shape the diaphragms' folds beside "
+              "the part)", kind="floats", min=100.0, max=2000.0),
         Param("projection", "mean", "", "the correction's projection onto CTS, per row of one strip width: "
               "'mean' (least squares in the slope) or 'midrange' (the middle of the row's 5th and 95th "
               "percentiles)", kind="str", choices=("mean", "midrange")),
@@ -77,7 +80,8 @@ class TwistedPlatePipeline:
 
     @staticmethod
     def check(v: dict):
-        pass
+        from .twisted_plate_forming import _plate
+        _plate(v)
 
     @staticmethod
     def run(v: dict, out):
@@ -103,6 +107,7 @@ class TwistedPlatePipeline:
         def forming(name, preform=""):
             s = stage(name, TwistedPlateForming, [f"h={v['h']}", f"degree={v['degree']}", "fields=false",
                                                   f"ramp_smoothing={v['ramp_smoothing']}",
+                                                  "chamber=" + ",".join(f"{c:g}" for c in v["chamber"]),
                                                   f"pictures={pictures}",
                                                   f"design_h={v['design_h']}", f"strip_width={v['strip_width']}",
                                                   *([f"preform={out.path(preform)}"] if preform else [])])
