@@ -15,6 +15,9 @@ The default study (P1 at 16, 8 and 4 mm, P2 at 16 and 12 mm, against P2 at 8 mm)
 fails keeps its last converged step, which is then compared: the column "reached" says so):
 
     .venv/bin/python benchmarks/bench_forming_convergence.py --reuse --reference p2-4:h=4,degree=2@2
+
+``--set KEY=VALUE`` gives every run a parameter (e.g. ``--set chamber=440,400`` and another
+``--out``: the same study in a wider chamber).
 """
 
 from __future__ import annotations
@@ -59,8 +62,9 @@ def mean_angle(plate: TwistedPlate, folder: Path) -> float:
     return float(np.sum(area[on] * angle[on]) / area[on].sum())
 
 
-def run(spec: str, out: Path, reuse: bool) -> tuple[str, dict, Path]:
+def run(spec: str, out: Path, reuse: bool, common: list[str]) -> tuple[str, dict, Path]:
     label, sets, ranks = parse(spec)
+    sets = [*common, *sets]
     folder = out / label
     if not (reuse and (folder / "summary.json").is_file()):
         folder.mkdir(parents=True, exist_ok=True)
@@ -85,17 +89,20 @@ def main():
     ap.add_argument("--run", action="append", help="label:key=value,...[@ranks] (repeatable)")
     ap.add_argument("--reference", default=DEFAULT_REFERENCE, help="the run the others are compared with")
     ap.add_argument("--reuse", action="store_true", help="take runs whose folder already holds a summary")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a scene parameter of every run, e.g. --set chamber=440,400 (repeatable)")
     ap.add_argument("--out", default=str(ROOT / "results" / "bench" / "forming_convergence"))
     args = ap.parse_args()
     out = Path(args.out)
     plate = TwistedPlate()
-    ref_label, ref, ref_folder = run(args.reference, out, args.reuse)
+    ref_label, ref, ref_folder = run(args.reference, out, args.reuse, args.set)
     reference = forming.read_formed_preform(ref_folder)
     ref_mean = mean_angle(plate, ref_folder)
     rows = []
     specs = [s for s in (args.run or DEFAULT_RUNS) if parse(s)[0] != ref_label]
     for spec in [*specs, args.reference]:
-        label, s, folder = (ref_label, ref, ref_folder) if spec == args.reference else run(spec, out, args.reuse)
+        label, s, folder = (ref_label, ref, ref_folder) if spec == args.reference else \
+            run(spec, out, args.reuse, args.set)
         d = forming.fibre_field_difference(plate, forming.read_formed_preform(folder), reference)
         f, p, angle = s["formed"], s["parameters"], mean_angle(plate, folder)
         rows.append({
