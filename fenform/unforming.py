@@ -716,6 +716,14 @@ def pullback_displacement(fmap: FormedMap, V, name: str = "u_pullback"):
 
 
 # ------------------------------------------------------------------ preform folders
+def write_trajectory(path, line):
+    """``fibre_path.csv``: one flat trajectory, rows (x_mm, y_mm) (the first two columns of
+    ``line``); what ``forming.FlatPreform.from_unforming`` reads."""
+    with open(path, "w") as f:
+        f.write("x_mm,y_mm\n")
+        f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in np.asarray(line, dtype=float)[:, :2])
+
+
 def write_courses(path, courses):
     """``course_paths.csv``: each CTS course's trajectory, rows (course, x_mm, y_mm)."""
     with open(path, "w") as f:
@@ -816,9 +824,7 @@ def write_corrected_preform(correction, previous, target, width: float, relaxati
     design = json.loads((correction / "summary.json").read_text())["parameters"]
     target.mkdir(parents=True, exist_ok=True)
     shutil.copy(correction / "outline.csv", target / "outline.csv")
-    with open(target / "fibre_path.csv", "w") as f:
-        f.write("x_mm,y_mm\n")
-        f.writelines(f"{x:.10g},{y:.10g}\n" for x, y in new)
+    write_trajectory(target / "fibre_path.csv", new)
     write_courses(target / "course_paths.csv", courses)
     _write_preform_summary(target, "correction", {
         "design_h": design["design_h"], "strip_width": design["strip_width"], "relaxation": relaxation,

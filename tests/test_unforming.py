@@ -219,7 +219,7 @@ def test_cts_projection_by_mean_or_midrange():
 def test_cts_courses_each_lay_their_own_trajectory(tmp_path):
     """Two courses, trajectories x = -30 + 0.1 y and x = 30 - 0.2 y: a point is laid by the course
     whose trajectory is nearest in x at its y (also beyond the trajectories' ends, continued
-    straight), with that trajectory's tangent; the courses' file reads back as written; a
+    straight), with that trajectory's tangent; the courses' and the trajectory's files read back as written; a
     preform folder with it forms with both; a malformed file is refused, naming it."""
     from fenform.forming import FlatPreform
 
@@ -235,7 +235,8 @@ def test_cts_courses_each_lay_their_own_trajectory(tmp_path):
     back = unforming.read_courses(tmp_path)
     assert len(back) == 2 and all(np.allclose(a, b, atol=1e-9) for a, b in zip(back, courses))
     (tmp_path / "outline.csv").write_text("x_mm,y_mm\n-60,0\n60,0\n60,200\n-60,200\n")
-    (tmp_path / "fibre_path.csv").write_text("x_mm,y_mm\n" + "".join(f"{a},{b}\n" for a, b in courses[1]))
+    unforming.write_trajectory(tmp_path / "fibre_path.csv", np.column_stack([courses[1], np.ones(len(y))]))
+    assert np.allclose(np.loadtxt(tmp_path / "fibre_path.csv", delimiter=",", skiprows=1), courses[1], atol=1e-9)
     pre = FlatPreform.from_unforming(tmp_path)
     angle = pre.fibre_angle(P[:, 0], P[:, 1])
     assert np.allclose(np.column_stack([np.cos(angle), np.sin(angle)]), t[:, :2], atol=1e-12)

@@ -17,8 +17,9 @@ import numpy as np
 import ufl
 from mpi4py import MPI
 
-from .. import compat, drape, fibres, plot, post
+from .. import compat, drape, fibres, plot, post, unforming
 from ..config import ConfigError, Param
+from ..io import on_rank0
 from ..kinematics import Sheet
 from ..mould import REGION_NAMES, TwistedPlate
 
@@ -106,7 +107,7 @@ class TwistedPlateDesign:
         out.summary["kinematic"] = {"shear_deg_min": float(shear.min()), "shear_deg_max": float(shear.max()),
                                     "flat_nodes": int(fmask.sum())}
         mid = flat[:, j0][fmask[:, j0]]
-        out.write_csv("fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b in mid])
+        on_rank0(out.comm, unforming.write_trajectory, out.path("fibre_path.csv"), mid)
         d_out = post.nodal(design.d, design.mesh, name="signed_distance")
         a_out = post.nodal(fibres.fibre_direction(Sheet(design.mesh), design.d), design.mesh, (3,),
                            name="fibre_direction")

@@ -252,13 +252,13 @@ class TwistedPlateUnforming:
             out.write_displaced("flat_preform", u_flat, list(fields[method].values()))
             out.write_surface("cts_preform", cts["points"], cts["triangles"], {"fibre_direction": cts["fibres"]},
                               formats=("vtu",))
-            out.write_csv("fibre_path.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in trajectory])
+            on_rank0(out.comm, unforming.write_trajectory, out.path("fibre_path.csv"), trajectory)
             on_rank0(out.comm, unforming.write_courses, out.path("course_paths.csv"), courses)
             R, t = fit  # the kinematic un-drape's trajectories, placed on the chosen method's
             kin_courses = [unforming.limit_steering(kin[:, j][mask[:, j]] @ R.T + t, v["min_steering_radius"])
                            for j in js]
-            out.write_csv("kinematic_fibre_path.csv", ["x_mm", "y_mm"],
-                          [(float(a), float(b)) for a, b in kin_courses[len(js) // 2]])
+            on_rank0(out.comm, unforming.write_trajectory, out.path("kinematic_fibre_path.csv"),
+                     kin_courses[len(js) // 2])
             on_rank0(out.comm, unforming.write_courses, out.path("kinematic_course_paths.csv"), kin_courses)
             outline = chosen["outline"]
             out.write_csv("outline.csv", ["x_mm", "y_mm"], [(float(a), float(b)) for a, b, *_ in outline])
