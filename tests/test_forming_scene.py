@@ -347,10 +347,10 @@ def test_forming_with_preform_bending_on_the_p2_stack(tmp_path_factory, coarse_d
 def test_the_chamber_parameter_moves_the_walls():
     """``chamber`` sizes the rectangle the diaphragms are clamped on: the lower chamber's walls
     stand at its edges, centred where the default's are (on the part's top view)."""
-    from fenform.scenes.twisted_plate_forming import _plate
+    from fenform.scenes.twisted_plate_forming import TwistedPlateForming
 
     default = forming.chamber_walls(TwistedPlate())
-    wide = forming.chamber_walls(_plate(_values(chamber="440,380")[1]))
+    wide = forming.chamber_walls(TwistedPlateForming.plate(_values(chamber="440,380")[1]))
     x = [float(w.point[0]) for w in wide if w.name.startswith("wall x")]
     y = [float(w.point[1]) for w in wide if w.name.startswith("wall y")]
     assert x[1] - x[0] == pytest.approx(440.0) and y[1] - y[0] == pytest.approx(380.0)

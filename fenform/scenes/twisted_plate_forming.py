@@ -81,7 +81,7 @@ class TwistedPlateForming:
     @staticmethod
     def check(v: dict):
         check_common(v)
-        plate = _plate(v)
+        plate = TwistedPlateForming.plate(v)
         if not v["preform_margin"] < plate.platform_width:
             raise ConfigError(f"parameter 'preform_margin': {v['preform_margin']} mm reaches beyond the platform "
                               f"({plate.platform_width} mm): the preform would hang off the part's platform")
@@ -96,6 +96,16 @@ class TwistedPlateForming:
             check_outline(_flat_preform(v).outline, plate, f"parameter 'preform' ('{v['preform']}')")
 
     @staticmethod
+    def plate(v: dict) -> TwistedPlate:
+        """The twisted plate in the chamber of the parameters (``chamber``)."""
+        if len(v["chamber"]) != 2:
+            raise ConfigError(f"parameter 'chamber': expected two sides (Lx, Ly), got {list(v['chamber'])}")
+        try:
+            return TwistedPlate(chamber=tuple(v["chamber"]))
+        except ValueError as err:
+            raise ConfigError(f"parameter 'chamber': {err}") from err
+
+    @staticmethod
     def preform(v: dict):
         """The flat preform of the parameters: None (the UD surrogate) or a ``forming.FlatPreform``."""
         return _flat_preform(v) if v["preform"] else None
@@ -107,7 +117,7 @@ class TwistedPlateForming:
         formed fibres measured against the design (``forming.deviation_figures``; the steered
         preform's formed mid-chord path, ``formed_fibre_path.csv``)."""
         comm = out.comm
-        plate = _plate(v)
+        plate = TwistedPlateForming.plate(v)
         preform = TwistedPlateForming.preform(v)
         deviation = {}
 
@@ -132,16 +142,6 @@ class TwistedPlateForming:
                                             f"{100 * d['below_5']:.0f} % of the part under 5 deg")
 
         return form(v, out, plate, TwistedPlateForming.name, preform, evaluate, pictures)
-
-
-def _plate(v: dict) -> TwistedPlate:
-    """The twisted plate in the chamber of the parameters."""
-    if len(v["chamber"]) != 2:
-        raise ConfigError(f"parameter 'chamber': expected two sides (Lx, Ly), got {list(v['chamber'])}")
-    try:
-        return TwistedPlate(chamber=tuple(v["chamber"]))
-    except ValueError as err:
-        raise ConfigError(f"parameter 'chamber': {err}") from err
 
 
 def _flat_preform(v: dict):

@@ -80,8 +80,8 @@ class TwistedPlatePipeline:
 
     @staticmethod
     def check(v: dict):
-        from .twisted_plate_forming import _plate
-        _plate(v)
+        from .twisted_plate_forming import TwistedPlateForming
+        TwistedPlateForming.plate(v)
 
     @staticmethod
     def run(v: dict, out):
