@@ -17,9 +17,9 @@
 # 1. the design: the geodesic parallels of the mid-chord curve (`fibres.design_preform`);
 # 2. the UD surrogate formed (`twisted-plate-forming`);
 # 3. the un-forming through its history (`twisted-plate-unforming`): the flat CTS preform, in
-#    two courses;
-# 4. that preform formed again (the first pass), and the kinematic un-drape's trajectory formed
-#    on the same outline (the fast baseline);
+#    two courses, and the kinematic un-drape's trajectories;
+# 4. the kinematic un-drape's trajectories formed on that outline (the fast baseline), the
+#    un-forming through that forming, and its CTS preform formed (the first pass);
 # 5. one correction (`unforming.write_corrected_preform`) and its pass.
 #
 # Units: mm, MPa. The forming mesh is `FENFORM_DEMO_H` (8 mm by default, `make demo`'s; the
@@ -86,17 +86,24 @@ say(f"un-formed: two CTS courses, trajectory radius >= {flat['cts']['steering_ra
     f"{flat['cts']['fibre_error_on_part_deg']['p95']:.2f} deg over the part")
 
 # %% [markdown]
-# ## 4. The first pass, and the kinematic baseline
+# ## 4. The kinematic baseline, and the first pass
 # The forming scene takes an un-forming run's folder as its preform: the flat outline, with
 # the fibres along the CTS trajectory. The kinematic un-drape's trajectory gets a folder of its
-# own on the same outline.
+# own on the same outline, and is formed: the fast baseline. Its forming is a steered
+# preform's, nearer the first pass's own than the UD surrogate's, so the first pass is
+# un-formed through it (the pipeline's default, `surrogate = kinematic`) and formed.
 
 # %%
-first = scenes.run("twisted-plate-forming", out / "pass0", comm=comm, preform=str(out / "unforming"), **forming)
 on_rank0(comm, unforming.write_kinematic_preform, out / "unforming", out / "kinematic_preform")
 comm.Barrier()
 kinematic = scenes.run("twisted-plate-forming", out / "kinematic", comm=comm, preform=str(out / "kinematic_preform"),
                        **forming)
+flat = scenes.run("twisted-plate-unforming", out / "kinematic_unforming", comm=comm,
+                  forming=str(out / "kinematic"), design_h=design_h, courses=2, pictures=False)
+say(f"un-formed through the kinematic baseline's forming: tows against the flat fibres p95 "
+    f"{flat['cts']['fibre_error_on_part_deg']['p95']:.2f} deg over the part")
+first = scenes.run("twisted-plate-forming", out / "pass0", comm=comm, preform=str(out / "kinematic_unforming"),
+                   **forming)
 
 # %% [markdown]
 # ## 5. One correction
@@ -107,8 +114,8 @@ kinematic = scenes.run("twisted-plate-forming", out / "kinematic", comm=comm, pr
 # %%
 scenes.run("twisted-plate-unforming", out / "correction1", comm=comm, forming=str(out / "pass0"), method="pullback",
            design_h=design_h, pictures=False)
-on_rank0(comm, unforming.write_corrected_preform, out / "correction1", out / "unforming", out / "preform1", 4.0,
-         1.0, 50.0)
+on_rank0(comm, unforming.write_corrected_preform, out / "correction1", out / "kinematic_unforming",
+         out / "preform1", 4.0, 1.0, 50.0)
 comm.Barrier()
 second = scenes.run("twisted-plate-forming", out / "pass1", comm=comm, preform=str(out / "preform1"), **forming)
 

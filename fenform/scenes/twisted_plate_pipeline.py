@@ -3,12 +3,16 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
 
 * ``surrogate/``: ``twisted-plate-forming`` of the UD surrogate at ``h`` (its deviation from the
   design is the contrast).
-* ``unforming/``: ``twisted-plate-unforming`` through it (``method``): the flat preform and its
-  CTS trajectory.
-* ``pass0/``: ``twisted-plate-forming`` of that CTS preform (``preform=unforming/``): the first
-  pass, measured against the design.
+* ``unforming/``: ``twisted-plate-unforming`` through it (``method``): the flat preform, its
+  CTS trajectory and the kinematic un-drape's.
 * ``kinematic/`` (``kinematic_baseline``): the same outline with the kinematic un-drape's
   trajectory (``kinematic_preform/``), formed and measured: the fast baseline.
+* ``kinematic_unforming/`` (``surrogate`` = ``kinematic``, the default): the un-forming through
+  the kinematic baseline's forming instead. A steered preform's forming is nearer the first
+  pass's own than the UD surrogate's: the diaphragms fold and the preform slides as they will
+  when the first pass is formed (docs/performance.md, section 14).
+* ``pass0/``: ``twisted-plate-forming`` of the CTS preform of the first pass's un-forming
+  (``unforming/`` or ``kinematic_unforming/``): the first pass, measured against the design.
 * the correction loop, for k = 1 .. ``max_iterations``: ``correction<k>/`` pulls the design
   back through the last pass's own forming map (``twisted-plate-unforming``, ``pullback``); its
   flat fibres over the part, projected onto what CTS lays, move the trajectory by
@@ -35,7 +39,7 @@ import logging
 import numpy as np
 
 from .. import plot, unforming
-from ..config import Param, resolve
+from ..config import ConfigError, Param, resolve
 from ..io import RunOutput, on_rank0
 
 log = logging.getLogger("fenform")
@@ -59,7 +63,7 @@ class TwistedPlatePipeline:
               "the pulled-back design", min=0.0, min_inclusive=False, max=1.0),
         Param("courses", 2, "", "CTS courses across the chord, each with its own trajectory (twisted-plate-"
               "unforming's courses; Sun et al. laid two tapes); every correction corrects each course",
-              kind="int", min=1, max=8),
+              kind="int", min=1, max=16),
         Param("ramp_smoothing", 0.05, "mm", "every forming run's contact smoothing while the pressure rises "
               "(twisted-plate-forming's ramp_smoothing; at 8 mm a preform of two or three courses finds its "
               "final equilibrium from 0.05 mm, not from that scene's 0.1)", min=0.0),
@@ -73,8 +77,12 @@ class TwistedPlatePipeline:
               "trajectory, un-formed or corrected, is held to it (0: no limit)", min=0.0),
         Param("tolerance", 0.1, "deg", "stop when the deviation's 95th percentile improves by less than this",
               min=0.0),
+        Param("surrogate", "kinematic", "", "the forming the first pass is un-formed through: 'ud' (the UD "
+              "surrogate's, Sun et al.'s) or 'kinematic' (the kinematic baseline's, a steered preform whose "
+              "forming is nearer the first pass's own)", kind="str", choices=("ud", "kinematic")),
         Param("kinematic_baseline", True, "", "also form the kinematic un-drape's trajectory (the fast "
-              "baseline the FE un-forming must beat; ``kinematic/``)", kind="bool"),
+              "baseline the FE un-forming must beat; ``kinematic/``; the kinematic surrogate needs it)",
+              kind="bool"),
         Param("pictures", True, "", "write PNG pictures in every stage", kind="bool"),
     ]
 
@@ -82,6 +90,9 @@ class TwistedPlatePipeline:
     def check(v: dict):
         from .twisted_plate_forming import TwistedPlateForming
         TwistedPlateForming.plate(v)
+        if v["surrogate"] == "kinematic" and not v["kinematic_baseline"]:
+            raise ConfigError("parameter 'kinematic_baseline': the kinematic surrogate is the kinematic "
+                              "baseline's forming (set surrogate=ud to run without it)")
 
     @staticmethod
     def run(v: dict, out):
@@ -116,19 +127,25 @@ class TwistedPlatePipeline:
 
         _, surrogate = forming("surrogate")
         out.summary["surrogate"] = surrogate
-        unformed = stage("unforming", TwistedPlateUnforming,
-              [f"forming={out.path('surrogate')}", f"method={v['method']}", f"design_h={v['design_h']}",
-               f"strip_width={v['strip_width']}", f"min_steering_radius={v['min_steering_radius']}",
-               f"courses={v['courses']}",
-               f"pictures={pictures}"])
-        _, first = forming("pass0", "unforming")
-        first["cts_floor_deg"] = unformed["cts"]["fibre_error_on_part_deg"]
-        out.summary["passes"].append(first)
+
+        def unform(name, through):
+            return stage(name, TwistedPlateUnforming,
+                         [f"forming={out.path(through)}", f"method={v['method']}", f"design_h={v['design_h']}",
+                          f"strip_width={v['strip_width']}", f"min_steering_radius={v['min_steering_radius']}",
+                          f"courses={v['courses']}", f"pictures={pictures}"])
+
+        unformed, preform = unform("unforming", "surrogate"), "unforming"
         if v["kinematic_baseline"]:
             on_rank0(comm, unforming.write_kinematic_preform, out.path("unforming"), out.path("kinematic_preform"))
             comm.Barrier()
             _, out.summary["kinematic"] = forming("kinematic", "kinematic_preform")
-        best, preform = first, "unforming"
+        if v["surrogate"] == "kinematic":
+            unformed, preform = unform("kinematic_unforming", "kinematic"), "kinematic_unforming"
+        _, first = forming("pass0", preform)
+        first["cts_floor_deg"] = unformed["cts"]["fibre_error_on_part_deg"]
+        first["unformed_through"] = "kinematic" if v["surrogate"] == "kinematic" else "surrogate"
+        out.summary["passes"].append(first)
+        best = first
         for k in range(1, v["max_iterations"] + 1):
             last = out.summary["passes"][-1]
             stage(f"correction{k}", TwistedPlateUnforming,

@@ -125,7 +125,7 @@ class TwistedPlateUnforming:
               "un-formed trajectory is held to it (unforming.limit_steering; 0: no limit)", min=0.0),
         Param("courses", 1, "", "CTS courses across the chord, each laying translates of its own trajectory "
               "(the flat image of the design's fibre line at its centre); a point's tows are those of the "
-              "nearest course", kind="int", min=1, max=8),
+              "nearest course", kind="int", min=1, max=16),
         Param("pictures", True, "", "write PNG pictures", kind="bool"),
     ]
 
