@@ -1,5 +1,7 @@
-"""The scene ``twisted-plate-pipeline`` end to end at a coarse mesh: surrogate forming,
-un-forming, the steered first pass and one correction, each stage's output in its folder."""
+"""The scene ``twisted-plate-pipeline``: its input checks, and the scene end to end at a coarse
+mesh (the UD surrogate's forming, the un-forming through it, the kinematic baseline formed, the
+un-forming through the baseline's forming, the steered first pass and up to two corrections),
+each stage's output in its folder."""
 
 from __future__ import annotations
 
@@ -13,9 +15,9 @@ from fenform.scenes import load, run
 
 
 @pytest.mark.parametrize("kw, match", [
-    ({"kinematic_baseline": "false"}, "parameter 'kinematic_baseline': the kinematic surrogate"),
-    ({"surrogate": "flat"}, "surrogate"),
-    ({"courses": 17}, "courses"),
+    ({"kinematic_baseline": "false"}, "parameter 'kinematic_baseline': false needs surrogate=ud"),
+    ({"surrogate": "flat"}, "parameter 'surrogate'"),
+    ({"courses": 17}, "parameter 'courses'"),
     ({"chamber": "200,400"}, "parameter 'chamber'"),
 ])
 def test_pipeline_refuses_bad_input(kw, match):
@@ -23,7 +25,7 @@ def test_pipeline_refuses_bad_input(kw, match):
         load("twisted-plate-pipeline", [f"{k}={v}" for k, v in kw.items()])
 
 
-def test_pipeline_runs_the_ud_surrogate_without_the_baseline():
+def test_pipeline_accepts_the_ud_surrogate_without_the_baseline():
     _, v = load("twisted-plate-pipeline", ["surrogate=ud", "kinematic_baseline=false"])
     assert v["surrogate"] == "ud" and not v["kinematic_baseline"]
 
@@ -42,7 +44,9 @@ def test_pipeline_first_pass_and_correction(tmp_path_factory, comm):
     improve by the tolerance or after max_iterations and keeps the best pass; every stage
     completed, in its own folder. Each run's deviation distribution is the inverse of its
     area-weighted CDF: non-decreasing, from 0 to the max, through the p95 and the median. (The
-    correction's convergence is tested on a map with a known fixed point, test_unforming.py.)"""
+    correction's convergence is tested on a map with a known fixed point, test_unforming.py; here,
+    with two courses near their floor, no correction need improve on the first pass: measured
+    p95 3.37 -> 3.20 -> 3.60 deg, the mean 0.96 -> 1.10 -> 1.02 deg.)"""
     out = comm.bcast(str(tmp_path_factory.mktemp("pipeline")) if comm.rank == 0 else None, root=0)
     s = run("twisted-plate-pipeline", out, comm=comm, h=16.0, design_h=8.0, max_iterations=2, courses=2,
             pictures=False)

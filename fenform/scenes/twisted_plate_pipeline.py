@@ -9,8 +9,10 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
   trajectory (``kinematic_preform/``), formed and measured: the fast baseline.
 * ``kinematic_unforming/`` (``surrogate`` = ``kinematic``, the default): the un-forming through
   the kinematic baseline's forming instead. A steered preform's forming is nearer the first
-  pass's own than the UD surrogate's: the diaphragms fold and the preform slides as they will
-  when the first pass is formed (docs/performance.md, section 14).
+  pass's own than the UD surrogate's: its diaphragms fold and its preform slides more nearly as
+  they do when the first pass is formed (docs/performance.md, section 14). A ``courses`` the
+  design has too few root-to-tip fibre lines for is refused by the un-forming stage, after the
+  surrogate forming.
 * ``pass0/``: ``twisted-plate-forming`` of the CTS preform of the first pass's un-forming
   (``unforming/`` or ``kinematic_unforming/``): the first pass, measured against the design.
 * the correction loop, for k = 1 .. ``max_iterations``: ``correction<k>/`` pulls the design
@@ -25,7 +27,8 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
 and top view: mean, median, p95, max, the area fractions under 2 and 5 deg, the quantiles), the
 formed fibre angle, coverage, dofs and solve time, and the CTS floor (``cts_floor_deg``: the
 angle, over the part, between the flat fibres that would form onto the design and the tows the
-pass lays; a CTS preform's deviation cannot be expected below it); the best pass.
+pass lays; a CTS preform's deviation cannot be expected below it), and for the first pass the
+forming it was un-formed through (``unformed_through``: ``ud`` or ``kinematic``); the best pass.
 ``convergence.png``: the p95 and the mean per pass, the CTS floor's p95, the surrogate's p95
 for contrast; ``deviation_cdf.png``: the deviation's distribution over the part for the UD
 surrogate, the kinematic baseline and every pass.
@@ -91,8 +94,8 @@ class TwistedPlatePipeline:
         from .twisted_plate_forming import TwistedPlateForming
         TwistedPlateForming.plate(v)
         if v["surrogate"] == "kinematic" and not v["kinematic_baseline"]:
-            raise ConfigError("parameter 'kinematic_baseline': the kinematic surrogate is the kinematic "
-                              "baseline's forming (set surrogate=ud to run without it)")
+            raise ConfigError("parameter 'kinematic_baseline': false needs surrogate=ud (the default, "
+                              "surrogate=kinematic, un-forms the first pass through the baseline's forming)")
 
     @staticmethod
     def run(v: dict, out):
@@ -143,7 +146,7 @@ class TwistedPlatePipeline:
             unformed, preform = unform("kinematic_unforming", "kinematic"), "kinematic_unforming"
         _, first = forming("pass0", preform)
         first["cts_floor_deg"] = unformed["cts"]["fibre_error_on_part_deg"]
-        first["unformed_through"] = "kinematic" if v["surrogate"] == "kinematic" else "surrogate"
+        first["unformed_through"] = v["surrogate"]
         out.summary["passes"].append(first)
         best = first
         for k in range(1, v["max_iterations"] + 1):
