@@ -5,6 +5,7 @@ each stage's output in its folder."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -72,3 +73,31 @@ def test_pipeline_first_pass_and_correction(tmp_path_factory, comm):
         for name in ("surrogate", "unforming", "kinematic_preform", "kinematic", "kinematic_unforming", "pass0",
                      "correction1", "preform1", "pass1"):
             assert (Path(out) / name / "summary.json").exists(), name
+
+
+@pytest.mark.slow
+@pytest.mark.serial
+def test_a_failed_correction_ends_the_loop_and_keeps_the_passes(tmp_path, monkeypatch):
+    """A correction whose forming fails (a SolverError, injected here into the first
+    correction's forming) ends the loop: the scene completes with the passes before it, the
+    failed stage is recorded as failed (its own summary too), ``loop_stopped`` names the
+    correction and the error, and the best pass is among the passes that completed."""
+    from fenform.scenes.twisted_plate_forming import TwistedPlateForming
+    from fenform.solvers import SolverError
+
+    form = TwistedPlateForming.run
+
+    def form_or_fail(v, out):
+        if str(v["preform"]).endswith("preform1"):
+            raise SolverError("no static equilibrium found (injected)")
+        return form(v, out)
+
+    monkeypatch.setattr(TwistedPlateForming, "run", staticmethod(form_or_fail))
+    s = run("twisted-plate-pipeline", tmp_path, h=16.0, design_h=8.0, max_iterations=2, courses=1, surrogate="ud",
+            kinematic_baseline=False, pictures=False)
+    assert s["status"] == "completed"
+    assert s["stages"]["pass1"]["status"] == "failed" and s["stages"]["correction1"]["status"] == "completed"
+    assert "correction 1" in s["loop_stopped"] and "(injected)" in s["loop_stopped"]
+    assert [p["stage"] for p in s["passes"]] == ["pass0"] and s["best"]["stage"] == "pass0"
+    assert json.loads((tmp_path / "pass1" / "summary.json").read_text())["status"] == "failed"
+    assert "pass2" not in s["stages"]

@@ -21,7 +21,9 @@ forming -> deviation -> correction, each stage a scene run of its own in a sub-f
   ``relaxation`` of the way (``unforming.write_corrected_preform``); ``preform<k>/`` holds the new
   preform (the design's pulled-back outline and the corrected trajectory) and ``pass<k>/`` its
   forming. The loop stops when the 95th percentile of the deviation improves by less than
-  ``tolerance`` (or grows), or after ``max_iterations``; the best pass is reported.
+  ``tolerance`` (or grows), or after ``max_iterations``, or when a correction's forming fails
+  (a ``SolverError``: its stage is recorded as failed, ``loop_stopped`` says why, and the scene
+  completes with the passes before it); the best pass is reported.
 
 ``summary.json``: every stage's folder, time and status; per pass the deviation (tangent plane
 and top view: mean, median, p95, max, the area fractions under 2 and 5 deg, the quantiles), the
@@ -44,6 +46,7 @@ import numpy as np
 from .. import plot, unforming
 from ..config import ConfigError, Param, resolve
 from ..io import RunOutput, on_rank0
+from ..solvers import SolverError
 
 log = logging.getLogger("fenform")
 
@@ -108,15 +111,18 @@ class TwistedPlatePipeline:
         pictures = "true" if v["pictures"] else "false"
 
         def stage(name, cls, overrides):
-            with out.stage(name):
-                values = resolve(cls.params, None, overrides)
-                cls.check(values)
-                sub = RunOutput(out.path(name), comm)
-                s = execute(cls, values, sub)
-            out.summary["stages"][name] = {"folder": name, "status": s["status"],
-                                           "time_s": out.summary["wall_time_s"][name]}
-            out.write_summary()
-            return s
+            sub = None
+            try:
+                with out.stage(name):
+                    values = resolve(cls.params, None, overrides)
+                    cls.check(values)
+                    sub = RunOutput(out.path(name), comm)
+                    return execute(cls, values, sub)
+            finally:  # a failed stage is recorded as such, with its folder (and its error.log)
+                out.summary["stages"][name] = {"folder": name,
+                                               "status": sub.summary.get("status", "failed") if sub else "failed",
+                                               "time_s": out.summary["wall_time_s"].get(name, 0.0)}
+                out.write_summary()
 
         def forming(name, preform=""):
             s = stage(name, TwistedPlateForming, [f"h={v['h']}", f"degree={v['degree']}", "fields=false",
@@ -159,7 +165,13 @@ class TwistedPlatePipeline:
                      v["projection"])
             comm.Barrier()
             preform = f"preform{k}"
-            _, record = forming(f"pass{k}", preform)
+            try:
+                _, record = forming(f"pass{k}", preform)
+            except SolverError as err:  # the loop ends; the passes before it stand
+                out.summary["loop_stopped"] = (f"the forming of correction {k}'s preform failed ({err}); "
+                                               "the loop stops at the passes before it")
+                log.warning("correction %d: %s", k, out.summary["loop_stopped"])
+                break
             record["iteration"] = k
             record["cts_floor_deg"] = json.loads((out.path(preform) / "summary.json").read_text())[
                 "cts_fibre_error_on_part_deg"]
