@@ -303,3 +303,47 @@ class LayeredSheet:
             weight = local.getArray()[0::3].copy()
         w.destroy()
         return np.flatnonzero(weight == 0.0).astype(np.int32)
+
+
+class StackedSheets:
+    """n sheets on one reference mesh (the plies of a stack that slide over each other) as one
+    unknown U = (u_0, ..., u_(n-1)), 3n components: ``sheets[k]`` is ply k's ``Sheet`` (its own
+    displacement ``sheets[k].u``), ``tests[k]`` the test function of that ply.
+
+    Forms are written per ply as usual, in ``sheets[k].u`` and ``tests[k]``, and carried to the
+    unknown by ``on_unknown(form)`` (UFL ``replace``); ``sync()`` copies U's blocks into the
+    plies' displacements, so everything written for one sheet (tool contacts, outputs, checks)
+    reads its ply. The object stands for a sheet in ``NonlinearProblem``: ``mesh``, ``degree``,
+    ``V`` and ``u`` are those of the unknown. Raises ValueError for n < 1.
+    """
+
+    def __init__(self, mesh, n: int, degree: int = 1):
+        if not (isinstance(n, (int, np.integer)) and n >= 1):
+            raise ValueError(f"StackedSheets: n must be a positive integer (plies), got {n!r}")
+        self.mesh, self.degree, self.n = mesh, degree, int(n)
+        self.sheets = [Sheet(mesh, degree=degree) for _ in range(self.n)]
+        self.V = compat.function_space(mesh, "Lagrange", degree, (3 * self.n,))
+        self.u = dolfinx.fem.Function(self.V, name="plies_displacement")
+        if not np.array_equal(compat.dofmap_array(self.V), compat.dofmap_array(self.sheets[0].V)):
+            raise RuntimeError("StackedSheets: the 3n- and 3-component spaces number their nodes differently")
+        self.tests = [ufl.TestFunction(s.V, part=k) for k, s in enumerate(self.sheets)]
+        U, T = self.u, ufl.TestFunction(self.V)
+        self.test = T
+        self._map = {}
+        for k, s in enumerate(self.sheets):
+            self._map[s.u] = ufl.as_vector([U[3 * k + i] for i in range(3)])
+            self._map[self.tests[k]] = ufl.as_vector([T[3 * k + i] for i in range(3)])
+
+    def on_unknown(self, form):
+        """A form written in the plies' (u_k, tests[k]) as a form in U and its test function."""
+        return ufl.replace(form, self._map)
+
+    def ply(self, k: int):
+        """Ply k's block of an array of U's layout (a view, (nodes, 3))."""
+        return self.u.x.array.reshape(-1, self.n, 3)[:, k]
+
+    def sync(self):
+        """U -> the plies' displacements (ghosts included: the node numbering is the same)."""
+        a = self.u.x.array.reshape(-1, self.n, 3)
+        for k, s in enumerate(self.sheets):
+            s.u.x.array.reshape(-1, 3)[:] = a[:, k]

@@ -147,6 +147,9 @@ class NonlinearProblem:
         residual; a fresh factorisation's solve, as with reuse_lu = 0, is not checked), and
         ``ksp_max_it`` and ``ksp_gmres_restart`` 2n and ``ksp_rtol`` 1e-10 unless given.
         ``factorisations`` counts them.
+    residual_terms: optional callable ``residual_terms(b)`` adding to the assembled residual (the
+        owned rows of the PETSc Vec ``b``, after the ghosts' contributions are summed and before
+        the Dirichlet rows are set; ``contact.PlyInterface.add_residual``), after ``update``.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
         outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets
@@ -176,7 +179,8 @@ class NonlinearProblem:
                  check: Callable | None = None, jit_options: dict | None = None,
                  update: Callable | None = None, max_step: float | None = None,
                  jacobian_terms: Callable | None = None, reuse_lu: int = 0,
-                 step_limiter: Callable | None = None, stagnation: int | None = None):
+                 step_limiter: Callable | None = None, stagnation: int | None = None,
+                 residual_terms: Callable | None = None):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
         if stagnation is not None and not (isinstance(stagnation, (int, np.integer)) and stagnation >= 3):
@@ -199,6 +203,7 @@ class NonlinearProblem:
         self.update = update
         self.step_limiter = step_limiter
         self.jacobian_terms = jacobian_terms
+        self.residual_terms = residual_terms
         self.jacobian_scale = 1.0
         self.prefix = prefix
         self.options = parallel_lu({**DEFAULT_OPTIONS, **(options or {})}, u.function_space.mesh.comm)
@@ -339,6 +344,8 @@ class NonlinearProblem:
             # (positional: the scale is "scale" in dolfinx 0.5, "alpha" in 0.9)
             dolfinx.fem.petsc.apply_lifting(b, [self.J_form], [self.bcs], [x], -1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        if self.residual_terms is not None:
+            self.residual_terms(b)
         dolfinx.fem.petsc.set_bc(b, self.bcs, x, -1.0)
 
     def _bcs_violated(self, x) -> bool:
