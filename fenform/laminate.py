@@ -72,13 +72,19 @@ class PlyStack:
         a = np.radians(angle_deg)
         return ufl.as_vector([float(np.cos(a)), float(np.sin(a))])
 
-    def membrane_energy(self, sheet, u_n, dt, u=None):
-        """Pi_m per unit reference area (UFL) for a step of ``dt`` from ``u_n``."""
-        return self.membrane.energy(sheet, u_n, dt, u=u, fibre=[self.fibre(a) for a in self.angles])
+    def _fibres(self, plies):
+        plies = range(len(self.angles)) if plies is None else plies
+        return [self.fibre(self.angles[k]) for k in plies]
 
-    def bending_form(self, sheet, u=None, region=None):
-        """Pi_b as a UFL form (cells and facets; ``bending.OrthotropicBending.energy_form``)."""
-        return self.bending.energy_form(sheet, u=u, region=region, fibre=[self.fibre(a) for a in self.angles])
+    def membrane_energy(self, sheet, u_n, dt, u=None, plies=None):
+        """Pi_m per unit reference area (UFL) for a step of ``dt`` from ``u_n``: of the plies of the
+        indices ``plies`` (default all; one, for a stack whose plies move apart)."""
+        return self.membrane.energy(sheet, u_n, dt, u=u, fibre=self._fibres(plies))
+
+    def bending_form(self, sheet, u=None, region=None, plies=None):
+        """Pi_b as a UFL form (cells and facets; ``bending.OrthotropicBending.energy_form``) of the
+        plies of the indices ``plies`` (default all)."""
+        return self.bending.energy_form(sheet, u=u, region=region, fibre=self._fibres(plies))
 
     def ply_kinematics(self, sheet, angle_deg: float, u=None):
         """(fibre direction in 3D, intra-ply shear angle (rad), fibre strain) of the ply at

@@ -94,3 +94,33 @@ def test_the_fibres_keep_their_length_and_the_fields_are_written(dome_run):
 def test_bad_input_is_refused_naming_the_parameter(key, value, match, tmp_path):
     with pytest.raises(ConfigError, match=match):
         scenes.run("dome-thermoforming", str(tmp_path), **{key: value})
+
+
+SLIDING = {**RUN, "interface": "sliding", "final_distance": 51.8, "snapshots": (51.8,)}
+
+
+@pytest.fixture(scope="module")
+def sliding_run(tmp_path_factory, comm):
+    folder = tmp_path_factory.mktemp("dome_sliding") if comm.rank == 0 else None
+    folder = comm.bcast(str(folder) if folder else None, root=0)
+    return folder, scenes.run("dome-thermoforming", folder, comm=comm, **SLIDING)
+
+
+def test_sliding_plies_carry_the_blank_and_write_each_plys_surface(sliding_run):
+    """The plies' interface forces are internal: the tools, holders, film and inertia still carry
+    the blank's weight; each ply is written with its own shape and its slip on the ply below."""
+    folder, s = sliding_run
+    assert s["status"] == "completed" and s["interface"] == "sliding"
+    for step in s["steps"]:
+        carried = sum(step[k] for k in ("male_force_z_N", "female_force_z_N", "holder_force_z_N", "film_force_z_N",
+                                        "inertia_and_drag_force_z_N"))
+        assert carried == pytest.approx(s["weight_N"], abs=1e-5)
+    snap = s["snapshots"][-1]
+    (iface,) = snap["interfaces"]
+    assert np.isfinite(iface["slip_max_mm"]) and iface["slip_max_mm"] >= iface["slip_mean_mm"] >= 0.0
+    # the plies stay together: their openings within the adhesive's elastic start (0.1 mm)
+    assert -0.1 < iface["opening_min_mm"] <= iface["opening_max_mm"] < 0.1
+    for k in (0, 1):
+        m = meshio.read(f"{folder}/snapshot_51.8mm_ply{k}.vtu")
+        assert np.all(np.isfinite(m.points)) and f"ply{k}_shear_deg" in m.cell_data
+    assert "interface0_slip_mm" in meshio.read(f"{folder}/snapshot_51.8mm_ply0.vtu").cell_data

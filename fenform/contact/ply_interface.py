@@ -4,7 +4,9 @@ Two plies of a ``kinematics.StackedSheets`` (one reference mesh, each ply its ow
 slide over each other by tens of millimetres. Every node i of the *lower* ply, at p_i, is paired
 with the closest point of the *upper* ply's current surface, the triangulation of its nodes (a P2
 cell's six nodes split into four triangles, a P1 cell is one), q(xi_i) = sum_a N_a(xi_i) q_a,
-with n_i the unit normal of that triangle (on the side of the reference +z). The plies'
+with n_i the unit normal there (the nodes' normals, each the area-weighted mean of its
+triangles', interpolated: continuous where the closest point passes from one triangle to the
+next; on the side of the reference +z). The plies'
 mid-surfaces coincide at rest (a stack's thickness enters through its tools' offsets), so the
 opening
 
@@ -46,9 +48,9 @@ step (a node sliding off the edge does not switch Newton's residual on and off w
 
 Every term depends on p_i - sum_a N_a q_a: the forces on the partner's nodes are -N_a times
 node i's (equal and opposite). The residual is the gradient of the energy with the pairing
-recomputed at every iterate (at a closest point inside a triangle q - p lies along n_i: the
-projection's envelope; at a kink between two triangles it lies off the normal and the residual
-misses the kink's term), the tangent ``add_jacobian`` adds is the second derivative with the
+recomputed at every iterate where the surface is flat (the closest point's own motion does not
+change delta: the projection's envelope); on a curved surface it misses the normal's change over
+the closest point's motion, delta times the curvature), the tangent ``add_jacobian`` adds is the second derivative with the
 pairing held (exact for the friction, whose pairing is the last step's; the normal term lacks the
 pairing's own change).
 
@@ -176,8 +178,8 @@ class PlyInterface:
     def positions(self, u=None):
         """Every node's position in every ply, (N, n, 3), from ``u`` (default ``stack.u``)."""
         u = self.stack.u if u is None else u
-        U = self._gather(u.x.array.reshape(-1, self.bs)).reshape(self.N, self.stack.n, 3)
-        return self.X[:, None, :] + U
+        self._U = self._gather(u.x.array.reshape(-1, self.bs)).reshape(self.N, self.stack.n, 3)
+        return self.X[:, None, :] + self._U
 
     def _pair(self, p, q):
         """Closest points of p (N, 3) on the triangulated surface of nodes q: (triangle, barycentric
@@ -218,7 +220,14 @@ class PlyInterface:
         tri = cand[i, which]
         bary = lam[i, which, region]
         Tb = T[tri]
-        nrm = np.cross(Tb[:, 1] - Tb[:, 0], Tb[:, 2] - Tb[:, 0])
+        # the normal: the nodes' normals (their triangles' area-weighted) interpolated, continuous
+        # across the triangles (a facet's normal would jump where a closest point changes triangle)
+        cross = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
+        node_n = np.zeros((len(q), 3))
+        for j in range(3):
+            np.add.at(node_n, self.tris[:, j], cross)
+        node_n /= np.maximum(np.linalg.norm(node_n, axis=1), 1e-300)[:, None]
+        nrm = np.einsum("nv,nvc->nc", bary, node_n[self.tris[tri]])
         nrm /= np.linalg.norm(nrm, axis=1)[:, None]
         off = p - np.einsum("nv,nvc->nc", bary, Tb)
         tangential = np.linalg.norm(off - (off * nrm).sum(1)[:, None] * nrm, axis=1)
@@ -285,9 +294,11 @@ class PlyInterface:
         psi, dpsi, d2 = self._normal_law(delta)
         w = 0.5 * self.w * on
         nodes_n = self.tris[tri if c is None else c["tri"]]
-        if c is not None and self.eta > 0:
+        if c is not None and self.eta > 0 and dt > 0:  # (dt = 0: no step, no slip rate)
             bn, nn = c["bary"], c["normal"]
-            s = (p - c["x"][:, a]) - np.einsum("nv,nvc->nc", bn, q[nodes_n] - c["x"][nodes_n, b])
+            # the step's displacements (not differences of positions: they would lose the digits of X)
+            du = self._U - c["u"]
+            s = du[:, a] - np.einsum("nv,nvc->nc", bn, du[nodes_n, b])
             sT = s - (s * nn).sum(1)[:, None] * nn
             cf = c["phi"] * w * self.eta / (self.film * dt)
         else:
@@ -319,7 +330,8 @@ class PlyInterface:
         if self._committed is not None:
             self.slip += self._slip_step * self._committed[0]["on"]
         openings = [self.opening, self._terms(x, 1, 1.0)[4][0]]
-        self._committed = [{"x": x, "tri": tri.copy(), "bary": bary.copy(), "normal": nrm.copy(),
+        U = self._U.copy()
+        self._committed = [{"u": U, "tri": tri.copy(), "bary": bary.copy(), "normal": nrm.copy(),
                             "on": active.copy(), "phi": np.clip(2.0 - d / self.gate, 0.0, 1.0)}
                            for (tri, bary, nrm, active), d in zip(self._pairing, openings)]
 

@@ -1,10 +1,15 @@
 """Scene ``dome-thermoforming``: a hot UD thermoplastic blank pressed between a male dome and a
 female mould closing at a prescribed speed (Haanappel et al.; docs/design.md section 15).
 
-The blank: a disc of ``blank_diameter`` (217.5 mm) of plies at ``layup`` (degrees from x),
-*tied* to each other (``laminate.PlyStack``: the plies' viscous membranes, IFRM, and their
-bending about their own mid-surfaces), flat at rest on the dome's pole at the start, under
-``gravity``. The tools: the male ``tools.Dome`` (``dome_radius``, ``dome_height``,
+The blank: a disc of ``blank_diameter`` (217.5 mm) of plies at ``layup`` (degrees from x)
+(``laminate.PlyStack``: the plies' viscous membranes, IFRM, and their bending about their own
+mid-surfaces), flat at rest on the dome's pole at the start, under ``gravity``. With
+``interface = tied`` the plies move as one mid-surface; with ``sliding`` each ply has its own
+displacement (``kinematics.StackedSheets``) and neighbouring plies meet at a
+``contact.PlyInterface``: penalty contact (``interface_stiffness``), adhesion (``adhesion`` up to
+``adhesion_reach``) and the resin film's viscous friction (``film_viscosity``,
+``film_thickness``), with slips of tens of mm. The male acts on the lowest ply, the female on the
+highest; inside the holders the plies are tied to each other (``HOLDER_TIE``). The tools: the male ``tools.Dome`` (``dome_radius``, ``dome_height``,
 ``dome_fillet``) at rest; the female, the male's complement grown by the stack's thickness
 (``tools.Inverted``, ``tools.Offset``), moved down along z at ``speed`` (``tools.Translated``)
 from ``start_distance`` to ``final_distance``, the distance between the tools beyond the stack's
@@ -58,8 +63,8 @@ from .. import compat, meshing, plot, post, wrinkles
 from ..bending import OrthotropicBending
 from ..config import ConfigError, Param
 from ..continuation import point_constraints
-from ..contact import PenaltyContact, ViscousFriction, all_checks
-from ..kinematics import Sheet
+from ..contact import PenaltyContact, PlyInterface, ViscousFriction, all_checks
+from ..kinematics import Sheet, StackedSheets
 from ..laminate import PlyStack
 from ..materials import Ogden, ViscousFibreFluid
 from ..solvers import LoadStepper, NonlinearProblem, SolverError
@@ -69,11 +74,13 @@ log = logging.getLogger("fenform")
 
 #: Haanappel et al.'s two viscosity sets (eta_T, eta_L in MPa s)
 VISCOSITY_SETS = {"A": (0.004, 0.006), "B": (0.3, 0.3)}
+#: the penalty (N/mm^3) tying a sliding stack's plies to each other inside the holders, which grip the stack
+HOLDER_TIE = 100.0
 
 
 class DomeThermoforming:
     name = "dome-thermoforming"
-    description = "a tied UD thermoplastic stack pressed between a male dome and a closing female mould"
+    description = "a UD thermoplastic stack (tied or sliding plies) pressed between a male dome and a closing female mould"
     params = [
         Param("layup", (0.0, 90.0), "deg", "the plies' fibre angles from the x axis, bottom to top", kind="floats"),
         Param("viscosity", "A", "", "viscosity set: A (eta_T 4, eta_L 6 kPa s) or B (300, 300 kPa s)", kind="str",
@@ -121,7 +128,15 @@ class DomeThermoforming:
               min=0.0, min_inclusive=False),
         Param("wrinkle_threshold", 0.5, "mm", "a crest counts as a wrinkle above this deviation", min=0.0,
               min_inclusive=False),
-        Param("pictures", True, "", "write PNG pictures", kind="bool"),
+        Param("interface", "tied", "", "the plies' interfaces: tied (one mid-surface) or sliding (each ply its "
+          "own displacement; contact, adhesion and the resin film's viscous friction between neighbours)",
+          kind="str", choices=("tied", "sliding")),
+    Param("interface_stiffness", 1.0, "MPa/mm", "sliding: penalty stiffness of the contact between plies",
+          min=0.0, min_inclusive=False),
+    Param("adhesion", 0.1, "MPa", "sliding: the plies' adhesion (tension resisting their separation)", min=0.0),
+    Param("adhesion_reach", 2.0, "mm", "sliding: the separation up to which the adhesion acts", min=0.0,
+          min_inclusive=False),
+    Param("pictures", True, "", "write PNG pictures", kind="bool"),
     ]
 
     @staticmethod
@@ -141,6 +156,11 @@ class DomeThermoforming:
         if v["final_distance"] >= v["start_distance"]:
             raise ConfigError(f"parameter 'final_distance': {v['final_distance']} mm must be below "
                               f"'start_distance' {v['start_distance']} mm")
+        if v["interface"] == "sliding" and v["adhesion"] > 0 and \
+                v["adhesion_reach"] <= v["adhesion"] / v["interface_stiffness"]:
+            raise ConfigError(f"parameter 'adhesion_reach': {v['adhesion_reach']} mm must exceed adhesion / "
+                              f"interface_stiffness = {v['adhesion'] / v['interface_stiffness']:g} mm (the "
+                              f"adhesive's elastic start)")
         if v["h"] >= v["blank_diameter"] / 8:
             raise ConfigError(f"parameter 'h': {v['h']} mm must be below an eighth of 'blank_diameter'")
         bad = [d for d in v["snapshots"] if not v["final_distance"] <= d <= v["start_distance"]]
@@ -159,20 +179,27 @@ class DomeThermoforming:
         R_blank = 0.5 * v["blank_diameter"]
         with out.stage("mesh"):
             mesh = meshing.disk(R_blank, v["h"], comm).mesh
-        sheet = Sheet(mesh, degree=2)
-        u, V = sheet.u, sheet.V
-        u_n = dolfinx.fem.Function(V, name="u_previous")
+        n_plies = len(stack.angles)
+        sliding = v["interface"] == "sliding" and n_plies > 1
+        if sliding:  # each ply its own displacement, one unknown; the plies slide at their interfaces
+            plies = StackedSheets(mesh, n_plies, degree=2)
+            sheets, tests, unknown, groups = plies.sheets, plies.tests, plies.u, [[k] for k in range(n_plies)]
+        else:  # the plies tied: one mid-surface
+            plies = None
+            sheets = [Sheet(mesh, degree=2)]
+            tests, unknown, groups = [ufl.TestFunction(sheets[0].V)], sheets[0].u, [list(range(n_plies))]
         dt = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))
         female_step = dolfinx.fem.Constant(mesh, np.zeros(3, dtype=PETSc.ScalarType))
 
         # the tools, for the stack's mid-surface: the male's surface grown by half the stack, the
-        # female the complement of the same, moved up by the distance d (d = 0: closed)
+        # female the complement of the same, moved up by the distance d (d = 0: closed); the male
+        # acts on the lowest ply, the female on the highest (the same sheet when tied)
         male = Dome(v["dome_radius"], v["dome_height"], v["dome_fillet"],
                     center=(0.0, 0.0, -v["dome_height"] - t_s / 2))
         male_mid = Offset(male, t_s / 2, name="male")
         female_mid = Translated(Inverted(Offset(male, t_s / 2)), (0.0, 0.0, v["start_distance"]), name="female")
         contacts = [PenaltyContact(sheet, tool, v["contact_stiffness"], smoothing=v["contact_smoothing"])
-                    for tool in (male_mid, female_mid)]
+                    for sheet, tool in ((sheets[0], male_mid), (sheets[-1], female_mid))]
         film = ViscousFriction(v["film_viscosity"], v["film_thickness"])
 
         # the holders: the cells within holder_radius of their points on the rim
@@ -189,51 +216,92 @@ class DomeThermoforming:
             return (d < rh).astype(float)
 
         holder.interpolate(in_holder)
-        D1 = stack.bending.D11 * len(stack.angles)
+        D1 = stack.bending.D11 * n_plies / len(sheets)
         stiff_bending = OrthotropicBending(D11=1e3 * D1, D22=1e3 * D1, D12=0.3e3 * D1, D66=0.35e3 * D1)
-        stiff_membrane = Ogden.neo_hookean(v["holder_stiffness"], thickness=1.0)
+        stiff_membrane = Ogden.neo_hookean(v["holder_stiffness"] / len(sheets), thickness=1.0)
 
-        # the incremental potential of a step
+        # the incremental potential of a step, body by body (the tied stack, or each ply)
         support_z = dolfinx.fem.Constant(mesh, PETSc.ScalarType(0.0))
-        weight = v["density"] * 1e-9 * v["gravity"] * t_s  # N/mm^2 per reference area
         ez = ufl.as_vector([0.0, 0.0, 1.0])
-        du = u - u_n
-        # inertia, backward Euler: m / (2 dt^2) |u - u_n - dt v_n|^2, m = rho t per reference area
-        mass = v["density"] * 1e-9 * t_s if v["inertia"] else 0.0  # t/mm^2
-        velocity = dolfinx.fem.Function(V, name="velocity")
-        inertia = mass / (2 * dt**2) * ufl.dot(du - dt * velocity, du - dt * velocity)
-        Pi = (stack.membrane_energy(sheet, u_n, dt) + holder * stiff_membrane.energy(sheet)
-              + v["drag"] / (2 * dt) * ufl.dot(du, du) + inertia + weight * ufl.dot(u, ez)
-              + holder * v["holder_support"] / 2 * (u[2] - support_z) ** 2) * sheet.dx
-        Pi += stack.bending_form(sheet) + stiff_bending.energy_form(sheet, region=holder)
+        rho = v["density"] * 1e-9  # t/mm^3
+        support = v["holder_support"] / len(sheets)
+        u_ns, velocities, Pi, film_energy, drag_z, holder_z = [], [], 0, 0, 0, 0
+        for j, (sheet, group) in enumerate(zip(sheets, groups)):
+            u, t_j = sheet.u, len(group) * v["ply_thickness"]
+            u_n = dolfinx.fem.Function(sheet.V, name="u_previous")
+            velocity = dolfinx.fem.Function(sheet.V, name="velocity")
+            u_ns.append(u_n)
+            velocities.append(velocity)
+            du = u - u_n
+            # inertia, backward Euler: m / (2 dt^2) |u - u_n - dt v_n|^2, m = rho t per reference area
+            mass = rho * t_j if v["inertia"] else 0.0  # t/mm^2
+            inertia = mass / (2 * dt**2) * ufl.dot(du - dt * velocity, du - dt * velocity)
+            Pi_j = (stack.membrane_energy(sheet, u_n, dt, plies=group) + holder * stiff_membrane.energy(sheet)
+                    + v["drag"] / (2 * dt) * ufl.dot(du, du) + inertia + rho * v["gravity"] * t_j * ufl.dot(u, ez)
+                    + holder * support / 2 * (u[2] - support_z) ** 2) * sheet.dx
+            Pi_j += stack.bending_form(sheet, plies=group) + stiff_bending.energy_form(sheet, region=holder)
+            if j > 0:  # the holders grip the whole stack: its plies tied there
+                Pi_j += holder * HOLDER_TIE / 2 * ufl.dot(u - sheets[j - 1].u, u - sheets[j - 1].u) * sheet.dx
+            Pi += Pi_j
+            drag_z += -(v["drag"] * (u[2] - u_n[2]) / dt + mass * (u[2] - u_n[2] - dt * velocity[2]) / dt**2) * sheet.dx
+            holder_z += holder * support * (support_z - u[2]) * sheet.dx
         gate = v["film_gate"] if v["film_gate"] > 0 else None
-        film_energy = (film.on_tool(contacts[0], u_n, 0 * female_step, dt, gate=gate)
-                       + film.on_tool(contacts[1], u_n, female_step, dt, gate=gate))
+        film_terms = [film.on_tool(contacts[0], u_ns[0], 0 * female_step, dt, gate=gate),
+                      film.on_tool(contacts[1], u_ns[-1], female_step, dt, gate=gate)]
+        film_energy = sum(film_terms)
         Pi += film_energy
-        vtest = ufl.TestFunction(V)
-        residual = ufl.derivative(Pi, u, vtest) + sum(c.residual(vtest) for c in contacts)
+        residual = sum(ufl.derivative(Pi, sheet.u, w) for sheet, w in zip(sheets, tests)) + \
+            contacts[0].residual(tests[0]) + contacts[1].residual(tests[-1])
+        interfaces = []
+        if sliding:
+            residual = plies.on_unknown(residual)
+            interfaces = [PlyInterface(plies, k, k + 1, dt, stiffness=v["interface_stiffness"],
+                                       adhesion=v["adhesion"], reach=v["adhesion_reach"],
+                                       release=min(0.1 * v["adhesion_reach"],
+                                                   v["adhesion_reach"] - v["adhesion"] / v["interface_stiffness"]),
+                                       eta=v["film_viscosity"], film=v["film_thickness"],
+                                       gate=v["film_gate"] if v["film_gate"] > 0 else v["contact_smoothing"])
+                          for k in range(n_plies - 1)]
 
-        holder_force = compat.form(holder * v["holder_support"] * (support_z - u[2]) * sheet.dx)
-        weight_N = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(weight * sheet.dx)), op=MPI.SUM)
+        holder_force = compat.form(holder_z)
+        weight_N = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(
+            v["density"] * 1e-9 * v["gravity"] * t_s * sheets[0].dx)), op=MPI.SUM)
 
         def update(w):
+            if sliding:
+                plies.sync()
             for c in contacts:
-                c.update(w)
+                c.update(sheets[0].u if c is contacts[0] else sheets[-1].u)
+            for i in interfaces:
+                i.update(unknown)
 
-        pins = point_constraints(sheet, [(_nearest_vertex(mesh, (0.0, 0.0)), (0, 1)),
-                                         (_nearest_vertex(mesh, (R_blank, 0.0)), (1,))])
-        dofs = compat.num_global_dofs(V)
-        out.summary.update(scene=DomeThermoforming.name, parameters=v, dofs=dofs,
+        def residual_terms(b):
+            for i in interfaces:
+                i.add_residual(b)
+
+        def jacobian_terms(A, scale, bcs):
+            for i in interfaces:
+                i.add_jacobian(A, scale, bcs)
+
+        pin_components = [(3 * k, 3 * k + 1) for k in range(len(sheets))]
+        pins = point_constraints(plies if sliding else sheets[0],
+                                 [(_nearest_vertex(mesh, (0.0, 0.0)), tuple(c for cs in pin_components for c in cs)),
+                                  (_nearest_vertex(mesh, (R_blank, 0.0)), tuple(cs[1] for cs in pin_components))])
+        dofs = compat.num_global_dofs(unknown.function_space)
+        out.summary.update(scene=DomeThermoforming.name, parameters=v, dofs=dofs, interface="sliding" if sliding else "tied",
                            cells=mesh.topology.index_map(2).size_global, stack_thickness_mm=t_s,
                            viscosity_MPa_s={"eta_T": eta_T, "eta_L": eta_L}, weight_N=weight_N, steps=[],
                            snapshots=[])
         with out.stage("compile"):
             options = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
                        "snes_rtol": 1e-8, "snes_atol": 1e-9, "snes_max_it": 25, "snes_linesearch_type": "basic"}
-            problem = NonlinearProblem(residual, u, pins, prefix="dome_", options=options, update=update,
-                                       check=all_checks(sheet.degeneracy_check(),
-                                                        *[c.penetration_check(max(2.0 * t_s, 0.5)) for c in contacts]),
-                                       max_step=0.5, stagnation=5)
+            problem = NonlinearProblem(residual, unknown, pins, prefix="dome_", options=options, update=update,
+                                       check=all_checks(*[sh.degeneracy_check() for sh in sheets],
+                                                        *[_on_own_sheet(c.penetration_check(max(2.0 * t_s, 0.5)), c)
+                                                          for c in contacts]),
+                                       max_step=0.5, stagnation=5,
+                                       residual_terms=residual_terms if interfaces else None,
+                                       jacobian_terms=jacobian_terms if interfaces else None)
         out.write_summary()
 
         d0, d1 = v["start_distance"], v["final_distance"]
@@ -252,17 +320,22 @@ class DomeThermoforming:
             female_step.value[:] = [0.0, 0.0, distance(t) - distance(state["t"])]
 
         # the z components of the other external forces on the blank, for its balance
-        e_z = dolfinx.fem.Function(V)
-        e_z.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], 1.0 + 0 * x[0]]))
-        film_z = compat.form(-ufl.derivative(film_energy, u, e_z))
-        drag_z = compat.form(-(v["drag"] * (u[2] - u_n[2]) / dt
-                               + mass * (u[2] - u_n[2] - dt * velocity[2]) / dt**2) * sheet.dx)
+        film_z = []
+        for term, sheet in zip(film_terms, (sheets[0], sheets[-1])):
+            e_z = dolfinx.fem.Function(sheet.V)
+            e_z.interpolate(lambda x: np.vstack([0 * x[0], 0 * x[0], 1.0 + 0 * x[0]]))
+            film_z.append(compat.form(-ufl.derivative(term, sheet.u, e_z)))
+        drag_z = compat.form(drag_z)
 
         def on_step(t, its):
             state["t"] = t
-            extra_z = [comm.allreduce(dolfinx.fem.assemble_scalar(f), op=MPI.SUM) for f in (film_z, drag_z)]
-            velocity.x.array[:] = (u.x.array - u_n.x.array) / float(dt.value)
-            u_n.x.array[:] = u.x.array
+            extra_z = [comm.allreduce(sum(dolfinx.fem.assemble_scalar(f) for f in film_z), op=MPI.SUM),
+                       comm.allreduce(dolfinx.fem.assemble_scalar(drag_z), op=MPI.SUM)]
+            for sheet, u_n, velocity in zip(sheets, u_ns, velocities):
+                velocity.x.array[:] = (sheet.u.x.array - u_n.x.array) / float(dt.value)
+                u_n.x.array[:] = sheet.u.x.array
+            for i in interfaces:
+                i.commit()
             rec = stepper.history[-1]
             forces = [c.contact_force() for c in contacts]
             out.summary["steps"].append({
@@ -275,7 +348,8 @@ class DomeThermoforming:
             out.write_summary()
 
         marks = sorted({*v["snapshots"], d1}, reverse=True)
-        u_n.x.array[:] = 0.0
+        for u_n in u_ns:
+            u_n.x.array[:] = 0.0
         solve_start = time.perf_counter()
         stepper = None
         with out.stage("solve"):
@@ -290,17 +364,19 @@ class DomeThermoforming:
                                           describe=lambda t: f"distance {distance(t):.4g} mm "
                                                              f"(t = {t * duration:.4g} s)")
                     try:
-                        stepper.run(on_step, converged_start=u.x.array.copy())
+                        stepper.run(on_step, converged_start=unknown.x.array.copy())
                     except SolverError:  # the last converged state, written and measured, then the error
-                        update(u)
-                        last = _snapshot(out, sheet, stack, contacts, holder, distance(state["t"]), v, "last")
+                        update(unknown)
+                        last = _snapshot(out, sheets, groups, stack, contacts, holder, interfaces, distance(state["t"]), v,
+                                         "last")
                         out.summary["last_converged"] = last
                         out.write_summary()
                         raise
                     history += stepper.history
                 if mark in v["snapshots"]:
-                    update(u)
-                    out.summary["snapshots"].append(_snapshot(out, sheet, stack, contacts, holder, mark, v))
+                    update(unknown)
+                    out.summary["snapshots"].append(_snapshot(out, sheets, groups, stack, contacts, holder, interfaces,
+                                                              mark, v))
                     out.write_summary()
             solve_time = comm.allreduce(time.perf_counter() - solve_start, op=MPI.MAX)
         out.summary.update(load_steps=len(history), newton_iterations=sum(r.newton_iterations for r in history),
@@ -309,20 +385,37 @@ class DomeThermoforming:
         return out.summary
 
 
-def _snapshot(out, sheet, stack, contacts, holder, distance, v, stem=None) -> dict:
+def _snapshot(out, sheets, groups, stack, contacts, holder, interfaces, distance, v, stem=None) -> dict:
     """The figures and the VTU of the shape at one distance between the tools (collective):
-    ``snapshot_<distance>mm.vtu`` or ``<stem>.vtu``."""
-    mesh = sheet.mesh
-    fields = []
-    for k, a in enumerate(stack.angles):
-        fibre, shear, strain = stack.ply_kinematics(sheet, a)
-        fields += [post.cellwise(fibre, mesh, f"ply{k}_fibre"),
-                   post.cellwise(shear * 180.0 / np.pi, mesh, f"ply{k}_shear_deg"),
-                   post.cellwise(strain, mesh, f"ply{k}_fibre_strain")]
+    ``snapshot_<distance>mm.vtu`` or ``<stem>.vtu`` (the stack's mid-surface, the mean of its
+    plies' when they slide; then also each ply's own surface, ``..._ply<k>.vtu``, with its slip
+    on the ply below)."""
+    mesh = sheets[0].mesh
+    fields, own = [], {}
+    for j, (sheet, group) in enumerate(zip(sheets, groups)):
+        for k in group:
+            fibre, shear, strain = stack.ply_kinematics(sheet, stack.angles[k])
+            f = [post.cellwise(fibre, mesh, f"ply{k}_fibre"),
+                 post.cellwise(shear * 180.0 / np.pi, mesh, f"ply{k}_shear_deg"),
+                 post.cellwise(strain, mesh, f"ply{k}_fibre_strain")]
+            fields += f
+            own[k] = list(f)
+    slips = []
+    for k, iface in enumerate(interfaces):  # the slip accumulated on the ply below, per cell
+        nodal = dolfinx.fem.Function(compat.function_space(mesh, "Lagrange", sheets[0].degree), name="slip")
+        nodal.x.array[:] = iface.slip[iface._global]
+        slips.append(post.cellwise(nodal, mesh, f"interface{k}_slip_mm"))
+        own[k].append(slips[-1])
+    fields += slips
     pressure = sum(c.pressure_ufl() for c in contacts)
     fields.append(post.cellwise(pressure, mesh, "contact_pressure_MPa"))
     fields.append(holder)
-    points, tris, data = post.gather_surface(sheet.u, None, fields)
+    if len(sheets) == 1:
+        surface = sheets[0].u
+    else:
+        surface = dolfinx.fem.Function(sheets[0].V, name="mid_surface")
+        surface.x.array[:] = np.mean([sh.u.x.array for sh in sheets], axis=0)
+    points, tris, data = post.gather_surface(surface, None, fields)
     comm = mesh.comm
     stem = stem or f"snapshot_{distance:g}mm"
     figures = None
@@ -336,6 +429,14 @@ def _snapshot(out, sheet, stack, contacts, holder, distance, v, stem=None) -> di
     if isinstance(figures, Exception):
         raise figures
     out.write_surface(stem, points, tris, data, formats=("vtu",))
+    if len(sheets) > 1:
+        for k, sheet in enumerate(sheets):
+            p_k, t_k, d_k = post.gather_surface(sheet.u, None, own[k] + [holder])
+            out.write_surface(f"{stem}_ply{k}", p_k, t_k, d_k, formats=("vtu",))
+        # (the interfaces hold every node on every rank: the same figures everywhere)
+        figures["interfaces"] = [{"slip_max_mm": float(i.slip.max()), "slip_mean_mm": float(
+            np.sum(i.slip * i.w) / np.sum(i.w)), "opening_min_mm": float(i.opening.min()),
+            "opening_max_mm": float(i.opening.max())} for i in interfaces]
     if v["pictures"]:
         R = 0.5 * v["blank_diameter"]
         holders = [(R * np.cos(np.radians(a)), R * np.sin(np.radians(a)))
@@ -367,6 +468,12 @@ def _measure(points, tris, data, stack, v) -> dict:
     plies = [f"ply{k}" for k in range(len(stack.angles))]
     return {"wrinkles": w, "footprint": foot, "shear_deg": {p: _range(data[f"{p}_shear_deg"]) for p in plies},
             "fibre_strain": {p: _range(data[f"{p}_fibre_strain"]) for p in plies}}
+
+
+def _on_own_sheet(check, contact):
+    """A contact's check of the problem's unknown, run on the contact's own sheet (a ply of a sliding
+    stack: the unknown holds them all, synced by the problem's update)."""
+    return lambda u: check(contact.sheet.u)
 
 
 def _range(x) -> dict:
