@@ -107,6 +107,7 @@ def test_a_ply_pushed_over_another_slides_at_tau_film_over_eta(comm):
     F = stack.on_unknown(F)
     # the lower ply held; the upper free along x only
     V = stack.V
+    stack.mesh.topology.create_connectivity(2, 2)
     cmap = stack.mesh.topology.index_map(2)
     facets_all = np.arange(cmap.size_local + cmap.num_ghosts, dtype=np.int32)
     dofs = [dolfinx.fem.locate_dofs_topological(V.sub(c), 2, facets_all) for c in (0, 1, 2, 4, 5)]
