@@ -211,6 +211,17 @@ def _perturbation(stack, seed):
     return stack.u.x.array.copy()
 
 
+def _a_step_on(stack, iface, seed):
+    """From the current state (committed): the upper ply slid 0.8 mm and pressed 0.05 mm in;
+    returns that state's U, a random perturbation (0.01 mm) and the owned length."""
+    iface.update()
+    iface.commit()
+    stack.ply(1)[:, 0] += 0.8
+    stack.ply(1)[:, 2] -= 0.05
+    U0 = stack.u.x.array.copy()
+    return U0, 0.01 * _perturbation(stack, seed), stack.V.dofmap.index_map.size_local * 6
+
+
 @pytest.mark.parametrize("degree", [1, 2])
 def test_taylor_the_residual_is_the_energys_gradient(comm, degree):
     """The pairing recomputed at every state: two inclined flat plies, the upper slid by 7 mm and
@@ -222,13 +233,7 @@ def test_taylor_the_residual_is_the_energys_gradient(comm, degree):
     incline = lambda x, dx: np.vstack([(c - 1) * x[0] + dx + 0.02 * x[1], 0 * x[0], -s * x[0] - dx * s / c])  # noqa: E731
     _set(stack, 0, lambda x: incline(x, 0.0))
     _set(stack, 1, lambda x: incline(x, 7.0) + np.vstack([0 * x[0], 0.3 * np.sin(x[0] / 9), 0 * x[0]]))
-    iface.update()
-    iface.commit()
-    stack.ply(1)[:, 0] += 0.8
-    stack.ply(1)[:, 2] -= 0.05
-    U0 = stack.u.x.array.copy()
-    dU = 0.01 * _perturbation(stack, 3)
-    n = stack.V.dofmap.index_map.size_local * 6
+    U0, dU, n = _a_step_on(stack, iface, 3)
 
     def energy(eps):
         stack.u.x.array[:] = U0 + eps * dU
@@ -248,13 +253,7 @@ def test_taylor_the_tangent_is_the_residuals_derivative_with_the_pairing_held(co
     stack = _strip(comm, degree, nx=10, ny=3)
     iface = PlyInterface(stack, 0, 1, 0.05)
     _curved_state(stack)
-    iface.update()
-    iface.commit()
-    stack.ply(1)[:, 0] += 0.8
-    stack.ply(1)[:, 2] -= 0.05
-    U0 = stack.u.x.array.copy()
-    dU = 0.01 * _perturbation(stack, 5)
-    n = stack.V.dofmap.index_map.size_local * 6
+    U0, dU, n = _a_step_on(stack, iface, 5)
     stack.u.x.array[:] = U0
     iface.update()
     R0 = _vector(stack, iface)

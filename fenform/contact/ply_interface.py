@@ -239,6 +239,11 @@ class PlyInterface:
         beyond = (corner | on_edge) & (tangential > self._tol)
         return tri, bary, nrm, ~beyond
 
+    def local(self, values) -> np.ndarray:
+        """An array by global node index (``slip``, ``opening``, ...) at this rank's local nodes
+        (ghosts included), in the order of the stack's space: a scalar Function's values."""
+        return np.asarray(values)[self._global]
+
     # -- the terms -------------------------------------------------------------------------
     def _normal_law(self, delta):
         """psi, psi', psi'' of the opening (module docstring)."""

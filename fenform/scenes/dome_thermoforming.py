@@ -403,7 +403,7 @@ def _snapshot(out, sheets, groups, stack, contacts, holder, interfaces, distance
     slips = []
     for k, iface in enumerate(interfaces):  # the slip accumulated on the ply below, per cell
         nodal = dolfinx.fem.Function(compat.function_space(mesh, "Lagrange", sheets[0].degree), name="slip")
-        nodal.x.array[:] = iface.slip[iface._global]
+        nodal.x.array[:] = iface.local(iface.slip)
         slips.append(post.cellwise(nodal, mesh, f"interface{k}_slip_mm"))
         own[k].append(slips[-1])
     fields += slips
