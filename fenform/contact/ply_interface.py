@@ -284,6 +284,7 @@ class PlyInterface:
         self._blocks = tuple(np.concatenate([t[3][i] for t in terms]) for i in range(2))
         # the lower ply's pass reports (by its nodes)
         self.opening, self.normal_traction, self.shear_traction, self.active, self._slip_step = terms[0][4]
+        self._openings = [t[4][0] for t in terms]
         self.updates += 1
 
     def _terms(self, x, k, dt):
@@ -329,16 +330,15 @@ class PlyInterface:
         return energy, dofs, res, (Kn, Kf.reshape(self.N, 12, 12)), figures
 
     def commit(self):
-        """After a converged step: its positions, pairings and openings become the friction's
-        reference for the next step; the step's tangential slip is added to ``slip``."""
-        x = self.positions()
+        """After a converged step (the last ``update`` was at its state): its displacements,
+        pairings and openings become the friction's reference for the next step; the step's
+        tangential slip is added to ``slip``."""
         if self._committed is not None:
             self.slip += self._slip_step * self._committed[0]["on"]
-        openings = [self.opening, self._terms(x, 1, 1.0)[4][0]]
         U = self._U.copy()
         self._committed = [{"u": U, "tri": tri.copy(), "bary": bary.copy(), "normal": nrm.copy(),
                             "on": active.copy(), "phi": np.clip(2.0 - d / self.gate, 0.0, 1.0)}
-                           for (tri, bary, nrm, active), d in zip(self._pairing, openings)]
+                           for (tri, bary, nrm, active), d in zip(self._pairing, self._openings)]
 
     # -- assembly ---------------------------------------------------------------------------
     def add_residual(self, b):
