@@ -118,8 +118,9 @@ def test_sliding_plies_carry_the_blank_and_write_each_plys_surface(sliding_run):
     snap = s["snapshots"][-1]
     (iface,) = snap["interfaces"]
     assert np.isfinite(iface["slip_max_mm"]) and iface["slip_max_mm"] >= iface["slip_mean_mm"] >= 0.0
-    # the plies stay together: their openings within the adhesive's elastic start (0.1 mm)
-    assert -0.1 < iface["opening_min_mm"] <= iface["opening_max_mm"] < 0.1
+    # the plies stay together, pressed by the blank's weight only: their openings (measured -4.7e-5 to
+    # 1.0e-5 mm) far inside the adhesive's elastic start (0.1 mm)
+    assert -1.5e-4 < iface["opening_min_mm"] <= iface["opening_max_mm"] < 1.5e-4
     for k in (0, 1):
         m = meshio.read(f"{folder}/snapshot_51.8mm_ply{k}.vtu")
         assert np.all(np.isfinite(m.points)) and f"ply{k}_shear_deg" in m.cell_data
