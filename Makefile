@@ -17,9 +17,10 @@ PYTEST_ARGS ?=
 setup:
 	@bash tools/setup.sh
 
-# the main job: the design loop at its defaults (h = 8 mm): the UD surrogate formed onto the twisted
-# plate, the designed strips un-formed through it to the flat steered preform and its CTS path, that
-# preform formed again and measured against the design, and corrected (a few minutes on one core);
+# the main job: the design loop at its defaults (h = 8 mm): the designed strips un-formed from the
+# twisted plate through a surrogate forming (the UD stack's, then the kinematic baseline's) to the flat
+# steered preform and its CTS path, that preform formed again, measured against the design and
+# corrected (minutes on one core);
 # demo-inflation: the inflation scene
 demo: setup
 	$(VENV)/bin/fenform run twisted-plate-pipeline --out results/demo
