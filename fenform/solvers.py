@@ -108,6 +108,105 @@ def reason_text(reason: int) -> str:
     return _REASONS.get(int(reason), f"SNES reason {int(reason)}")
 
 
+class PlyBlocks:
+    """The residual and tangent of a ``kinematics.StackedSheets`` unknown U = (u_0, ..., u_(n-1))
+    assembled ply by ply: each ply's residual R_k (a form in its own test function on its own
+    3-component space) and its tangent blocks dR_k/du_l (the plies that R_k reads) are compiled
+    and assembled as forms of the 3-component spaces, then added into U's vector and matrix at
+    U's interleaved dofs (3n k-th components). One form over all plies would integrate and insert
+    (3n)^2 entries per cell (a [0/90/45/-45] stack's P2 form: 72 x 72 on a cell, 144 x 144 on an
+    interior facet, 7.4 MB of C compiled for 23 minutes), of which only the plies' own blocks
+    are not zero.
+
+    ``residuals[k]``: ply k's residual, linear in ``TestFunction(stack.sheets[k].V)``. ``bcs[k]``:
+    ply k's Dirichlet conditions on its own space (the same dofs as the unknown's, which
+    ``NonlinearProblem`` takes as its ``bcs``): its diagonal block is assembled with them (rows and
+    columns zeroed, 1 on the diagonal), the others skip their rows and columns. The Dirichlet
+    values must hold at every iterate (no lifting; zero pins, say): ``residual`` raises
+    ValueError otherwise. Pass as ``NonlinearProblem(None, stack.u, bcs, blocks=...)``.
+    """
+
+    def __init__(self, stack, residuals, bcs, jit_options: dict | None = None):
+        if len(residuals) != stack.n or len(bcs) != stack.n:
+            raise ValueError(f"PlyBlocks: {stack.n} plies need {stack.n} residuals and {stack.n} lists of "
+                             f"conditions, got {len(residuals)} and {len(bcs)}")
+        self.stack, self.n, self.bcs = stack, stack.n, [list(b) for b in bcs]
+        sheets = stack.sheets
+        self.F = [compat.form(r, jit_options) for r in residuals]
+        self.J = {}
+        for k, r in enumerate(residuals):
+            coefficients = set(r.coefficients())
+            for j, sh in enumerate(sheets):
+                if sh.u in coefficients:
+                    self.J[k, j] = compat.form(ufl.derivative(r, sh.u, ufl.TrialFunction(sh.V)), jit_options)
+        self.b = [compat.create_vector(f) for f in self.F]
+        self.A = {key: compat.create_matrix(a) for key, a in self.J.items()}
+        # U's pattern: every component of a node with every one of its cell's and facet pair's nodes
+        U, T = ufl.TrialFunction(stack.V), ufl.TestFunction(stack.V)
+        self.pattern = compat.form(ufl.inner(U, T) * ufl.dx(stack.mesh) + ufl.inner(ufl.avg(U), ufl.avg(T)) * ufl.dS(stack.mesh))
+        self.vector_form = compat.form(ufl.inner(ufl.as_vector([1.0] * 3 * self.n), T) * ufl.dx(stack.mesh))
+        imap = stack.V.dofmap.index_map
+        self._first, self._owned = int(imap.local_range[0]), imap.size_local
+        self._bc_rows = []
+        for k, sh in enumerate(sheets):
+            mask = np.zeros(3 * self._owned + 3 * imap.num_ghosts, bool)
+            for bc in self.bcs[k]:
+                mask[compat.bc_dofs(bc)] = True
+            self._bc_rows.append(mask)
+        self._maps = {}
+
+    def _to_unknown(self, dofs, k):
+        """Global dofs of ply k's space (3 g + c) as the unknown's (3n g + 3k + c)."""
+        return 3 * self.n * (dofs // 3) + 3 * k + dofs % 3
+
+    def residual(self, b, x):
+        """Assemble the plies' residuals into U's vector ``b`` (its owned rows; ghosts untouched)."""
+        for k, (F, bk) in enumerate(zip(self.F, self.b)):
+            with bk.localForm() as local:
+                local.set(0.0)
+            dolfinx.fem.petsc.assemble_vector(bk, F)
+            bk.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+            b.getArray().reshape(-1, self.n, 3)[:, k] += bk.getArray().reshape(-1, 3)
+
+    def jacobian(self, A):
+        """Assemble the plies' tangent blocks into U's matrix ``A`` (entries added, no final assembly)."""
+        A.assemblyBegin(PETSc.Mat.AssemblyType.FLUSH)
+        A.assemblyEnd(PETSc.Mat.AssemblyType.FLUSH)
+        idx = PETSc.IntType
+        for (k, j), J in self.J.items():
+            Akj = self.A[k, j]
+            Akj.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(Akj, J, bcs=self.bcs[k] if k == j else [])
+            Akj.assemble()
+            indptr, cols, vals = Akj.getValuesCSR()
+            if (k, j) not in self._maps:  # the blocks' patterns are fixed: their map is kept
+                r0 = Akj.getOwnershipRange()[0]
+                rows = np.arange(r0, r0 + len(indptr) - 1, dtype=np.int64)
+                keep = np.ones(len(cols), bool)
+                if k != j:  # the conditions' rows and columns belong to the diagonal blocks
+                    bc_rows = self._bc_rows[k][: len(rows)]
+                    keep &= ~np.repeat(bc_rows, np.diff(indptr))
+                    bc_cols = np.zeros(3 * self.stack.V.dofmap.index_map.size_global, bool)
+                    for bc in self.bcs[j]:
+                        d = compat.bc_dofs(bc)
+                        owned = d[d < 3 * self._owned]
+                        bc_cols[3 * self._first + owned] = True
+                    bc_cols = np.asarray(self.stack.mesh.comm.allreduce(bc_cols.astype(np.int8))) > 0
+                    keep &= ~bc_cols[cols]
+                self._maps[k, j] = (self._to_unknown(rows, k).astype(idx), self._to_unknown(
+                    np.asarray(cols, dtype=np.int64), j).astype(idx), indptr, keep)
+            rows, ucols, indptr, keep = self._maps[k, j]
+            for r in range(len(rows)):
+                s0, s1 = indptr[r], indptr[r + 1]
+                m = keep[s0:s1]
+                if m.any():
+                    A.setValues(rows[r:r + 1], ucols[s0:s1][m], vals[s0:s1][m], addv=PETSc.InsertMode.ADD_VALUES)
+
+    def destroy(self):
+        for obj in (*self.b, *self.A.values()):
+            obj.destroy()
+
+
 class NonlinearProblem:
     """F(u; v) = 0 solved by PETSc SNES with a private options prefix.
 
@@ -150,6 +249,8 @@ class NonlinearProblem:
     residual_terms: optional callable ``residual_terms(b)`` adding to the assembled residual (the
         owned rows of the PETSc Vec ``b``, after the ghosts' contributions are summed and before
         the Dirichlet rows are set; ``contact.PlyInterface.add_residual``), after ``update``.
+    blocks: a ``PlyBlocks`` (F and J None): the residual and tangent of a stack of plies
+        assembled ply by ply.
     jacobian_terms: optional callable ``jacobian_terms(A, scale, bcs)`` adding entries to the
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
         outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets
@@ -180,7 +281,7 @@ class NonlinearProblem:
                  update: Callable | None = None, max_step: float | None = None,
                  jacobian_terms: Callable | None = None, reuse_lu: int = 0,
                  step_limiter: Callable | None = None, stagnation: int | None = None,
-                 residual_terms: Callable | None = None):
+                 residual_terms: Callable | None = None, blocks: PlyBlocks | None = None):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
         if stagnation is not None and not (isinstance(stagnation, (int, np.integer)) and stagnation >= 3):
@@ -192,12 +293,18 @@ class NonlinearProblem:
         self.direction_norm = 0.0
         self.u = u
         self.bcs = list(bcs) if bcs is not None else []
-        if J is None:
-            J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
-        self.F_form = compat.form(F, jit_options)
-        self.J_form = compat.form(J, jit_options)
-        self.b = compat.create_vector(self.F_form)
-        self.A = compat.create_matrix(self.J_form)
+        self.blocks = blocks
+        if blocks is not None:  # the plies' own forms; U's pattern for the matrix
+            self.F_form = self.J_form = None
+            self.b = compat.create_vector(blocks.vector_form)
+            self.A = compat.create_matrix(blocks.pattern)
+        else:
+            if J is None:
+                J = ufl.derivative(F, u, ufl.TrialFunction(u.function_space))
+            self.F_form = compat.form(F, jit_options)
+            self.J_form = compat.form(J, jit_options)
+            self.b = compat.create_vector(self.F_form)
+            self.A = compat.create_matrix(self.J_form)
         self.x = compat.petsc_vec(u).copy()
         self.check = check
         self.update = update
@@ -339,8 +446,13 @@ class NonlinearProblem:
         self.residual_evaluations += 1
         with b.localForm() as b_local:
             b_local.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(b, self.F_form)
-        if self._bcs_violated(x):
+        if self.blocks is not None:
+            if self._bcs_violated(x):
+                raise ValueError("PlyBlocks: the Dirichlet values must hold at every iterate (no lifting)")
+            self.blocks.residual(b, x)
+        else:
+            dolfinx.fem.petsc.assemble_vector(b, self.F_form)
+        if self.blocks is None and self._bcs_violated(x):
             # (positional: the scale is "scale" in dolfinx 0.5, "alpha" in 0.9)
             dolfinx.fem.petsc.apply_lifting(b, [self.J_form], [self.bcs], [x], -1.0)
         b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
@@ -361,7 +473,10 @@ class NonlinearProblem:
 
     def _jacobian(self, snes, x, A, P):
         A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, self.J_form, bcs=self.bcs)
+        if self.blocks is not None:
+            self.blocks.jacobian(A)
+        else:
+            dolfinx.fem.petsc.assemble_matrix(A, self.J_form, bcs=self.bcs)
         if self.jacobian_terms is not None:
             self.jacobian_terms(A, self.jacobian_scale, self.bcs)
         A.assemble()

@@ -284,3 +284,48 @@ def test_bad_parameters_are_refused_naming_them(unit_square, key, value):
         PlyInterface(stack, 0, 1, 0.1, **{key: value})
     with pytest.raises(ValueError, match="upper"):
         PlyInterface(stack, 0, 2, 0.1)
+
+
+def test_ply_blocks_assemble_what_one_form_over_the_plies_does(comm):
+    """``PlyBlocks`` (each ply's forms on its own space, added at the unknown's dofs) against the
+    one form over all plies: residual and tangent (membranes, an interior-facet term as the
+    bending's, a tie coupling the plies, pinned vertices) agree to rounding."""
+    from fenform.continuation import point_constraints
+
+    stack = _strip(comm, 2, nx=6, ny=2)
+    _curved_state(stack)
+    stack.sync()
+    membrane = Ogden.neo_hookean(0.1, thickness=0.14)
+    s0, s1 = stack.sheets
+    Pi = sum(membrane.energy(s) * s.dx + 0.3 * ufl.inner(ufl.jump(ufl.grad(s.u)), ufl.jump(ufl.grad(s.u))) * ufl.dS
+             for s in stack.sheets) + \
+        5.0 * ufl.dot(s1.u - s0.u, s1.u - s0.u) * s0.dx
+    pins = [((0.0, 0.0), (0, 1, 2)), ((L, 0.0), (1, 2))]
+    big = point_constraints(stack, [(p, tuple(3 * k + c for k in range(2) for c in cs)) for p, cs in pins])
+    own = [point_constraints(s, pins) for s in stack.sheets]
+    for bc in big:  # the pins hold
+        stack.u.x.array[compat.bc_dofs(bc)] = 0.0
+    stack.sync()
+    F = stack.on_unknown(sum(ufl.derivative(Pi, s.u, v) for s, v in zip(stack.sheets, stack.tests)))
+    one = NonlinearProblem(F, stack.u, big, prefix="plyone_")
+    residuals = [ufl.derivative(Pi, s.u, ufl.TestFunction(s.V)) for s in stack.sheets]
+    from fenform.solvers import PlyBlocks
+
+    blocks = PlyBlocks(stack, residuals, own)
+    per_ply = NonlinearProblem(None, stack.u, big, prefix="plyblocks_", blocks=blocks)
+    for p in (one, per_ply):
+        x = compat.petsc_vec(stack.u).copy()
+        p._residual(p.snes, x, p.b)
+        p._jacobian(p.snes, x, p.A, p.P)
+    assert one.b.norm() > 1e-3
+    d = one.b.copy()
+    d.axpy(-1.0, per_ply.b)
+    assert d.norm() < 1e-12 * one.b.norm()
+    D = one.A.copy()
+    D.axpy(-1.0, per_ply.A, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+    assert D.norm() < 1e-12 * one.A.norm()
+    for obj in (d, D):
+        obj.destroy()
+    one.destroy()
+    per_ply.destroy()
+    blocks.destroy()

@@ -67,7 +67,7 @@ from ..contact import PenaltyContact, PlyInterface, ViscousFriction, all_checks
 from ..kinematics import Sheet, StackedSheets
 from ..laminate import PlyStack
 from ..materials import Ogden, ViscousFibreFluid
-from ..solvers import LoadStepper, NonlinearProblem, SolverError
+from ..solvers import LoadStepper, NonlinearProblem, PlyBlocks, SolverError
 from ..tools import Dome, Inverted, Offset, Translated
 
 log = logging.getLogger("fenform")
@@ -250,11 +250,12 @@ class DomeThermoforming:
                       film.on_tool(contacts[1], u_ns[-1], female_step, dt, gate=gate)]
         film_energy = sum(film_terms)
         Pi += film_energy
-        residual = sum(ufl.derivative(Pi, sheet.u, w) for sheet, w in zip(sheets, tests)) + \
-            contacts[0].residual(tests[0]) + contacts[1].residual(tests[-1])
-        interfaces = []
-        if sliding:
-            residual = plies.on_unknown(residual)
+        interfaces, blocks = [], None
+        if sliding:  # each ply's residual in its own test function, assembled ply by ply (PlyBlocks)
+            residual = None
+            residuals = [ufl.derivative(Pi, sheet.u, ufl.TestFunction(sheet.V)) for sheet in sheets]
+            residuals[0] += contacts[0].residual(ufl.TestFunction(sheets[0].V))
+            residuals[-1] += contacts[1].residual(ufl.TestFunction(sheets[-1].V))
             interfaces = [PlyInterface(plies, k, k + 1, dt, stiffness=v["interface_stiffness"],
                                        adhesion=v["adhesion"], reach=v["adhesion_reach"],
                                        release=min(0.1 * v["adhesion_reach"],
@@ -262,6 +263,9 @@ class DomeThermoforming:
                                        eta=v["film_viscosity"], film=v["film_thickness"],
                                        gate=v["film_gate"] if v["film_gate"] > 0 else v["contact_smoothing"])
                           for k in range(n_plies - 1)]
+        else:
+            residual = ufl.derivative(Pi, sheets[0].u, tests[0]) + contacts[0].residual(tests[0]) + \
+                contacts[1].residual(tests[0])
 
         holder_force = compat.form(holder_z)
         weight_N = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(
@@ -283,16 +287,20 @@ class DomeThermoforming:
             for i in interfaces:
                 i.add_jacobian(A, scale, bcs)
 
-        pin_components = [(3 * k, 3 * k + 1) for k in range(len(sheets))]
+        # the in-plane rigid motion of each ply (the tied stack's, or every sliding ply's)
+        centre, rim = _nearest_vertex(mesh, (0.0, 0.0)), _nearest_vertex(mesh, (R_blank, 0.0))
         pins = point_constraints(plies if sliding else sheets[0],
-                                 [(_nearest_vertex(mesh, (0.0, 0.0)), tuple(c for cs in pin_components for c in cs)),
-                                  (_nearest_vertex(mesh, (R_blank, 0.0)), tuple(cs[1] for cs in pin_components))])
+                                 [(centre, tuple(3 * k + c for k in range(len(sheets)) for c in (0, 1))),
+                                  (rim, tuple(3 * k + 1 for k in range(len(sheets))))])
         dofs = compat.num_global_dofs(unknown.function_space)
         out.summary.update(scene=DomeThermoforming.name, parameters=v, dofs=dofs, interface="sliding" if sliding else "tied",
                            cells=mesh.topology.index_map(2).size_global, stack_thickness_mm=t_s,
                            viscosity_MPa_s={"eta_T": eta_T, "eta_L": eta_L}, weight_N=weight_N, steps=[],
                            snapshots=[])
         with out.stage("compile"):
+            if sliding:
+                blocks = PlyBlocks(plies, residuals, [point_constraints(sh, [(centre, (0, 1)), (rim, (1,))])
+                                                      for sh in sheets])
             options = {"ksp_type": "preonly", "pc_type": "lu", "pc_factor_mat_solver_type": "mumps",
                        "snes_rtol": 1e-8, "snes_atol": 1e-9, "snes_max_it": 25, "snes_linesearch_type": "basic"}
             problem = NonlinearProblem(residual, unknown, pins, prefix="dome_", options=options, update=update,
@@ -301,7 +309,7 @@ class DomeThermoforming:
                                                           for c in contacts]),
                                        max_step=0.5, stagnation=5,
                                        residual_terms=residual_terms if interfaces else None,
-                                       jacobian_terms=jacobian_terms if interfaces else None)
+                                       jacobian_terms=jacobian_terms if interfaces else None, blocks=blocks)
         out.write_summary()
 
         d0, d1 = v["start_distance"], v["final_distance"]
@@ -382,6 +390,8 @@ class DomeThermoforming:
         out.summary.update(load_steps=len(history), newton_iterations=sum(r.newton_iterations for r in history),
                            solve_time_s=solve_time)
         problem.destroy()
+        if blocks is not None:
+            blocks.destroy()
         return out.summary
 
 
