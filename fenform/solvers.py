@@ -193,14 +193,14 @@ class PlyBlocks:
                         bc_cols[3 * self._first + owned] = True
                     bc_cols = np.asarray(self.stack.mesh.comm.allreduce(bc_cols.astype(np.int8))) > 0
                     keep &= ~bc_cols[cols]
-                self._maps[k, j] = (self._to_unknown(rows, k).astype(idx), self._to_unknown(
-                    np.asarray(cols, dtype=np.int64), j).astype(idx), indptr, keep)
-            rows, ucols, indptr, keep = self._maps[k, j]
-            for r in range(len(rows)):
-                s0, s1 = indptr[r], indptr[r + 1]
-                m = keep[s0:s1]
-                if m.any():
-                    A.setValues(rows[r:r + 1], ucols[s0:s1][m], vals[s0:s1][m], addv=PETSc.InsertMode.ADD_VALUES)
+                # the kept entries as a CSR of the unknown's rows and columns
+                counts = np.bincount(np.repeat(np.arange(len(rows)), np.diff(indptr))[keep], minlength=len(rows))
+                self._maps[k, j] = (self._to_unknown(rows, k).astype(idx),
+                                    np.concatenate([[0], np.cumsum(counts)]).astype(idx),
+                                    self._to_unknown(np.asarray(cols, dtype=np.int64)[keep], j).astype(idx),
+                                    np.flatnonzero(keep))
+            rows, indptr_u, cols_u, kept = self._maps[k, j]
+            A.setValuesIJV(indptr_u, cols_u, vals[kept], addv=PETSc.InsertMode.ADD_VALUES, rowmap=rows)
 
     def destroy(self):
         for obj in (*self.b, *self.A.values()):

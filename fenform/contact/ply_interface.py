@@ -382,13 +382,11 @@ class PlyInterface:
             return
         order = np.lexsort((cols, rows))
         rows, cols, vals = rows[order], cols[order], vals[order]
-        # one call per row (duplicate columns are added)
+        # one call, as a CSR of the rows (duplicate columns are added)
         start = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
-        end = np.r_[start[1:], len(rows)]
         idx = PETSc.IntType
-        for s0, s1 in zip(start, end):
-            A.setValues(np.array([rows[s0]], dtype=idx), cols[s0:s1].astype(idx), vals[s0:s1],
-                        addv=PETSc.InsertMode.ADD_VALUES)
+        A.setValuesIJV(np.r_[start, len(rows)].astype(idx), cols.astype(idx), vals,
+                       addv=PETSc.InsertMode.ADD_VALUES, rowmap=rows[start].astype(idx))
 
 
 def _node_triangles(cells, X) -> np.ndarray:
