@@ -183,11 +183,11 @@ class DomeThermoforming:
         sliding = v["interface"] == "sliding" and n_plies > 1
         if sliding:  # each ply its own displacement, one unknown; the plies slide at their interfaces
             plies = StackedSheets(mesh, n_plies, degree=2)
-            sheets, tests, unknown, groups = plies.sheets, plies.tests, plies.u, [[k] for k in range(n_plies)]
+            sheets, unknown, groups = plies.sheets, plies.u, [[k] for k in range(n_plies)]
         else:  # the plies tied: one mid-surface
             plies = None
             sheets = [Sheet(mesh, degree=2)]
-            tests, unknown, groups = [ufl.TestFunction(sheets[0].V)], sheets[0].u, [list(range(n_plies))]
+            unknown, groups = sheets[0].u, [list(range(n_plies))]
         dt = dolfinx.fem.Constant(mesh, PETSc.ScalarType(1.0))
         female_step = dolfinx.fem.Constant(mesh, np.zeros(3, dtype=PETSc.ScalarType))
 
@@ -264,8 +264,8 @@ class DomeThermoforming:
                                        gate=v["film_gate"] if v["film_gate"] > 0 else v["contact_smoothing"])
                           for k in range(n_plies - 1)]
         else:
-            residual = ufl.derivative(Pi, sheets[0].u, tests[0]) + contacts[0].residual(tests[0]) + \
-                contacts[1].residual(tests[0])
+            test = ufl.TestFunction(sheets[0].V)
+            residual = ufl.derivative(Pi, sheets[0].u, test) + contacts[0].residual(test) + contacts[1].residual(test)
 
         holder_force = compat.form(holder_z)
         weight_N = comm.allreduce(dolfinx.fem.assemble_scalar(compat.form(
