@@ -255,6 +255,13 @@ class NonlinearProblem:
         assembled tangent before its final assembly (``SelfContact.add_jacobian``: couplings
         outside the mesh's sparsity); ``scale`` is ``jacobian_scale`` (1; ``Dynamic`` sets
         1 - alpha_f), and rows of the ``bcs``' dofs must be left alone.
+    pattern_terms: optional callable ``pattern_terms() -> (rows, cols)``, called (after
+        ``update``) before each tangent is assembled: the global indices of the entries the
+        coming ``jacobian_terms`` add that they have not reported before (this rank's owned rows;
+        empty arrays when nothing is new; ``contact.PlyInterface.new_pattern``). The tangent's
+        pattern is then grown to hold them by one new preallocation, instead of PETSc's
+        reallocation row by row as each new entry is set (which copies the whole matrix each
+        time: up to 2 s a tangent at 9 k dofs). Entries once added stay.
     step_limiter: optional callable ``step_limiter(du, scale) -> bool`` that may shorten the
         Newton update ``du`` (this rank's owned entries, a NumPy array changed in place; the
         iterate moves by du; Dirichlet rows included, as with ``max_step``) after ``max_step``,
@@ -281,7 +288,8 @@ class NonlinearProblem:
                  update: Callable | None = None, max_step: float | None = None,
                  jacobian_terms: Callable | None = None, reuse_lu: int = 0,
                  step_limiter: Callable | None = None, stagnation: int | None = None,
-                 residual_terms: Callable | None = None, blocks: PlyBlocks | None = None):
+                 residual_terms: Callable | None = None, blocks: PlyBlocks | None = None,
+                 pattern_terms: Callable | None = None):
         if not prefix or not prefix.endswith("_"):
             raise ValueError(f"prefix must be a non-empty string ending in '_', got {prefix!r}")
         if stagnation is not None and not (isinstance(stagnation, (int, np.integer)) and stagnation >= 3):
@@ -310,6 +318,9 @@ class NonlinearProblem:
         self.update = update
         self.step_limiter = step_limiter
         self.jacobian_terms = jacobian_terms
+        self.pattern_terms = pattern_terms
+        #: ``pattern_terms``: how often the tangent's pattern was grown
+        self.pattern_growths = 0
         self.residual_terms = residual_terms
         self.jacobian_scale = 1.0
         self.prefix = prefix
@@ -472,6 +483,8 @@ class NonlinearProblem:
         return w.norm(PETSc.NormType.INFINITY) > 0.0
 
     def _jacobian(self, snes, x, A, P):
+        if self.pattern_terms is not None:
+            self._grow_pattern(A)
         A.zeroEntries()
         if self.blocks is not None:
             self.blocks.jacobian(A)
@@ -490,6 +503,26 @@ class NonlinearProblem:
             self._choose_factors(snes, A, P)
         else:
             self.factorisations += 1
+
+    def _grow_pattern(self, A):
+        """``pattern_terms``: A's pattern (that of its last assembly) and the new entries, as A's
+        new preallocation (collective). Before A's first assembly its preallocation (the forms'
+        sparsity) is left to hold them."""
+        rows, cols = self.pattern_terms()
+        comm = self.u.function_space.mesh.comm
+        if not comm.allreduce(len(rows) > 0, op=MPI.LOR) or not A.assembled:
+            return
+        r0, r1 = A.getOwnershipRange()
+        indptr, indices, _ = A.getValuesCSR()
+        n_cols = A.getSize()[1]
+        old_rows = np.repeat(np.arange(r1 - r0, dtype=np.int64), np.diff(indptr))
+        keys = np.unique(np.concatenate([old_rows * n_cols + indices, (np.asarray(rows, np.int64) - r0) * n_cols
+                                         + np.asarray(cols, np.int64)]))
+        idx = PETSc.IntType
+        counts = np.bincount(keys // n_cols, minlength=r1 - r0)
+        A.setPreallocationCSR((np.concatenate([[0], np.cumsum(counts)]).astype(idx), (keys % n_cols).astype(idx)))
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        self.pattern_growths += 1
 
     def _choose_factors(self, snes, A, P):
         """``reuse_lu``: keep the old factors for this tangent, or factorise it (copy it to P)."""

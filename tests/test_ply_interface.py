@@ -329,3 +329,48 @@ def test_ply_blocks_assemble_what_one_form_over_the_plies_does(comm):
     one.destroy()
     per_ply.destroy()
     blocks.destroy()
+
+
+def test_the_tangents_pattern_grows_at_once_to_hold_new_pairs(comm):
+    """``NonlinearProblem(pattern_terms=PlyInterface.new_pattern)``: once the upper ply has slid by
+    1.5 cells its nodes pair with triangles outside the first tangent's pattern; the pattern is
+    grown by one preallocation before the tangent is assembled, so that no entry is reallocated
+    while it is set, and the tangent equals the one PETSc grows entry by entry."""
+    from fenform.continuation import point_constraints
+    from fenform.solvers import PlyBlocks
+
+    stack = _strip(comm, 2, nx=6, ny=2)
+    membrane = Ogden.neo_hookean(0.1, thickness=0.14)
+    residuals = [ufl.derivative(membrane.energy(s) * s.dx, s.u, ufl.TestFunction(s.V)) for s in stack.sheets]
+    pins = [((0.0, 0.0), (0, 1, 2)), ((L, 0.0), (1, 2))]
+    big = point_constraints(stack, [(p, tuple(3 * k + c for k in range(2) for c in cs)) for p, cs in pins])
+    problems, ifaces = [], []
+    for name, grow in (("grown", True), ("reallocated", False)):
+        iface = PlyInterface(stack, 0, 1, 0.05)
+        blocks = PlyBlocks(stack, residuals, [point_constraints(s, pins) for s in stack.sheets])
+        problems.append(NonlinearProblem(None, stack.u, big, prefix=f"plypattern{name}_", blocks=blocks,
+                                         residual_terms=iface.add_residual, jacobian_terms=iface.add_jacobian,
+                                         pattern_terms=iface.new_pattern if grow else None))
+        ifaces.append(iface)
+    mallocs = []
+    for shift in (0.0, 1.5 * L / 6):
+        stack.u.x.array[:] = 0.0
+        stack.ply(1)[:, 0] += shift
+        stack.ply(1)[:, 2] -= 0.01
+        stack.sync()
+        before = [comm.allreduce(p.A.getInfo()["mallocs"]) for p in problems]
+        for p, iface in zip(problems, ifaces):
+            iface.update()
+            x = compat.petsc_vec(stack.u).copy()
+            p._jacobian(p.snes, x, p.A, p.P)
+        mallocs.append([comm.allreduce(p.A.getInfo()["mallocs"]) - b for p, b in zip(problems, before)])
+    grown, reallocated = problems
+    assert grown.pattern_growths == 1
+    assert mallocs[1][0] == 0 and mallocs[1][1] > 0, mallocs  # the slid ply's new pairs
+    D = grown.A.copy()
+    D.axpy(-1.0, reallocated.A, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
+    assert grown.A.norm() > 0 and D.norm() < 1e-14 * grown.A.norm()
+    D.destroy()
+    for p in problems:
+        p.blocks.destroy()
+        p.destroy()

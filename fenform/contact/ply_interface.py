@@ -157,6 +157,7 @@ class PlyInterface:
             self._rim_node[tris[self._free_edge[:, j]][:, [s, e]].ravel()] = True
         self._tol = 1e-6 * float(np.sqrt(area.mean()))
         self._constrained = {}
+        self._pattern = np.zeros(0, np.int64)  # ``new_pattern``: (node, ply) pairs returned
         self._committed = None
         self._pairing = None
         # the two passes: the lower ply's nodes on the upper's surface, the upper's on the lower's
@@ -223,9 +224,8 @@ class PlyInterface:
         # the normal: the nodes' normals (their triangles' area-weighted) interpolated, continuous
         # across the triangles (a facet's normal would jump where a closest point changes triangle)
         cross = np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0])
-        node_n = np.zeros((len(q), 3))
-        for j in range(3):
-            np.add.at(node_n, self.tris[:, j], cross)
+        node_n = np.stack([np.bincount(self.tris.ravel(), np.repeat(cross[:, c], 3), minlength=len(q))
+                           for c in range(3)], axis=1)
         node_n /= np.maximum(np.linalg.norm(node_n, axis=1), 1e-300)[:, None]
         nrm = np.einsum("nv,nvc->nc", bary, node_n[self.tris[tri]])
         nrm /= np.linalg.norm(nrm, axis=1)[:, None]
@@ -322,10 +322,10 @@ class PlyInterface:
         g = sign * np.concatenate([-nrm[:, None, :], bary[:, :, None] * nrm[:, None, :]], axis=1).reshape(self.N, 12)
         fr = np.concatenate([sT[:, None, :], -bn[:, :, None] * sT[:, None, :]], axis=1).reshape(self.N, 12)
         res = np.concatenate([(w * dpsi)[:, None] * g, cf[:, None] * fr], axis=1)
-        I3 = np.eye(3)
-        P = I3[None] - nn[:, :, None] * nn[:, None, :]
-        Bf = np.concatenate([np.broadcast_to(I3, (self.N, 1, 3, 3)), -bn[:, :, None, None] * I3[None, None]], axis=1)
-        Kf = cf[:, None, None, None, None] * np.einsum("nacd,nde,nbfe->nacbf", Bf, P, Bf)
+        # friction: d s_T / d(p, q_a) = beta_a P, beta = (1, -N_a), P = I - n n: K = cf beta_a beta_b P
+        P = np.eye(3)[None] - nn[:, :, None] * nn[:, None, :]
+        beta = np.concatenate([np.ones((self.N, 1)), -bn], axis=1)
+        Kf = (cf[:, None, None] * beta[:, :, None] * beta[:, None, :])[:, :, None, :, None] * P[:, None, :, None, :]
         Kn = (w * d2)[:, None, None] * g[:, :, None] * g[:, None, :]
         return energy, dofs, res, (Kn, Kf.reshape(self.N, 12, 12)), figures
 
@@ -344,11 +344,32 @@ class PlyInterface:
     def add_residual(self, b):
         """Add the interface's terms to the assembled residual ``b`` (a PETSc Vec of
         ``stack.V``; this rank's owned rows)."""
-        r = np.zeros(self.N * self.bs)
-        np.add.at(r, self._dofs.ravel(), self._res.ravel())
+        r = np.bincount(self._dofs.ravel(), self._res.ravel(), minlength=self.N * self.bs)
         lo = self._first * self.bs
         arr = b.getArray()
         arr += r[lo: lo + len(arr)]
+
+    def new_pattern(self):
+        """The tangent's entries (global rows, cols; this rank's owned rows) that the next
+        ``add_jacobian`` adds and this method has not returned before: the 3 x 3 blocks of
+        every pair of (node, ply) in a node's terms (itself and its partner triangle's nodes, for
+        the contact and for the friction). For ``NonlinearProblem(pattern_terms=...)``."""
+        n, N, bs = self.stack.n, self.N, self.bs
+        nodes = self._dofs.reshape(self.N * 2, 8, 3)[:, :, 0]  # (pass and node, 8): the nodes' first dofs
+        groups = np.concatenate([nodes[:, :4], nodes[:, 4:]])  # (own, partner x 3) for contact, friction
+        g = groups // 3  # node * n + ply
+        keys = np.unique((g[:, :, None] * (N * n) + g[:, None, :]).ravel())
+        fresh = keys[~np.isin(keys, self._pattern)]
+        if not len(fresh):
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        self._pattern = np.union1d(self._pattern, fresh)
+        # the node pairs as their 3 x 3 dof blocks
+        row, col = fresh // (N * n), fresh % (N * n)
+        c = np.arange(3)
+        rows = np.broadcast_to((3 * row)[:, None, None] + c[None, :, None], (len(fresh), 3, 3)).ravel()
+        cols = np.broadcast_to((3 * col)[:, None, None] + c[None, None, :], (len(fresh), 3, 3)).ravel()
+        owned = (rows >= self._first * bs) & (rows < (self._first + self.num_owned) * bs)
+        return rows[owned], cols[owned]
 
     def add_jacobian(self, A, scale: float = 1.0, bcs=()):
         """Add ``scale`` times the interface's tangent (the pairing held) to ``A``: the rows this
@@ -372,7 +393,7 @@ class PlyInterface:
             d = self._dofs[:, sl]
             r = np.broadcast_to(d[:, :, None], block.shape)
             c = np.broadcast_to(d[:, None, :], block.shape)
-            keep = (r >= lo) & (r < lo + n_own) & (block != 0.0)
+            keep = (r >= lo) & (r < lo + n_own)  # (zeros too: the entries ``new_pattern`` reported)
             keep[keep] = free[r[keep] - lo]
             rows.append(r[keep])
             cols.append(c[keep])
@@ -382,7 +403,7 @@ class PlyInterface:
             return
         order = np.lexsort((cols, rows))
         rows, cols, vals = rows[order], cols[order], vals[order]
-        # one call, as a CSR of the rows (duplicate columns are added)
+        # one call, as a CSR of the rows (duplicate columns are added; sorted, PETSc finds them fast)
         start = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
         idx = PETSc.IntType
         A.setValuesIJV(np.r_[start, len(rows)].astype(idx), cols.astype(idx), vals,

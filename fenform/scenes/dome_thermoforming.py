@@ -54,6 +54,7 @@ import logging
 import time
 
 import dolfinx.fem
+import dolfinx.mesh
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -129,14 +130,17 @@ class DomeThermoforming:
         Param("wrinkle_threshold", 0.5, "mm", "a crest counts as a wrinkle above this deviation", min=0.0,
               min_inclusive=False),
         Param("interface", "tied", "", "the plies' interfaces: tied (one mid-surface) or sliding (each ply its "
-          "own displacement; contact, adhesion and the resin film's viscous friction between neighbours)",
-          kind="str", choices=("tied", "sliding")),
-    Param("interface_stiffness", 1.0, "MPa/mm", "sliding: penalty stiffness of the contact between plies",
-          min=0.0, min_inclusive=False),
-    Param("adhesion", 0.1, "MPa", "sliding: the plies' adhesion (tension resisting their separation)", min=0.0),
-    Param("adhesion_reach", 2.0, "mm", "sliding: the separation up to which the adhesion acts", min=0.0,
-          min_inclusive=False),
-    Param("pictures", True, "", "write PNG pictures", kind="bool"),
+              "own displacement; contact, adhesion and the resin film's viscous friction between neighbours)",
+              kind="str", choices=("tied", "sliding")),
+        Param("interface_stiffness", 1.0, "MPa/mm", "sliding: penalty stiffness of the contact between plies",
+              min=0.0, min_inclusive=False),
+        Param("adhesion", 0.1, "MPa", "sliding: the plies' adhesion (tension resisting their separation)", min=0.0),
+        Param("adhesion_reach", 2.0, "mm", "sliding: the separation up to which the adhesion acts", min=0.0,
+              min_inclusive=False),
+        Param("reuse_lu", 0, "", "linear solver: old LU factors precondition flexible GMRES while it converges "
+              "in this many iterations (0: a fresh LU at every Newton iterate; NonlinearProblem(reuse_lu))",
+              kind="int", min=0),
+        Param("pictures", True, "", "write PNG pictures", kind="bool"),
     ]
 
     @staticmethod
@@ -216,6 +220,13 @@ class DomeThermoforming:
             return (d < rh).astype(float)
 
         holder.interpolate(in_holder)
+        # the holders' cells, where the sliding plies are tied together
+        tdim = mesh.topology.dim
+        cells = np.arange(mesh.topology.index_map(tdim).size_local + mesh.topology.index_map(tdim).num_ghosts,
+                          dtype=np.int32)
+        held = cells[holder.x.array[[Q0.dofmap.cell_dofs(c)[0] for c in cells]] > 0.5]
+        dx_held = ufl.Measure("dx", domain=mesh, metadata=sheets[0].dx.metadata(),
+                              subdomain_data=dolfinx.mesh.meshtags(mesh, tdim, held, np.ones(len(held), np.int32)))(1)
         D1 = stack.bending.D11 * n_plies / len(sheets)
         stiff_bending = OrthotropicBending(D11=1e3 * D1, D22=1e3 * D1, D12=0.3e3 * D1, D66=0.35e3 * D1)
         stiff_membrane = Ogden.neo_hookean(v["holder_stiffness"] / len(sheets), thickness=1.0)
@@ -241,7 +252,7 @@ class DomeThermoforming:
                     + holder * support / 2 * (u[2] - support_z) ** 2) * sheet.dx
             Pi_j += stack.bending_form(sheet, plies=group) + stiff_bending.energy_form(sheet, region=holder)
             if j > 0:  # the holders grip the whole stack: its plies tied there
-                Pi_j += holder * HOLDER_TIE / 2 * ufl.dot(u - sheets[j - 1].u, u - sheets[j - 1].u) * sheet.dx
+                Pi_j += HOLDER_TIE / 2 * ufl.dot(u - sheets[j - 1].u, u - sheets[j - 1].u) * dx_held
             Pi += Pi_j
             drag_z += -(v["drag"] * (u[2] - u_n[2]) / dt + mass * (u[2] - u_n[2] - dt * velocity[2]) / dt**2) * sheet.dx
             holder_z += holder * support * (support_z - u[2]) * sheet.dx
@@ -287,6 +298,10 @@ class DomeThermoforming:
             for i in interfaces:
                 i.add_jacobian(A, scale, bcs)
 
+        def pattern_terms():
+            new = [i.new_pattern() for i in interfaces]
+            return np.concatenate([r for r, _ in new]), np.concatenate([c for _, c in new])
+
         # the in-plane rigid motion of each ply (the tied stack's, or every sliding ply's)
         centre, rim = _nearest_vertex(mesh, (0.0, 0.0)), _nearest_vertex(mesh, (R_blank, 0.0))
         pins = point_constraints(plies if sliding else sheets[0],
@@ -307,9 +322,10 @@ class DomeThermoforming:
                                        check=all_checks(*[sh.degeneracy_check() for sh in sheets],
                                                         *[_on_own_sheet(c.penetration_check(max(2.0 * t_s, 0.5)), c)
                                                           for c in contacts]),
-                                       max_step=0.5, stagnation=5,
+                                       max_step=0.5, stagnation=5, reuse_lu=v["reuse_lu"],
                                        residual_terms=residual_terms if interfaces else None,
-                                       jacobian_terms=jacobian_terms if interfaces else None, blocks=blocks)
+                                       jacobian_terms=jacobian_terms if interfaces else None,
+                                       pattern_terms=pattern_terms if interfaces else None, blocks=blocks)
         out.write_summary()
 
         d0, d1 = v["start_distance"], v["final_distance"]
