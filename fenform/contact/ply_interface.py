@@ -157,6 +157,7 @@ class PlyInterface:
             self._rim_node[tris[self._free_edge[:, j]][:, [s, e]].ravel()] = True
         self._tol = 1e-6 * float(np.sqrt(area.mean()))
         self._constrained = {}
+        self._csr = {}  # ``add_jacobian``: the entries' CSR for each set of conditions, at the last dofs
         self._pattern = np.zeros(0, np.int64)  # ``new_pattern``: (node, ply) pairs returned
         self._committed = None
         self._pairing = None
@@ -388,26 +389,35 @@ class PlyInterface:
             self._constrained[key] = free
         free = self._constrained[key]
         Kn, Kf = self._blocks
-        rows, cols, vals = [], [], []
-        for block, sl in ((Kn, slice(0, 12)), (Kf, slice(12, 24))):
-            d = self._dofs[:, sl]
-            r = np.broadcast_to(d[:, :, None], block.shape)
-            c = np.broadcast_to(d[:, None, :], block.shape)
-            keep = (r >= lo) & (r < lo + n_own)  # (zeros too: the entries ``new_pattern`` reported)
-            keep[keep] = free[r[keep] - lo]
-            rows.append(r[keep])
-            cols.append(c[keep])
-            vals.append(scale * block[keep])
-        rows, cols, vals = np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
-        if not len(rows):
+        # the entries' CSR (rows this rank owns and are free, sorted; duplicates added by PETSc)
+        # depends on the pairing only: kept while the dofs stay
+        cached = self._csr.get(key)
+        if cached is None or not np.array_equal(cached[0], self._dofs):
+            rows, cols, keeps = [], [], []
+            for sl in (slice(0, 12), slice(12, 24)):
+                d = self._dofs[:, sl]
+                r = np.broadcast_to(d[:, :, None], (len(d), 12, 12))
+                c = np.broadcast_to(d[:, None, :], (len(d), 12, 12))
+                keep = (r >= lo) & (r < lo + n_own)  # (zeros too: the entries ``new_pattern`` reported)
+                keep[keep] = free[r[keep] - lo]
+                rows.append(r[keep])
+                cols.append(c[keep])
+                keeps.append(np.flatnonzero(keep))
+            rows, cols = np.concatenate(rows), np.concatenate(cols)
+            order = np.lexsort((cols, rows))
+            rows, cols = rows[order], cols[order]
+            start = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]]) if len(rows) else np.zeros(0, int)
+            idx = PETSc.IntType
+            cached = (self._dofs.copy(), keeps, order, np.r_[start, len(rows)].astype(idx), cols.astype(idx),
+                      rows[start].astype(idx))
+            self._csr[key] = cached
+        _, (keep_n, keep_f), order, indptr, cols, rowmap = cached
+        if not len(cols):
             return
-        order = np.lexsort((cols, rows))
-        rows, cols, vals = rows[order], cols[order], vals[order]
-        # one call, as a CSR of the rows (duplicate columns are added; sorted, PETSc finds them fast)
-        start = np.flatnonzero(np.r_[True, rows[1:] != rows[:-1]])
-        idx = PETSc.IntType
-        A.setValuesIJV(np.r_[start, len(rows)].astype(idx), cols.astype(idx), vals,
-                       addv=PETSc.InsertMode.ADD_VALUES, rowmap=rows[start].astype(idx))
+        vals = np.concatenate([Kn.ravel()[keep_n], Kf.ravel()[keep_f]])[order]
+        if scale != 1.0:
+            vals *= scale
+        A.setValuesIJV(indptr, cols, vals, addv=PETSc.InsertMode.ADD_VALUES, rowmap=rowmap)
 
 
 def _node_triangles(cells, X) -> np.ndarray:
