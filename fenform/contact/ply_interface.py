@@ -183,16 +183,20 @@ class PlyInterface:
         self._U = self._gather(u.x.array.reshape(-1, self.bs)).reshape(self.N, self.stack.n, 3)
         return self.X[:, None, :] + self._U
 
-    def _pair(self, p, q):
+    def _pair(self, p, q, previous=None):
         """Closest points of p (N, 3) on the triangulated surface of nodes q: (triangle, barycentric
         coordinates (N, 3), the triangle's unit normal (N, 3), active (the point is not beyond a
-        free edge))."""
+        free edge)). A point keeps its ``previous`` triangle while that is as close as the closest
+        within ``_tol``: a node on a vertex or an edge the triangles share (plies at rest) would
+        otherwise change triangle with the rounding, and the tangent its pattern."""
         from scipy.spatial import cKDTree
 
         T = q[self.tris]  # (M, 3, 3)
         m = min(self.candidates, len(T))
         _, cand = cKDTree(T.mean(axis=1)).query(p, k=m)
         cand = np.asarray(cand).reshape(len(p), m)
+        if previous is not None:  # the previous triangle first
+            cand = np.concatenate([previous[:, None], cand], axis=1)
         a, b, c = T[cand, 0], T[cand, 1], T[cand, 2]
         x = p[:, None, :]
         # the projection onto each triangle's plane, used where it falls inside
@@ -218,6 +222,9 @@ class PlyInterface:
         flat = dist.reshape(len(p), -1)
         best = np.argmin(flat, axis=1)
         i = np.arange(len(p))
+        if previous is not None:
+            keep = flat[:, :4].min(axis=1) <= flat[i, best] + self._tol**2
+            best = np.where(keep, np.argmin(flat[:, :4], axis=1), best)
         which, region = best // 4, best % 4
         tri = cand[i, which]
         bary = lam[i, which, region]
@@ -276,7 +283,9 @@ class PlyInterface:
         tangent blocks at the current positions (from ``u``, default ``stack.u``)."""
         x = self.positions(u)
         if pair or self._pairing is None:
-            self._pairing = [self._pair(x[:, a], x[:, b]) for a, b in self._passes]
+            previous = self._pairing if self._pairing is not None else (None, None)
+            self._pairing = [self._pair(x[:, a], x[:, b], None if last is None else last[0])
+                             for (a, b), last in zip(self._passes, previous)]
         dt = float(getattr(self.dt, "value", self.dt))
         terms = [self._terms(x, k, dt) for k in range(2)]
         self.energy = sum(t[0] for t in terms)
