@@ -626,3 +626,24 @@ def test_node_positions_are_the_interpolated_position(comm, unit_square, degree,
     ref = dolfinx.fem.Function(contact.Q3)
     ref.interpolate(contact._position)
     np.testing.assert_allclose(x, ref.x.array.reshape(-1, 3), rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize("degree", [1, 2])
+def test_contact_radius_within_a_gap_counts_the_nodes_nearer_than_it(comm, degree):
+    """A sheet lifted into the paraboloid z = r^2 / 100 over the plane z = 0: the nodes nearer
+    the plane than ``within`` are those with r^2 < 100 within; the largest such r, from the
+    nodes' own coordinates, on every rank."""
+    mesh = dolfinx.mesh.create_rectangle(comm, [np.array([-30.0, -30.0]), np.array([30.0, 30.0])], [12, 12],
+                                         dolfinx.mesh.CellType.triangle)
+    sheet = Sheet(mesh, degree=degree)
+    X = sheet.V.tabulate_dof_coordinates()
+    r2 = X[:, 0] ** 2 + X[:, 1] ** 2
+    sheet.u.x.array.reshape(-1, 3)[:, 2] = r2 / 100.0
+    contact = PenaltyContact(sheet, Plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), 1.0)
+    contact.update(sheet.u)
+    assert contact.contact_radius() == 0.0  # nothing below the plane
+    for within in (0.47, 1.9, 4.9):  # r^2 bounds between the nodes' (multiples of 6.25 mm^2)
+        inside = r2 < 100.0 * within
+        expected = comm.allreduce(float(np.sqrt(r2[inside].max())) if inside.any() else 0.0, op=MPI.MAX)
+        assert 0.0 < expected < math.sqrt(100.0 * within)
+        assert contact.contact_radius(within=within) == pytest.approx(expected, rel=1e-12)

@@ -74,6 +74,15 @@ def test_the_rim_sags_between_the_holders_not_at_them(dome_run):
     assert foot["max_radius_mm"] < 217.5 / 2 + 0.05 and foot["mean_radius_mm"] < 217.5 / 2 - 1.0
 
 
+def test_the_blank_touches_the_male_on_its_cap_only_while_the_rim_sags(dome_run):
+    """``male_touch_radius_mm`` (``PenaltyContact.contact_radius(within=)``): while the rim sags
+    between the holders, 9 mm above the base plane, the blank touches the male on its cap only,
+    short of the fillet (at 50 mm from the axis), and rests on it at the end."""
+    folder, s = dome_run
+    radii = [st["male_touch_radius_mm"] for st in s["steps"]]
+    assert all(r < 50.0 for r in radii) and radii[-1] > 0.0, radii
+
+
 def test_the_fibres_keep_their_length_and_the_fields_are_written(dome_run):
     folder, s = dome_run
     snap = s["snapshots"][-1]

@@ -398,14 +398,15 @@ class PenaltyContact(_Penalty):
         a = dolfinx.fem.assemble_scalar(compat.form(integrand * self.dx))
         return self.mesh.comm.allreduce(a, op=MPI.SUM)
 
-    def contact_radius(self, center=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0)) -> float:
-        """Largest distance from the axis (through ``center``) of a node in contact (g < 0)."""
+    def contact_radius(self, center=(0.0, 0.0, 0.0), axis=(0.0, 0.0, 1.0), within: float = 0.0) -> float:
+        """Largest distance from the axis (through ``center``) of a node in contact (g < 0), or
+        with ``within`` (mm) of a node nearer the tool than that (g < within); 0 if none."""
         c = np.asarray(center, float)
         a = np.asarray(axis, float) / np.linalg.norm(axis)
         n = self.num_owned
         x = self.points.x.array.reshape(-1, 3)[:n] - c
         r = np.linalg.norm(x - np.outer(x @ a, a), axis=1)
-        inside = self.gap.x.array[:n] < 0
+        inside = self.gap.x.array[:n] < within
         local = float(r[inside].max()) if np.any(inside) else 0.0
         return self.mesh.comm.allreduce(local, op=MPI.MAX)
 

@@ -44,8 +44,10 @@ the smoothed surface; the holders; the contact pressure) and the figures of ``su
 wrinkles (``wrinkles.wrinkles``: count, amplitude, crest angles from the holders, folded
 triangles), the footprint's radius r(theta) and its Fourier modes
 (``wrinkles.footprint_modes``), the plies' shear and fibre strain ranges. Every step records
-the vertical forces on the blank (male, female, holders, film, inertia and drag) and the tools'
-penetration. A run that fails writes its last converged state as ``last.vtu``.
+the vertical forces on the blank (male, female, holders, film, inertia and drag), the tools'
+penetration, and how far from the axis the blank touches the male (``male_touch_radius_mm``:
+nodes within twice the film's gate of it; beyond the dome's foot, dome_radius + dome_fillet,
+the blank has reached the base plane). A run that fails writes its last converged state as ``last.vtu``.
 """
 
 from __future__ import annotations
@@ -366,6 +368,8 @@ class DomeThermoforming:
                 "time_s": t * duration, "distance_mm": distance(t), "newton_iterations": its,
                 "cutbacks": rec.cutbacks, "wall_time_s": rec.wall_time,
                 "penetration_mm": [c.max_penetration() for c in contacts],
+                # how far out the blank touches the male (within the film's reach, twice its gate)
+                "male_touch_radius_mm": contacts[0].contact_radius(within=2 * (gate or v["contact_smoothing"])),
                 "female_force_z_N": float(forces[1][2]), "male_force_z_N": float(forces[0][2]),
                 "holder_force_z_N": comm.allreduce(dolfinx.fem.assemble_scalar(holder_force), op=MPI.SUM),
                 "film_force_z_N": extra_z[0], "inertia_and_drag_force_z_N": extra_z[1]})
