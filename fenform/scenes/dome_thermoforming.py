@@ -56,7 +56,6 @@ import logging
 import time
 
 import dolfinx.fem
-import dolfinx.mesh
 import numpy as np
 import ufl
 from mpi4py import MPI
@@ -222,13 +221,6 @@ class DomeThermoforming:
             return (d < rh).astype(float)
 
         holder.interpolate(in_holder)
-        # the holders' cells, where the sliding plies are tied together
-        tdim = mesh.topology.dim
-        cells = np.arange(mesh.topology.index_map(tdim).size_local + mesh.topology.index_map(tdim).num_ghosts,
-                          dtype=np.int32)
-        held = cells[holder.x.array[[Q0.dofmap.cell_dofs(c)[0] for c in cells]] > 0.5]
-        dx_held = ufl.Measure("dx", domain=mesh, metadata=sheets[0].dx.metadata(),
-                              subdomain_data=dolfinx.mesh.meshtags(mesh, tdim, held, np.ones(len(held), np.int32)))(1)
         D1 = stack.bending.D11 * n_plies / len(sheets)
         stiff_bending = OrthotropicBending(D11=1e3 * D1, D22=1e3 * D1, D12=0.3e3 * D1, D66=0.35e3 * D1)
         stiff_membrane = Ogden.neo_hookean(v["holder_stiffness"] / len(sheets), thickness=1.0)
@@ -254,7 +246,10 @@ class DomeThermoforming:
                     + holder * support / 2 * (u[2] - support_z) ** 2) * sheet.dx
             Pi_j += stack.bending_form(sheet, plies=group) + stiff_bending.energy_form(sheet, region=holder)
             if j > 0:  # the holders grip the whole stack: its plies tied there
-                Pi_j += HOLDER_TIE / 2 * ufl.dot(u - sheets[j - 1].u, u - sheets[j - 1].u) * dx_held
+                # (over every cell, weighted by the holders' indicator: dolfinx 0.9 takes one
+                # subdomain_data per integral type in a form, and the plies' other cell
+                # integrals have none)
+                Pi_j += holder * HOLDER_TIE / 2 * ufl.dot(u - sheets[j - 1].u, u - sheets[j - 1].u) * sheet.dx
             Pi += Pi_j
             drag_z += -(v["drag"] * (u[2] - u_n[2]) / dt + mass * (u[2] - u_n[2] - dt * velocity[2]) / dt**2) * sheet.dx
             holder_z += holder * support * (support_z - u[2]) * sheet.dx
