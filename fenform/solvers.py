@@ -261,7 +261,7 @@ class NonlinearProblem:
         empty arrays when nothing is new; ``contact.PlyInterface.new_pattern``). The tangent's
         pattern is then grown to hold them by one new preallocation, instead of PETSc's
         reallocation row by row as each new entry is set (which copies the whole matrix each
-        time: up to 2 s a tangent at 9 k dofs). Entries once added stay.
+        time). Entries once added stay.
     step_limiter: optional callable ``step_limiter(du, scale) -> bool`` that may shorten the
         Newton update ``du`` (this rank's owned entries, a NumPy array changed in place; the
         iterate moves by du; Dirichlet rows included, as with ``max_step``) after ``max_step``,
