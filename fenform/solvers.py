@@ -261,7 +261,9 @@ class NonlinearProblem:
         empty arrays when nothing is new; ``contact.PlyInterface.new_pattern``). The tangent's
         pattern is then grown to hold them by one new preallocation, instead of PETSc's
         reallocation row by row as each new entry is set (which copies the whole matrix each
-        time). Entries once added stay.
+        time). Entries once added stay. On one rank only: on two, PETSc 3.22's redundant LU
+        (``parallel_lu``) failed after the preallocation ("vector locked for read-only
+        access"), so there PETSc grows the pattern entry by entry.
     step_limiter: optional callable ``step_limiter(du, scale) -> bool`` that may shorten the
         Newton update ``du`` (this rank's owned entries, a NumPy array changed in place; the
         iterate moves by du; Dirichlet rows included, as with ``max_step``) after ``max_step``,
@@ -506,11 +508,11 @@ class NonlinearProblem:
 
     def _grow_pattern(self, A):
         """``pattern_terms``: A's pattern (that of its last assembly) and the new entries, as A's
-        new preallocation (collective). Before A's first assembly its preallocation (the forms'
-        sparsity) is left to hold them."""
+        new preallocation. Before A's first assembly its preallocation (the forms' sparsity) is
+        left to hold them; on more than one rank, PETSc's own growth (see the class)."""
         rows, cols = self.pattern_terms()
         comm = self.u.function_space.mesh.comm
-        if not comm.allreduce(len(rows) > 0, op=MPI.LOR) or not A.assembled:
+        if comm.size > 1 or not comm.allreduce(len(rows) > 0, op=MPI.LOR) or not A.assembled:
             return
         r0, r1 = A.getOwnershipRange()
         indptr, indices, _ = A.getValuesCSR()

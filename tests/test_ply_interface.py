@@ -333,9 +333,10 @@ def test_ply_blocks_assemble_what_one_form_over_the_plies_does(comm):
 
 def test_the_tangents_pattern_grows_at_once_to_hold_new_pairs(comm):
     """``NonlinearProblem(pattern_terms=PlyInterface.new_pattern)``: once the upper ply has slid by
-    1.5 cells its nodes pair with triangles outside the first tangent's pattern; the pattern is
-    grown by one preallocation before the tangent is assembled, so that no entry is reallocated
-    while it is set, and the tangent equals the one PETSc grows entry by entry."""
+    1.5 cells its nodes pair with triangles outside the first tangent's pattern; on one rank the
+    pattern is grown by one preallocation before the tangent is assembled, so that no entry is
+    reallocated while it is set (on more, PETSc grows it), and the tangent equals the one PETSc
+    grows entry by entry."""
     from fenform.continuation import point_constraints
     from fenform.solvers import PlyBlocks
 
@@ -365,8 +366,11 @@ def test_the_tangents_pattern_grows_at_once_to_hold_new_pairs(comm):
             p._jacobian(p.snes, x, p.A, p.P)
         mallocs.append([comm.allreduce(p.A.getInfo()["mallocs"]) - b for p, b in zip(problems, before)])
     grown, reallocated = problems
-    assert grown.pattern_growths == 1
-    assert mallocs[1][0] == 0 and mallocs[1][1] > 0, mallocs  # the slid ply's new pairs
+    assert mallocs[1][1] > 0, mallocs  # the slid ply's new pairs, reallocated by PETSc
+    if comm.size == 1:  # grown at once
+        assert grown.pattern_growths == 1 and mallocs[1][0] == 0, mallocs
+    else:  # on more ranks PETSc grows it (NonlinearProblem's pattern_terms)
+        assert grown.pattern_growths == 0
     D = grown.A.copy()
     D.axpy(-1.0, reallocated.A, structure=PETSc.Mat.Structure.DIFFERENT_NONZERO_PATTERN)
     assert grown.A.norm() > 0 and D.norm() < 1e-14 * grown.A.norm()
