@@ -510,9 +510,10 @@ class NonlinearProblem:
         """``pattern_terms``: A's pattern (that of its last assembly) and the new entries, as A's
         new preallocation. Before A's first assembly its preallocation (the forms' sparsity) is
         left to hold them; on more than one rank, PETSc's own growth (see the class)."""
+        if self.u.function_space.mesh.comm.size > 1:
+            return
         rows, cols = self.pattern_terms()
-        comm = self.u.function_space.mesh.comm
-        if comm.size > 1 or not comm.allreduce(len(rows) > 0, op=MPI.LOR) or not A.assembled:
+        if not len(rows) or not A.assembled:
             return
         r0, r1 = A.getOwnershipRange()
         indptr, indices, _ = A.getValuesCSR()
