@@ -4,14 +4,17 @@ the recorder of converged steps, and the formed state's figures, exports and pic
 A scene composes them (``scenes/twisted_plate_forming.py``); so can a user or another scene (the
 un-forming and the steered forming build the same stack). Every stage takes the forming scene's
 checked parameter dictionary ``v`` (names, units and defaults: ``fenform list``). The model is
-docs/design.md, section 7:
+docs/design.md, section 7. A mould has ``chamber_bounds`` (xmin, xmax, ymin, ymax, mm),
+``chamber_shape`` (``rectangle``: those bounds; ``disc``: the disc inscribed in them) and
+``height(x, y)`` (mm); the twisted plate (``TwistedPlate``) and a meshed mould (``MeshedMould``)
+have more, which the tool and the formed figures use.
 
 * the **stack** (``build_stack``): one sheet on a flat mesh of the chamber, both Ogden
   diaphragms everywhere (2 x ``diaphragm_thickness``), the fibre membrane of the preform on a
   conforming region (``preform_margin`` beyond the part's outline), bending on it with a P2
   stack; with ``interface = coulomb`` the preform's slip w as a second field (``LayeredSheet``).
 * the **contacts** (``build_contacts``): the tool grown by the lower diaphragm and half the
-  preform (``Offset``), the lower chamber's four walls, the stack's self-contact; P1: one
+  preform (``Offset``), the lower chamber's walls, the stack's self-contact; P1: one
   node-wise term (``NodalContacts``).
 * the **problem** (``build_problem``): the residual R(u; v) = dPi - (follower pressure -p N)
   + contact (+ the coulomb tie and friction), the clamped rim, the stack's checks.
@@ -48,7 +51,7 @@ from .materials import FibreMembrane, Ogden
 from .mould import PART, PLATFORM, TwistedPlate
 from .solvers import PseudoTransient, QuasiStatic, SolverError
 from .stepping import Stepping
-from .tools import GraphTool, Offset, Plane
+from .tools import Cylinder, GraphTool, Offset, Plane
 
 log = logging.getLogger("fenform")
 
@@ -253,7 +256,7 @@ def build_stack(plate: TwistedPlate, v: dict, comm, preform: FlatPreform | None 
     h = v["h"]
     t_d, t_p = v["diaphragm_thickness"], v["preform_thickness"]
     outline = preform_outline(plate, v["preform_margin"]) if preform is None else preform.outline
-    md = meshing.chamber_sheet(plate.chamber_bounds, outline, h, comm)
+    md = meshing.chamber_sheet(plate.chamber_bounds, outline, h, comm, shape=plate.chamber_shape)
     xs, ys = np.meshgrid(np.linspace(*plate.chamber_bounds[:2], 401), np.linspace(*plate.chamber_bounds[2:], 401))
     top = float(plate.height(xs, ys).max())
     mesh = md.mesh
@@ -333,10 +336,14 @@ class StackContacts:
 
 
 def chamber_walls(plate: TwistedPlate) -> list:
-    """The lower chamber's four walls as inward-facing planes at the rim's edges. Without them the
-    stack's corners, hanging between rim and floor, balloon out of the chamber. One penalty per
-    wall (not a union: a node pressed into a corner feels both, and no normal jumps)."""
+    """The lower chamber's walls at the rim: a rectangle's four as inward-facing planes, one penalty
+    per wall (not a union: a node pressed into a corner feels both, and no normal jumps); a disc's
+    (``plate.chamber_shape``) as a bore, the cylinder through the rim. Without them the stack's
+    corners, hanging between rim and floor, balloon out of the chamber."""
     xmin, xmax, ymin, ymax = plate.chamber_bounds
+    if plate.chamber_shape == "disc":
+        return [Cylinder((0.5 * (xmin + xmax), 0.5 * (ymin + ymax), 0.0), (0, 0, 1), 0.5 * (xmax - xmin),
+                         inverted=True, name="wall")]
     return [Plane((xmin, 0, 0), (1, 0, 0), "wall x-"), Plane((xmax, 0, 0), (-1, 0, 0), "wall x+"),
             Plane((0, ymin, 0), (0, 1, 0), "wall y-"), Plane((0, ymax, 0), (0, -1, 0), "wall y+")]
 

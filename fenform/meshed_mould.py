@@ -173,6 +173,7 @@ class MeshedMould:
         m = positive(chamber_margin, "chamber_margin", zero=True)
         lo, hi = Pt[:, :2].min(axis=0) - m, Pt[:, :2].max(axis=0) + m
         self.chamber_bounds = (float(lo[0]), float(hi[0]), float(lo[1]), float(hi[1]))
+        self.chamber_shape = "rectangle"  # (forming.build_stack)
         self.floor = float(P[:, 2].min()) if floor is None else float(floor)
         if not math.isfinite(self.floor):
             raise ValueError(f"{name}: floor = {floor!r} must be a height (mm)")

@@ -129,25 +129,41 @@ def sphere(radius: float, h: float, comm=MPI.COMM_WORLD, order: int = 1) -> Mesh
     return MeshData(mesh, ct, ft, names)
 
 
-def chamber_sheet(bounds, inset, h: float, comm=MPI.COMM_WORLD, far_size: float | None = None,
-                  near: float = 60.0, far: float = 150.0) -> MeshData:
-    """A flat rectangular sheet ``bounds`` = (xmin, xmax, ymin, ymax) with an embedded region.
+#: the shapes of a chamber (``chamber_sheet``)
+CHAMBER_SHAPES = ("rectangle", "disc")
 
-    ``inset``: a closed outline (n, 2) strictly inside the rectangle (not repeated at the end),
+
+def chamber_sheet(bounds, inset, h: float, comm=MPI.COMM_WORLD, far_size: float | None = None,
+                  near: float = 60.0, far: float = 150.0, shape: str = "rectangle") -> MeshData:
+    """A flat sheet, the rectangle ``bounds`` = (xmin, xmax, ymin, ymax) or (``shape = "disc"``)
+    the disc inscribed in that square, with an embedded region.
+
+    ``inset``: a closed outline (n, 2) strictly inside the sheet (not repeated at the end),
     the boundary of the embedded region (e.g. the preform), meshed conformingly (a spline
     through the points). Triangles of size ``h`` within ``near`` mm of the inset, growing
     linearly to ``far_size`` (default 2.5 h) at ``far`` mm; size h all over the inset. Physical groups: surfaces
-    ``inset`` and ``outer``, curves ``rim`` (the rectangle) and ``inset_boundary``.
+    ``inset`` and ``outer``, curves ``rim`` (the sheet's boundary) and ``inset_boundary``. Raises
+    ``ValueError`` for bounds that are not a rectangle (for a disc: a square), an inset not inside
+    the sheet, a ``shape`` not in ``CHAMBER_SHAPES`` or h <= 0.
     """
     import numpy as np
 
     xmin, xmax, ymin, ymax = (float(b) for b in bounds)
     pts = np.asarray(inset, dtype=float)
+    if shape not in CHAMBER_SHAPES:
+        raise ValueError(f"chamber_sheet: shape must be one of {CHAMBER_SHAPES}, got {shape!r}")
     if not (xmax > xmin and ymax > ymin):
         raise ValueError(f"chamber_sheet: bounds must be (xmin, xmax, ymin, ymax) with positive sides, got {bounds}")
+    if shape == "disc" and not abs((xmax - xmin) - (ymax - ymin)) <= 1e-9 * (xmax - xmin):
+        raise ValueError(f"chamber_sheet: a disc chamber needs square bounds, got {bounds}")
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 3:
         raise ValueError("chamber_sheet: inset must be an (n >= 3, 2) array of outline points")
-    if not (pts[:, 0].min() > xmin and pts[:, 0].max() < xmax and pts[:, 1].min() > ymin and pts[:, 1].max() < ymax):
+    cx, cy, radius = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax), 0.5 * (xmax - xmin)
+    if shape == "disc":
+        if not np.hypot(pts[:, 0] - cx, pts[:, 1] - cy).max() < radius:
+            raise ValueError("chamber_sheet: the inset outline must lie strictly inside the disc")
+    elif not (pts[:, 0].min() > xmin and pts[:, 0].max() < xmax and pts[:, 1].min() > ymin
+              and pts[:, 1].max() < ymax):
         raise ValueError("chamber_sheet: the inset outline must lie strictly inside the rectangle")
     if not h > 0:
         raise ValueError(f"h must be positive, got {h!r}")
@@ -155,7 +171,8 @@ def chamber_sheet(bounds, inset, h: float, comm=MPI.COMM_WORLD, far_size: float 
     with gmsh_session("chamber", comm) as gmsh:
         if comm.rank == 0:
             occ = gmsh.model.occ
-            rect = occ.addRectangle(xmin, ymin, 0.0, xmax - xmin, ymax - ymin)
+            rect = occ.addRectangle(xmin, ymin, 0.0, xmax - xmin, ymax - ymin) if shape == "rectangle" \
+                else occ.addDisk(cx, cy, 0.0, radius, radius)
             ptags = [occ.addPoint(x, y, 0.0) for x, y in pts]
             curve = occ.addSpline(ptags + [ptags[0]])
             region = occ.addPlaneSurface([occ.addCurveLoop([curve])])

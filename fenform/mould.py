@@ -495,6 +495,9 @@ class TwistedPlate:
         object.__setattr__(self, "_floor_margin", margin)
 
     # ------------------------------------------------------------------ the tool as a height field
+    #: the forming chamber is the rectangle ``chamber_bounds`` (``forming.build_stack``)
+    chamber_shape = "rectangle"
+
     @property
     def chamber_bounds(self):
         """(xmin, xmax, ymin, ymax) of the chamber floor."""

@@ -23,7 +23,9 @@ Contents
   :func:`inflation_rim_residual`).
 * The same clamped membrane pressed by a follower pressure onto a rigid
   sphere, frictionless contact, solved by shooting from the pole
-  (:func:`sphere_contact_solution`, :class:`SphereContactSolution`).
+  (:func:`sphere_contact_solution`, :class:`SphereContactSolution`), alone
+  or with an isotropic layer bonded over a central disc
+  (:class:`IsotropicLayer`: the tied double-diaphragm stack with a preform).
 
 Ogden material (Abaqus convention)
 ----------------------------------
@@ -92,6 +94,7 @@ __all__ = [
     "inflation_rim_residual",
     "SphereContactSolution",
     "sphere_contact_solution",
+    "IsotropicLayer",
 ]
 
 #: Ogden shear-like moduli mu_k (MPa), Sun et al. (2021), Table 2.
@@ -387,6 +390,96 @@ class _Membrane:
         db = -(t2 * sb + x * l1 * l2) / (x * t1)
         return [de1, de2, db, l1 * sb, l1 * cb,
                 self.energy(e1, e2) * x, -r_hat * r_hat * l1 * sb]
+
+
+
+@dataclass(frozen=True)
+class IsotropicLayer:
+    r"""An isotropic Saint-Venant-Kirchhoff membrane bonded to the Ogden membrane over the
+    central disc r0 < ``radius`` (mm): a layer of thickness ``thickness`` (mm), Young's modulus
+    ``E`` (MPa) and Poisson's ratio ``nu``, in plane stress. Its energy per unit reference area,
+    in the Green strains E_i = (lambda_i^2 - 1)/2 of the principal stretches,
+
+    .. math:: t\,\frac{E}{2(1-\nu^2)}\left(E_1^2 + E_2^2 + 2\nu E_1 E_2\right)
+
+    (``fenform.materials.FibreMembrane`` with E1 = E2 = E, nu12 = nu, G12 = E/(2(1 + nu))).
+    Raises ``ValueError`` naming a non-finite or non-positive ``radius``, ``thickness``, ``E``
+    or a ``nu`` outside (-1, 1/2]."""
+
+    radius: float
+    thickness: float
+    E: float
+    nu: float = 0.0
+
+    def __post_init__(self):
+        for name in ("radius", "thickness", "E"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+                raise ValueError(f"layer {name} must be a positive number, got {v!r}")
+        if not (isinstance(self.nu, (int, float)) and -1.0 < self.nu <= 0.5):
+            raise ValueError(f"layer nu must lie in (-1, 0.5], got {self.nu!r}")
+
+    def tensions(self, l1, l2):
+        """True principal tensions (N/mm) of the layer alone at stretches ``l1``, ``l2``
+        (vectorised): t_1 = t S_1 lambda_1 / lambda_2, S_1 = E/(1 - nu^2) (E_1 + nu E_2)."""
+        l1, l2 = np.asarray(l1, dtype=float), np.asarray(l2, dtype=float)
+        Q = self.E / (1.0 - self.nu**2)
+        E1, E2 = 0.5 * (l1 * l1 - 1.0), 0.5 * (l2 * l2 - 1.0)
+        return (self.thickness * Q * (E1 + self.nu * E2) * l1 / l2,
+                self.thickness * Q * (E2 + self.nu * E1) * l2 / l1)
+
+
+class _LayeredMembrane(_Membrane):
+    """The Ogden membrane (per unit reference thickness H) with an ``IsotropicLayer`` bonded to
+    it: derivatives per unit H, the layer's scaled by its thickness / H."""
+
+    def __init__(self, mu, alpha, layer: IsotropicLayer, H: float):
+        super().__init__(mu, alpha)
+        r = layer.thickness / H
+        self.Q, self.Q12 = r * layer.E / (1.0 - layer.nu**2), r * layer.nu * layer.E / (1.0 - layer.nu**2)
+
+    def derivs(self, e1, e2):
+        t1, t2, w11, w12 = super().derivs(e1, e2)
+        if t1 != t1:
+            return _NAN4
+        l1, l2 = 1.0 + e1, 1.0 + e2
+        E1, E2 = e1 * (1.0 + 0.5 * e1), e2 * (1.0 + 0.5 * e2)  # (lambda^2 - 1)/2
+        S1, S2 = self.Q * E1 + self.Q12 * E2, self.Q * E2 + self.Q12 * E1
+        return t1 + S1 * l1, t2 + S2 * l2, w11 + self.Q * l1 * l1 + S1, w12 + self.Q12 * l1 * l2
+
+    def energy(self, e1, e2):
+        E1, E2 = e1 * (1.0 + 0.5 * e1), e2 * (1.0 + 0.5 * e2)
+        return super().energy(e1, e2) + 0.5 * (self.Q * (E1 * E1 + E2 * E2) + 2.0 * self.Q12 * E1 * E2)
+
+
+def _tensions(mem: _Membrane, l1, l2, H: float):
+    """True tensions (t1, t2), N/mm, of ``mem`` (per unit thickness, times ``H``) at the stretches."""
+    l1, l2 = np.atleast_1d(np.asarray(l1, dtype=float)), np.atleast_1d(np.asarray(l2, dtype=float))
+    T = np.array([mem.derivs(a - 1.0, b - 1.0)[:2] for a, b in zip(l1.ravel(), l2.ravel())]).reshape(l1.shape + (2,))
+    return H * T[..., 0] / l2, H * T[..., 1] / l1
+
+
+def _jump_across(inner: _Membrane, outer: _Membrane, e1, e2):
+    """The meridional strain beyond a material interface: T_1 (nominal, per reference length of the
+    circle r0, the same on both sides) continuous at the hoop strain ``e2``; brentq in e1."""
+    target = inner.derivs(e1, e2)[0]
+
+    def f(e):
+        return outer.derivs(e, e2)[0] - target
+
+    lo, hi = e1, e1
+    step = 0.01 + abs(e1)
+    for _ in range(200):
+        if f(lo) <= 0.0:
+            break
+        lo = max(lo - step, -0.99)
+        step *= 2.0
+    for _ in range(200):
+        if f(hi) >= 0.0:
+            break
+        hi += step
+        step *= 2.0
+    return brentq(f, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps)
 
 
 _N_STATE = 7
@@ -797,7 +890,8 @@ class SphereContactSolution:
     ``lam2`` (hoop), slope angle ``beta`` (dz/drho = tan(beta)), true
     tensions ``t1``, ``t2`` (N/mm), ``contact_pressure`` (MPa, 0 outside the
     contact zone r0 > a) and ``gap_profile`` (distance to the sphere's
-    surface, mm, 0 in contact).  :meth:`at` evaluates the profile at any
+    surface, mm, 0 in contact), and ``layer`` (the :class:`IsotropicLayer`
+    bonded over r0 < b, or None).  :meth:`at` evaluates the profile at any
     reference radii.
     """
 
@@ -827,6 +921,7 @@ class SphereContactSolution:
     contact_pressure: np.ndarray
     gap_profile: np.ndarray
     _shot: object = field(default=None, repr=False, compare=False)
+    layer: IsotropicLayer | None = None
 
     def __getitem__(self, key):  # dict-like access, e.g. sol["contact_radius"]
         return getattr(self, key)
@@ -851,11 +946,15 @@ class _SphereShot:
 
     ``lam0``: pole stretch; ``xa``: scaled reference radius of the contact edge (0: no contact);
     ``Rsh`` = p R_s / H; ``q`` = p / H (1/mm); ``x_end`` = p R / H; ``z_apex``: height of the pole in
-    the problem's frame (mm), None: the one that puts the end x_end at z = 0.
+    the problem's frame (mm), None: the one that puts the end x_end at z = 0. ``outer``, ``xb``: the
+    membrane beyond the scaled reference radius ``xb`` (``mem`` inside it), T_1 continuous across it
+    (``_jump_across``); None: ``mem`` everywhere.
     """
 
-    def __init__(self, mem, lam0, xa, Rsh, q, x_end, *, z_apex=0.0, rtol=1e-11, start=1e-3, dense=False):
+    def __init__(self, mem, lam0, xa, Rsh, q, x_end, *, z_apex=0.0, rtol=1e-11, start=1e-3, dense=False,
+                 outer=None, xb=math.inf):
         self.mem, self.lam0, self.xa, self.Rsh, self.q, self.x_end = mem, float(lam0), float(xa), Rsh, q, x_end
+        self.outer, self.xb = (outer, float(xb)) if outer is not None else (mem, math.inf)
         self.z_apex = z_apex
         e0 = self.lam0 - 1.0
         t0 = mem.derivs(e0, e0)[0]
@@ -868,18 +967,30 @@ class _SphereShot:
         atol = np.array([1e-15, 1e-15, 1e-300, 1e-300, 1e-300, 1e-300, 1e-300])
         self.segments = []
         self.failed = False
+        if self.xb <= self.x0:
+            raise ValueError("material interface too close to the pole")
         y = self.series(self.x0)
         x = self.x0
-        for rhs, x_hi in ((self._rhs_contact, xa), (mem.rhs, x_end)):
+        # pieces: on the sphere up to xa, free beyond; the inner membrane up to xb, the outer beyond
+        cuts = sorted({c for c in (xa, self.xb) if x < c < x_end} | {x_end})
+        for x_hi in cuts:
             if x_hi <= x:
                 continue
+            m = mem if x < self.xb else self.outer
+            rhs = (lambda xx, yy, m=m: self._rhs_contact(xx, yy, m)) if x < xa else m.rhs
             sol = solve_ivp(rhs, (x, x_hi), y, method="DOP853", rtol=rtol, atol=atol,
                             events=(_collapse_event,), dense_output=dense)
             if sol.status != 0:
                 self.failed = True
                 return
             self.segments.append((x, x_hi, sol.sol))
-            x, y = x_hi, sol.y[:, -1]
+            x, y = x_hi, sol.y[:, -1].copy()
+            if x == self.xb and x < x_end:  # across the material interface: T_1 continuous, lambda_1 jumps
+                try:
+                    y[0] = _jump_across(mem, self.outer, y[0], y[1])
+                except ValueError:
+                    self.failed = True
+                    return
         self.y_end = y
         if self.z_apex is None:
             self.z_apex = y[3] / q
@@ -905,11 +1016,11 @@ class _SphereShot:
         return [e1, e2, th, 2.0 * self.Rsh * math.sin(0.5 * th) ** 2, x * (1.0 + e2),
                 0.5 * self.mem.energy(e0, e0) * x**2, -0.25 * lam0**3 * b * x**4]
 
-    def _rhs_contact(self, x, y):
+    def _rhs_contact(self, x, y, mem):
         """Tangential equilibrium and kinematics on the sphere: the free equations of
         ``_Membrane.rhs`` with the normal equation replaced by beta' = lam1 / Rsh."""
         e1, e2, b = y[0], y[1], y[2]
-        t1, t2, w11, w12 = self.mem.derivs(e1, e2)
+        t1, t2, w11, w12 = mem.derivs(e1, e2)
         if t1 != t1:
             return [math.nan] * _N_STATE
         l1 = 1.0 + e1
@@ -918,7 +1029,7 @@ class _SphereShot:
         de2 = ((e1 - e2) - l1 * s2) / x
         de1 = (((t2 - t1) - t2 * s2) / x - w12 * de2) / w11
         return [de1, de2, l1 / self.Rsh, l1 * sb, l1 * (1.0 - s2),
-                self.mem.energy(e1, e2) * x, -y[4] * y[4] * l1 * sb]
+                mem.energy(e1, e2) * x, -y[4] * y[4] * l1 * sb]
 
     def state(self, x):
         """Scaled state (7, n) at scaled radii x (dense output; pole series below x0)."""
@@ -947,11 +1058,12 @@ class _SphereShot:
         return {k: v.reshape(r0.shape) for k, v in out.items()}
 
 
-def _sphere_inner(mem, xa, Rsh, q, xR, u_guess):
+def _sphere_inner(shoot, xa, Rsh, q, xR, u_guess):
     """Pole stretch lambda0 = 1 + e^u with lambda2(R) = 1 for the contact edge xa: brentq in u,
-    bracketed by stepping from ``u_guess``. Returns u, or None if no bracket is found."""
+    bracketed by stepping from ``u_guess``; ``shoot``: a ``_SphereShot`` with its membranes bound.
+    Returns u, or None if no bracket is found."""
     def F(u):
-        s = _SphereShot(mem, 1.0 + math.exp(u), xa, Rsh, q, xR)
+        s = shoot(1.0 + math.exp(u), xa, Rsh, q, xR)
         return -1.0 if s.failed else s.y_end[1]
 
     d = 0.05
@@ -973,8 +1085,8 @@ def _sphere_inner(mem, xa, Rsh, q, xR, u_guess):
 
 def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_radius: float = 60.0,
                             gap: float = 1.0, mu: Sequence[float] = OGDEN_MU,
-                            alpha: Sequence[float] = OGDEN_ALPHA, *, n_points: int = 201,
-                            n_scan: int = 24) -> SphereContactSolution:
+                            alpha: Sequence[float] = OGDEN_ALPHA, *, layer: IsotropicLayer | None = None,
+                            n_points: int = 201, n_scan: int = 24) -> SphereContactSolution:
     r"""Clamped Ogden membrane pressed by a follower pressure onto a rigid sphere, frictionless.
 
     Problem
@@ -1034,6 +1146,17 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
     (apex deflection <= gap) there is no contact and that solution is
     returned (``in_contact`` False, a = rho_c = 0).
 
+    With ``layer`` (an :class:`IsotropicLayer`, radius b < R) the membrane
+    inside r0 < b is the Ogden membrane and the layer bonded to it: their
+    nominal tensions add (T_i = H dW/dlambda_i + T_i of the layer).  At
+    r0 = b position, tangent and T_1 are continuous (the circle r0 = b has
+    the same reference length on both sides), lambda_2 is continuous and
+    lambda_1 jumps to the outer membrane's value of that T_1.  The profile's
+    arrays take the inner values at r0 = b.  The pole stretch of the free
+    inflation is then found by the same shooting, with no contact zone.
+    This is the tied double-diaphragm stack (diaphragms of total thickness
+    H) with an isotropic preform of radius b (``fenform.forming``).
+
     Assumptions: axisymmetry, membrane (no bending), a single contact disc
     about the pole, theta_c < pi/2; these are checked on the sampled
     profile (contact pressure >= 0 in the contact zone, distance to the
@@ -1041,7 +1164,8 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
 
     Raises ``ValueError`` naming the argument for a non-finite or
     out-of-range ``p`` (>= 0), ``R``, ``H``, ``sphere_radius`` (> 0),
-    ``gap`` (>= 0), ``n_points`` (>= 2) or ``n_scan`` (>= 2), or bad Ogden parameters (or, from
+    ``gap`` (>= 0), ``n_points`` (>= 2) or ``n_scan`` (>= 2), a ``layer`` that is not an
+    :class:`IsotropicLayer` or reaches the clamp (radius >= R), or bad Ogden parameters (or, from
     :func:`inflation_solution`, a pressure above the free membrane's limit
     point); ``RuntimeError`` if no equilibrium with the assumed contact zone
     is found, or if the one found violates the contact conditions.
@@ -1061,22 +1185,37 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
         raise ValueError(f"n_points must be >= 2, got {n_points!r}")
     if int(n_scan) < 2:
         raise ValueError(f"n_scan must be >= 2, got {n_scan!r}")
-    mem = _Membrane(mu, alpha)
+    if layer is not None and not isinstance(layer, IsotropicLayer):
+        raise ValueError(f"layer must be an IsotropicLayer or None, got {layer!r}")
+    if layer is not None and not layer.radius < R:
+        raise ValueError(f"layer radius {layer.radius} mm must be below R = {R} mm (the layer would reach the clamp)")
+    outer = _Membrane(mu, alpha)
+    mem = outer if layer is None else _LayeredMembrane(mu, alpha, layer, H)
     if p == 0.0:  # the flat disc (touching the apex without force if gap = 0)
-        return _sphere_result(None, mem, mu, alpha, 0.0, R, H, Rs, gap, n_points)
+        return _sphere_result(None, mem, mu, alpha, 0.0, R, H, Rs, gap, n_points, layer)
     q = p / H
     xR, Rsh = q * R, q * Rs
-    lam_free = float(_solve_pole_stretches([p], R, H, mu, alpha)[0][0])
-    free = _SphereShot(mem, lam_free, 0.0, Rsh, q, xR, z_apex=None, dense=True)
+
+    def shoot(*args, **kwargs):
+        return _SphereShot(mem, *args, outer=None if layer is None else outer,
+                           xb=math.inf if layer is None else q * layer.radius, **kwargs)
+
+    lam_free = float(_solve_pole_stretches([p], R, H, mu, alpha)[0][0])  # (with a layer: a first guess)
+    if layer is not None:  # the free inflation of the layered membrane: lambda_2(R) = 1 without contact
+        u_free = _sphere_inner(shoot, 0.0, Rsh, q, xR, math.log(lam_free - 1.0))
+        if u_free is None:
+            raise RuntimeError(f"no free inflation of the layered membrane found at p = {p} MPa")
+        lam_free = 1.0 + math.exp(u_free)
+    free = shoot(lam_free, 0.0, Rsh, q, xR, z_apex=None, dense=True)
     if -free.y_end[3] / q <= gap:  # the free inflation's apex deflection does not reach the sphere
-        return _sphere_result(free, mem, mu, alpha, p, R, H, Rs, gap, n_points)
+        return _sphere_result(free, mem, mu, alpha, p, R, H, Rs, gap, n_points, layer)
 
     def G(a, u_guess):
         """(z(R) in mm, u) with lambda_2(R) = 1 at the contact edge a; None if not found."""
-        u = _sphere_inner(mem, q * a, Rsh, q, xR, u_guess)
+        u = _sphere_inner(shoot, q * a, Rsh, q, xR, u_guess)
         if u is None:
             return None, None
-        s = _SphereShot(mem, 1.0 + math.exp(u), q * a, Rsh, q, xR)
+        s = shoot(1.0 + math.exp(u), q * a, Rsh, q, xR)
         return (None, None) if s.failed else (-gap - s.y_end[3] / q, u)
 
     # z(R) > 0 for a small contact edge (the free inflation goes below the apex), < 0 for a large one
@@ -1096,7 +1235,7 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
         a_hi, u_hi = a, u_new
         for _ in range(60):
             a = 0.5 * a_hi
-            if q * a <= 2.0 * _SphereShot(mem, lam_free, 0.0, Rsh, q, 0.0).x0:  # the pole series' range
+            if q * a <= 2.0 * shoot(lam_free, 0.0, Rsh, q, 0.0).x0:  # the pole series' range
                 break
             g, u_new = G(a, u_hi)
             if g is None:
@@ -1118,24 +1257,33 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
         return g
 
     a = brentq(g_of_a, bracket[0], bracket[1], xtol=1e-12 * R, rtol=4 * np.finfo(float).eps)
-    u = _sphere_inner(mem, q * a, Rsh, q, xR, cache.get("u", bracket[2]))
-    shot = _SphereShot(mem, 1.0 + math.exp(u), q * a, Rsh, q, xR, z_apex=-gap, dense=True)
+    u = _sphere_inner(shoot, q * a, Rsh, q, xR, cache.get("u", bracket[2]))
+    shot = shoot(1.0 + math.exp(u), q * a, Rsh, q, xR, z_apex=-gap, dense=True)
     if shot.failed:  # pragma: no cover - the same shot succeeded inside brentq
         raise RuntimeError("final shot failed")
-    return _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points)
+    return _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points, layer)
 
 
-def _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points):
+def _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points, layer=None):
     """Sample a converged shot into a SphereContactSolution and check the contact conditions."""
+
+    def tensions(l1, l2, r0):  # the true tensions: Ogden, plus the layer's inside r0 <= b
+        t1, t2 = ogden_membrane_tensions(l1, l2, H, mu, alpha)
+        if layer is not None:
+            s1, s2 = layer.tensions(l1, l2)
+            inside = np.asarray(r0) <= layer.radius
+            t1, t2 = np.where(inside, t1 + s1, t1), np.where(inside, t2 + s2, t2)
+        return t1, t2
+
     r0 = np.linspace(0.0, R, int(n_points))
     if shot is None:  # p = 0: the flat disc
         zero = np.zeros_like(r0)
         return SphereContactSolution(0.0, Rs, gap, False, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                                      (0.0, 0.0, 0.0), r0, r0.copy(), zero, zero + 1.0, zero + 1.0, zero.copy(),
-                                     zero.copy(), zero.copy(), zero.copy(), zero + gap, None)
+                                     zero.copy(), zero.copy(), zero.copy(), zero + gap, None, layer)
     prof = shot.profile(r0)
     rho, z, l1, l2, beta = (prof[k] for k in ("rho", "z", "lam1", "lam2", "beta"))
-    t1, t2 = ogden_membrane_tensions(l1, l2, H, mu, alpha)
+    t1, t2 = tensions(l1, l2, r0)
     zc = -gap - Rs
     dist = np.hypot(rho, z - zc) - Rs
     q = shot.q
@@ -1155,7 +1303,7 @@ def _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points):
     edge = shot.profile(np.array([a]))
     rho_c = float(edge["rho"][0])
     theta_c = float(-edge["beta"][0]) if in_contact else 0.0
-    t1_edge = float(ogden_membrane_tensions(edge["lam1"], edge["lam2"], H, mu, alpha)[0][0])
+    t1_edge = float(tensions(edge["lam1"], edge["lam2"], [a])[0][0])
     t1_rim = float(ogden_membrane_tensions(1.0 + yR[0], 1.0 + yR[1], H, mu, alpha)[0])
     contact_force = math.pi * p * rho_c**2 + 2.0 * math.pi * rho_c * t1_edge * math.sin(theta_c) if in_contact \
         else 0.0
@@ -1174,4 +1322,4 @@ def _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points):
         contact_angle=theta_c, apex_displacement=float(-z[0]), max_deflection=float(-zm),
         max_deflection_radius=float(xm / q), rim_angle=float(-yR[2]), rim_tension=t1_rim,
         contact_force=float(contact_force), residual=residual, r0=r0, rho=rho, z=z, lam1=l1, lam2=l2,
-        beta=beta, t1=t1, t2=t2, contact_pressure=pc, gap_profile=dist, _shot=shot)
+        beta=beta, t1=t1, t2=t2, contact_pressure=pc, gap_profile=dist, _shot=shot, layer=layer)
