@@ -162,14 +162,16 @@ RADII = np.array([5.0, 15.0, 25.0, 29.5, 30.5, 35.0, 40.0, 50.0, 60.0, 70.0, 80.
 ANGLES = (0.0, 0.7, 2.1, 4.0)  # rays of the unstructured mesh
 
 
-def press(h, degree, tmp, driver="quasi-static", comm=None):
-    """The stack pressed to P through the forming stages: (stack, contacts, steps)."""
+def press(h, degree, tmp, driver="quasi-static", comm=None, modulus=E):
+    """The stack pressed to P through the forming stages (a preform of Young's modulus ``modulus``,
+    MPa): (stack, contacts, steps, dofs)."""
     from mpi4py import MPI
 
     from fenform.io import RunOutput
 
     comm = comm or MPI.COMM_WORLD
-    v = resolve(PARAMS, {"h": h, "degree": degree, "E1": E, "E2": E, "G12": E / (2 * (1 + NU)), "nu12": NU,
+    v = resolve(PARAMS, {"h": h, "degree": degree, "E1": modulus, "E2": modulus, "G12": modulus / (2 * (1 + NU)),
+                         "nu12": NU,
                          "forming_pressure": P, "driver": driver, "self_contact": False,
                          # pressure control all the way (volume control only from P on)
                          "volume_control_from": P, "volume_control_to": 2 * P,
