@@ -452,13 +452,6 @@ class _LayeredMembrane(_Membrane):
         return super().energy(e1, e2) + 0.5 * (self.Q * (E1 * E1 + E2 * E2) + 2.0 * self.Q12 * E1 * E2)
 
 
-def _tensions(mem: _Membrane, l1, l2, H: float):
-    """True tensions (t1, t2), N/mm, of ``mem`` (per unit thickness, times ``H``) at the stretches."""
-    l1, l2 = np.atleast_1d(np.asarray(l1, dtype=float)), np.atleast_1d(np.asarray(l2, dtype=float))
-    T = np.array([mem.derivs(a - 1.0, b - 1.0)[:2] for a, b in zip(l1.ravel(), l2.ravel())]).reshape(l1.shape + (2,))
-    return H * T[..., 0] / l2, H * T[..., 1] / l1
-
-
 def _jump_across(inner: _Membrane, outer: _Membrane, e1, e2):
     """The meridional strain beyond a material interface: T_1 (nominal, per reference length of the
     circle r0, the same on both sides) continuous at the hoop strain ``e2``; brentq in e1."""
