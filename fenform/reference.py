@@ -414,9 +414,9 @@ class IsotropicLayer:
     def __post_init__(self):
         for name in ("radius", "thickness", "E"):
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0.0):
                 raise ValueError(f"layer {name} must be a positive number, got {v!r}")
-        if not (isinstance(self.nu, (int, float)) and -1.0 < self.nu <= 0.5):
+        if isinstance(self.nu, bool) or not (isinstance(self.nu, (int, float)) and -1.0 < self.nu <= 0.5):
             raise ValueError(f"layer nu must lie in (-1, 0.5], got {self.nu!r}")
 
     def tensions(self, l1, l2):
@@ -960,8 +960,9 @@ class _SphereShot:
         atol = np.array([1e-15, 1e-15, 1e-300, 1e-300, 1e-300, 1e-300, 1e-300])
         self.segments = []
         self.failed = False
-        if self.xb <= self.x0:
-            raise ValueError("material interface too close to the pole")
+        if self.xb <= self.x0:  # the pole series would cross the material interface: no shot
+            self.failed = True
+            return
         y = self.series(self.x0)
         x = self.x0
         # pieces: on the sphere up to xa, free beyond; the inner membrane up to xb, the outer beyond
@@ -1161,7 +1162,9 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
     :class:`IsotropicLayer` or reaches the clamp (radius >= R), or bad Ogden parameters (or, from
     :func:`inflation_solution`, a pressure above the free membrane's limit
     point); ``RuntimeError`` if no equilibrium with the assumed contact zone
-    is found, or if the one found violates the contact conditions.
+    is found (with a layer: nor the layered membrane's free inflation, e.g.
+    for a layer so stiff that the pole's series reaches past its edge), or
+    if the one found violates the contact conditions.
     """
     vals = {"p": p, "R": R, "H": H, "sphere_radius": sphere_radius, "gap": gap}
     for name, v in vals.items():
@@ -1200,6 +1203,8 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
             raise RuntimeError(f"no free inflation of the layered membrane found at p = {p} MPa")
         lam_free = 1.0 + math.exp(u_free)
     free = shoot(lam_free, 0.0, Rsh, q, xR, z_apex=None, dense=True)
+    if free.failed:
+        raise RuntimeError(f"the free inflation at p = {p} MPa could not be integrated to the clamp")
     if -free.y_end[3] / q <= gap:  # the free inflation's apex deflection does not reach the sphere
         return _sphere_result(free, mem, mu, alpha, p, R, H, Rs, gap, n_points, layer)
 

@@ -140,6 +140,10 @@ def test_layered_reference_refuses_bad_layers():
             ref.IsotropicLayer(**{"radius": B, "thickness": T_P, "E": E, "nu": NU, **kw})
     with pytest.raises(ValueError, match="layer radius"):
         ref.sphere_contact_solution(P, R, H, RS, GAP, layer=ref.IsotropicLayer(R, T_P, E, NU))
+    with pytest.raises(ValueError, match="radius"):
+        ref.IsotropicLayer(True, T_P, E, NU)
+    with pytest.raises(RuntimeError, match="no equilibrium|no free inflation"):  # a layer too stiff to shoot
+        ref.sphere_contact_solution(P, R, H, RS, GAP, layer=ref.IsotropicLayer(B, T_P, 1e5, NU))
     with pytest.raises(ValueError, match="IsotropicLayer"):
         ref.sphere_contact_solution(P, R, H, RS, GAP, layer=(B, T_P, E, NU))
 
@@ -212,6 +216,10 @@ MEASURED = {(1, 16.0): (0.945, 0.961, 1.16e-2), (1, 8.0): (0.126, 0.184, 1.07e-3
             (2, 16.0): (0.177, 0.335, 4.03e-3), (2, 8.0): (0.0386, 0.0680, 1.19e-3)}
 
 
+# (degree, h): the tool's horizontal reaction over its vertical one, measured serially
+MEASURED_HORIZONTAL = {(1, 16.0): 4.2e-3, (1, 8.0): 3.5e-4, (1, 4.0): 2.4e-5, (2, 16.0): 1.4e-3, (2, 8.0): 7.5e-5}
+
+
 @pytest.fixture(scope="module")
 def fe(sol, tmp_path_factory):
     out = {}
@@ -233,15 +241,15 @@ def test_the_pressed_stack_lies_within_its_measured_error_of_the_reference(fe, k
     e = fe[key]
     rho, z, force = MEASURED[key]
     assert e["rho"] < 3 * rho and e["z"] < 3 * z and e["force"] < 3 * force, e
-    # the tool's horizontal reaction, a measure of the unstructured mesh's asymmetry, falls with the rest
-    # (measured 4.2e-3, 3.5e-4, 2.4e-5 of the vertical on P1 at 16, 8, 4 mm; P2 1.4e-3, 7.5e-5)
-    assert e["force_xy"] < 3 * force
+    # the tool's horizontal reaction over its vertical one, a measure of the unstructured mesh's asymmetry
+    assert e["force_xy"] < 3 * MEASURED_HORIZONTAL[key]
 
 
 def test_the_pressed_stack_converges_at_second_order(fe):
-    """The shape's error falls as h^2 on P1 and P2 (measured: P1 rates 2.9 and 1.4 in rho, 2.4 and 2.0
-    in z from 16 to 8 to 4 mm; P2 2.2 in rho and 2.3 in z from 16 to 8 mm): a rate of 1 (a wrong load
-    or a preform edge the stages misplace) fails. P2 at 8 mm is nearer than P1 at 8 mm by 3x in rho."""
+    """The shape's error falls as h^2 on P1 and P2. Measured: P1 from 16 to 4 mm rate 2.1 in rho and
+    2.2 in z (the steps 2.9 and 1.4 in rho, 2.4 and 2.0 in z); P2 from 16 to 8 mm 2.2 in rho and 2.3
+    in z. A rate of 1 (a wrong load, or a preform edge the stages misplace) fails. P2 at 8 mm is
+    nearer than P1 at 8 mm by 3x in rho."""
     p1 = [fe[1, h] for h in (16.0, 8.0, 4.0)]
     assert _rate(p1[0]["z"], p1[2]["z"], 16.0, 4.0) > 1.7
     assert _rate(p1[0]["rho"], p1[2]["rho"], 16.0, 4.0) > 1.7
