@@ -419,14 +419,19 @@ class IsotropicLayer:
         if isinstance(self.nu, bool) or not (isinstance(self.nu, (int, float)) and -1.0 < self.nu <= 0.5):
             raise ValueError(f"layer nu must lie in (-1, 0.5], got {self.nu!r}")
 
+    @property
+    def moduli(self) -> tuple[float, float]:
+        """The plane-stress moduli (Q, Q12) = (E, nu E)/(1 - nu^2), MPa."""
+        d = 1.0 - self.nu**2
+        return self.E / d, self.nu * self.E / d
+
     def tensions(self, l1, l2):
         """True principal tensions (N/mm) of the layer alone at stretches ``l1``, ``l2``
-        (vectorised): t_1 = t S_1 lambda_1 / lambda_2, S_1 = E/(1 - nu^2) (E_1 + nu E_2)."""
+        (vectorised): t_1 = t S_1 lambda_1 / lambda_2, S_1 = Q E_1 + Q12 E_2."""
         l1, l2 = np.asarray(l1, dtype=float), np.asarray(l2, dtype=float)
-        Q = self.E / (1.0 - self.nu**2)
+        Q, Q12 = self.moduli
         E1, E2 = 0.5 * (l1 * l1 - 1.0), 0.5 * (l2 * l2 - 1.0)
-        return (self.thickness * Q * (E1 + self.nu * E2) * l1 / l2,
-                self.thickness * Q * (E2 + self.nu * E1) * l2 / l1)
+        return self.thickness * (Q * E1 + Q12 * E2) * l1 / l2, self.thickness * (Q * E2 + Q12 * E1) * l2 / l1
 
 
 class _LayeredMembrane(_Membrane):
@@ -436,7 +441,7 @@ class _LayeredMembrane(_Membrane):
     def __init__(self, mu, alpha, layer: IsotropicLayer, H: float):
         super().__init__(mu, alpha)
         r = layer.thickness / H
-        self.Q, self.Q12 = r * layer.E / (1.0 - layer.nu**2), r * layer.nu * layer.E / (1.0 - layer.nu**2)
+        self.Q, self.Q12 = (r * m for m in layer.moduli)
 
     def derivs(self, e1, e2):
         t1, t2, w11, w12 = super().derivs(e1, e2)
@@ -1188,7 +1193,7 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
     outer = _Membrane(mu, alpha)
     mem = outer if layer is None else _LayeredMembrane(mu, alpha, layer, H)
     if p == 0.0:  # the flat disc (touching the apex without force if gap = 0)
-        return _sphere_result(None, mem, mu, alpha, 0.0, R, H, Rs, gap, n_points, layer)
+        return _sphere_result(None, mu, alpha, 0.0, R, H, Rs, gap, n_points, layer)
     q = p / H
     xR, Rsh = q * R, q * Rs
 
@@ -1206,7 +1211,7 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
     if free.failed:
         raise RuntimeError(f"the free inflation at p = {p} MPa could not be integrated to the clamp")
     if -free.y_end[3] / q <= gap:  # the free inflation's apex deflection does not reach the sphere
-        return _sphere_result(free, mem, mu, alpha, p, R, H, Rs, gap, n_points, layer)
+        return _sphere_result(free, mu, alpha, p, R, H, Rs, gap, n_points, layer)
 
     def G(a, u_guess):
         """(z(R) in mm, u) with lambda_2(R) = 1 at the contact edge a; None if not found."""
@@ -1259,10 +1264,10 @@ def sphere_contact_solution(p: float, R: float = 50.0, H: float = 1.0, sphere_ra
     shot = shoot(1.0 + math.exp(u), q * a, Rsh, q, xR, z_apex=-gap, dense=True)
     if shot.failed:  # pragma: no cover - the same shot succeeded inside brentq
         raise RuntimeError("final shot failed")
-    return _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points, layer)
+    return _sphere_result(shot, mu, alpha, p, R, H, Rs, gap, n_points, layer)
 
 
-def _sphere_result(shot, mem, mu, alpha, p, R, H, Rs, gap, n_points, layer=None):
+def _sphere_result(shot, mu, alpha, p, R, H, Rs, gap, n_points, layer=None):
     """Sample a converged shot into a SphereContactSolution and check the contact conditions."""
 
     def tensions(l1, l2, r0):  # the true tensions: Ogden, plus the layer's inside r0 <= b

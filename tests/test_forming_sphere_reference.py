@@ -21,11 +21,13 @@ import math
 
 import numpy as np
 import pytest
+from mpi4py import MPI
 from scipy.integrate import simpson
 
 from fenform import compat, forming, post
 from fenform import reference as ref
 from fenform.config import resolve
+from fenform.io import RunOutput
 from fenform.scenes.forming import PARAMS
 from fenform.tools import Cylinder, Offset, Sphere
 
@@ -169,10 +171,6 @@ ANGLES = (0.0, 0.7, 2.1, 4.0)  # rays of the unstructured mesh
 def press(h, degree, tmp, driver="quasi-static", comm=None, modulus=E):
     """The stack pressed to P through the forming stages (a preform of Young's modulus ``modulus``,
     MPa): (stack, contacts, steps, dofs)."""
-    from mpi4py import MPI
-
-    from fenform.io import RunOutput
-
     comm = comm or MPI.COMM_WORLD
     v = resolve(PARAMS, {"h": h, "degree": degree, "E1": modulus, "E2": modulus, "G12": modulus / (2 * (1 + NU)),
                          "nu12": NU,
