@@ -30,6 +30,7 @@ import numpy as np
 from mpi4py import MPI
 
 from fenform import scenes
+from fenform.scenes.dome_thermoforming import compare_snapshots
 from fenform.laminate import PlyStack
 from fenform.materials import ViscousFibreFluid
 from fenform.tools import Dome, Inverted, Offset, Translated
@@ -62,9 +63,9 @@ assert np.all(gap > t) and np.all(gap < t + 5.0 + 1e-9)
 # The blank rests on the pole and its holders; the female starts 52 mm open.
 
 # %%
-rims = {}
+rims, folders = {}, {}
 for viscosity in ("A", "B"):
-    folder = f"results/demo-dome-{viscosity}"
+    folder = folders[viscosity] = f"results/demo-dome-{viscosity}"
     s = scenes.run("dome-thermoforming", folder, comm=comm, h=h, viscosity=viscosity, start_distance=52.0,
                    final_distance=49.0, snapshots=(49.0,), pictures=False)
     snap = s["snapshots"][-1]
@@ -80,3 +81,14 @@ for viscosity in ("A", "B"):
 
 # %%
 assert rims["A"]["min_radius_mm"] < rims["B"]["min_radius_mm"] - 1.0
+
+# %% [markdown]
+# The two runs side by side, as the paper's Figs. 8-9 show its sets: each
+# blank's deviation from its own smoothed surface, on one colour scale, the
+# holders marked (`compare_snapshots`; `field="shear_deg"` compares a ply's
+# shear instead).
+
+# %%
+lim = compare_snapshots("results/demo-dome-A-B_49mm.png", [folders["A"], folders["B"]], 49.0, comm=comm)
+if comm.rank == 0:
+    print(f"results/demo-dome-A-B_49mm.png: deviation from the smoothed surface up to {lim:.2f} mm")

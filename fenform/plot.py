@@ -176,36 +176,63 @@ def top_view_map(path, points, triangles, values, label: str, title: str = "", v
         if outline is not None:
             o = np.asarray(outline)
             ax.plot(np.r_[o[:, 0], o[:1, 0]], np.r_[o[:, 1], o[:1, 1]], color="k", lw=0.8)
-        _save_top_view(fig, ax, path, title)
+        _top_view_axes(ax, title)
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+        plt.close(fig)
     comm.Barrier()
 
 
-def wrinkle_map(path, points, triangles, values, label: str, marks=(), title: str = "", comm=MPI.COMM_WORLD):
-    """A top view (x, y) of triangles coloured by signed per-cell ``values`` (e.g. the deviation
-    from the smoothed surface, mm) on a diverging scale symmetric about 0, with ``marks`` (an
-    (n, 2) array of points, e.g. the holders) drawn as black rings (rank 0; mm, equal axes)."""
+def signed_map(path, panels, label: str, marks=(), title: str = "", comm=MPI.COMM_WORLD) -> float | None:
+    """Top views (x, y) side by side, one per panel, of triangles coloured by signed per-cell values
+    (e.g. the deviation from the smoothed surface in mm, or a shear angle in degrees) on one
+    diverging scale symmetric about 0 shared by all panels, so that panels compare by colour, with
+    ``marks`` (an (n, 2) array of points, e.g. the holders) drawn as black rings on each (rank 0;
+    mm, equal axes). NaN cells are left out.
+
+    panels: a list of (points (n, 2 or 3), triangles (m, 3), values (m,), subtitle).
+    Returns the scale's limit, the largest |value| over the panels (on rank 0; None elsewhere).
+    ValueError if ``panels`` is empty or a panel's values do not match its triangles."""
+    lim, err, data = None, None, []
+    if comm.rank == 0:  # (checked on rank 0, raised on every rank)
+        if not panels:
+            err = f"{path}: no panels to draw"
+        for k, (P, T, v, sub) in enumerate(panels or ()):
+            P, T, v = np.asarray(P, dtype=float), np.asarray(T), np.asarray(v, dtype=float)
+            if v.shape != (len(T),):
+                err = f"{path}: panel {k} ({sub!r}) has {v.size} values for {len(T)} triangles"
+            data.append((P, T, v, sub))
+    err = comm.bcast(err, root=0)
+    if err:
+        raise ValueError(err)
     if comm.rank == 0:
         import matplotlib.tri as mtri
 
-        P, T, v = np.asarray(points), np.asarray(triangles), np.asarray(values, dtype=float)
-        lim = float(np.nanmax(np.abs(v))) or 1.0
-        fig, ax = plt.subplots(figsize=(7, 6.5))
-        pc = ax.tripcolor(mtri.Triangulation(P[:, 0], P[:, 1], T), facecolors=v, cmap="coolwarm", vmin=-lim,
-                          vmax=lim)
-        fig.colorbar(pc, ax=ax, label=label, shrink=0.8)
+        finite = [np.abs(v[np.isfinite(v)]) for _, _, v, _ in data]
+        lim = max((float(a.max()) for a in finite if a.size), default=0.0)
+        scale = lim or 1.0
+        n = len(data)
+        fig, axes = plt.subplots(1, n, figsize=(5.6 * n + 1.2, 5.6), squeeze=False, layout="constrained")
         m = np.asarray(marks, dtype=float).reshape(-1, 2)
-        if len(m):
-            ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="k", ms=12, mew=1.5, label="holders")
-            ax.legend(loc="upper right", fontsize=8)
-        _save_top_view(fig, ax, path, title)
+        for ax, (P, T, v, sub) in zip(axes[0], data):
+            ok = np.isfinite(v)
+            pc = ax.tripcolor(mtri.Triangulation(P[:, 0], P[:, 1], T[ok]), facecolors=v[ok], cmap="coolwarm",
+                              vmin=-scale, vmax=scale)
+            if len(m):
+                ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="k", ms=12, mew=1.5, label="holders")
+                ax.legend(loc="upper right", fontsize=8)
+            _top_view_axes(ax, sub)
+        fig.colorbar(pc, ax=list(axes[0]), label=label, shrink=0.8)
+        if title:
+            fig.suptitle(title, fontsize=10)
+        fig.savefig(path, dpi=130, bbox_inches="tight")
+        plt.close(fig)
     comm.Barrier()
+    return lim
 
 
-def _save_top_view(fig, ax, path, title: str):
-    """A top view's equal axes in mm, its title, saved and closed (rank 0)."""
+def _top_view_axes(ax, title: str):
+    """A top view's equal axes in mm and its title."""
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
     ax.set_title(title, fontsize=9)
-    fig.savefig(path, dpi=130, bbox_inches="tight")
-    plt.close(fig)

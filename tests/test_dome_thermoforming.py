@@ -17,14 +17,16 @@ from __future__ import annotations
 
 import math
 
+import matplotlib.image
 import meshio
 import numpy as np
 import pytest
 
 from fenform import scenes, wrinkles
+from fenform.scenes.dome_thermoforming import compare_snapshots, read_snapshot
 from fenform.config import ConfigError
 
-RUN = {"h": 16.0, "start_distance": 52.0, "final_distance": 46.0, "snapshots": (48.0, 46.0), "pictures": False}
+RUN = {"h": 16.0, "start_distance": 52.0, "final_distance": 46.0, "snapshots": (48.0, 46.0), "pictures": True}
 
 
 @pytest.fixture(scope="module")
@@ -94,6 +96,38 @@ def test_the_fibres_keep_their_length_and_the_fields_are_written(dome_run):
                  "contact_pressure_MPa"):
         assert np.all(np.isfinite(m.cell_data[name][0]))
     assert {"count", "amplitude_mm", "crests", "folded_triangles"} <= set(snap["wrinkles"])
+
+
+def test_snapshots_are_drawn_and_runs_compare_side_by_side(dome_run, tmp_path_factory, comm):
+    """The snapshot's pictures (the wrinkle map, the plies' shear), its reader (the VTU's fields and
+    the summary's figures), and two runs side by side on one colour scale: its limit is the largest
+    |value| of the field over both runs' cells; a field, ply or snapshot a run lacks is refused."""
+    folder, s = dome_run
+    for name in ("snapshot_46mm_wrinkles.png", "snapshot_46mm_shear.png"):
+        assert (comm.rank > 0) or matplotlib.image.imread(f"{folder}/{name}").shape[0] > 100, name
+    snap = read_snapshot(folder, 46.0)
+    assert snap["figures"]["wrinkles"]["count"] == s["snapshots"][-1]["wrinkles"]["count"]
+    assert snap["parameters"]["layup"] == [0.0, 90.0]
+    assert len(snap["cells"]["ply1_shear_deg"]) == len(snap["triangles"]) > 0
+    m = meshio.read(f"{folder}/snapshot_46mm.vtu")
+    out = tmp_path_factory.mktemp("compare") if comm.rank == 0 else None
+    out = comm.bcast(str(out) if out else None, root=0)
+    lim = compare_snapshots(f"{out}/dev.png", [folder, folder], 46.0, comm=comm)
+    shear = compare_snapshots(f"{out}/shear.png", [folder], 46.0, field="shear_deg", ply=1, comm=comm)
+    if comm.rank == 0:
+        assert lim == pytest.approx(np.abs(m.cell_data_dict["deviation_mm"]["triangle"]).max(), rel=1e-12)
+        assert shear == pytest.approx(np.abs(m.cell_data_dict["ply1_shear_deg"]["triangle"]).max(), rel=1e-12)
+        assert lim > 0.0 and shear > 1.0
+        wide, narrow = (matplotlib.image.imread(f"{out}/{f}.png").shape[1] for f in ("dev", "shear"))
+        assert wide > narrow  # two panels against one
+    else:
+        assert lim is None
+    with pytest.raises(ValueError, match="field 'strain'"):
+        compare_snapshots(f"{out}/x.png", [folder], 46.0, field="strain", comm=comm)
+    with pytest.raises(ValueError, match="ply 2"):
+        compare_snapshots(f"{out}/x.png", [folder], 46.0, field="shear_deg", ply=2, comm=comm)
+    with pytest.raises(FileNotFoundError, match="snapshot_47mm.vtu"):
+        compare_snapshots(f"{out}/x.png", [folder], 47.0, comm=comm)
 
 
 @pytest.mark.parametrize("key, value, match", [

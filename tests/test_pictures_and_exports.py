@@ -55,6 +55,26 @@ def test_picture_skipped_with_a_warning_where_rendering_fails(tmp_path, monkeypa
     assert any("none.png skipped" in r.getMessage() for r in caplog.records)
 
 
+@pytest.mark.serial
+def test_signed_maps_share_one_scale_symmetric_about_zero(tmp_path):
+    """Two panels, values -1, 0.5 and 2: one scale from -2 to 2, so the panel at 2 holds the map's red
+    end and the cell at -1 a lighter blue than -2 would be; a NaN cell is left out. Values that do
+    not match their triangles, or no panels, are refused."""
+    P = np.array([[0, 0], [1, 0], [0, 1], [1, 1]], dtype=float)
+    T = np.array([[0, 1, 2], [1, 3, 2]])
+    path = tmp_path / "two.png"
+    lim = plot.signed_map(path, [(P, T, [-1.0, 0.5], "left"), (P, T, [2.0, np.nan], "right")], "value",
+                          marks=[(0.5, 0.5)], title="two panels")
+    assert lim == 2.0
+    img = matplotlib.image.imread(path)[..., :3]
+    red = (img[..., 0] > 0.65) & (img[..., 1] < 0.1) & (img[..., 2] < 0.2)  # coolwarm at +1
+    assert red.sum() > 100
+    with pytest.raises(ValueError, match="panel 1 .'b'. has 1 values for 2 triangles"):
+        plot.signed_map(path, [(P, T, [1.0, 2.0], "a"), (P, T, [1.0], "b")], "value")
+    with pytest.raises(ValueError, match="no panels"):
+        plot.signed_map(path, [], "value")
+
+
 def test_surface_export_is_the_mesh_on_any_number_of_ranks(tmp_path_factory, comm):
     """``post.gather_surface`` + ``RunOutput.write_surface``: a 6 x 4 square mesh of a 3 x 2 mm
     rectangle, displaced by u = (0, 0, x y), is written as VTU and STL with its 48 triangles and 35

@@ -463,17 +463,17 @@ def _snapshot(out, sheets, groups, stack, contacts, holder, interfaces, distance
             np.sum(i.slip * i.w) / np.sum(i.w)), "opening_min_mm": float(i.opening.min()),
             "opening_max_mm": float(i.opening.max())} for i in interfaces]
     if v["pictures"]:
-        R = 0.5 * v["blank_diameter"]
-        holders = [(R * np.cos(np.radians(a)), R * np.sin(np.radians(a)))
-                   for a in (v["holder_angles"] if v["holders"] else ())]
-        w = figures["wrinkles"]
-        plot.wrinkle_map(out.path(f"{stem}_wrinkles.png"), points, tris,
-                         data["deviation_mm"] if comm.rank == 0 else None,
-                         "deviation from the surface smoothed over %g mm (mm)" % v["wrinkle_length"],
-                         marks=holders, comm=comm,
-                         title=f"[{'/'.join(f'{a:g}' for a in stack.angles)}], set {v['viscosity']}, distance "
-                               f"{distance:g} mm: {w['count']} crests above {v['wrinkle_threshold']:g} mm, "
-                               f"amplitude {w['amplitude_mm']:.2f} mm (holders' rest positions marked)")
+        lay = f"[{'/'.join(f'{a:g}' for a in stack.angles)}], set {v['viscosity']}, distance {distance:g} mm"
+        w, marks = figures["wrinkles"], _holder_marks(v)
+        plot.signed_map(out.path(f"{stem}_wrinkles.png"),
+                        [(points, tris, data["deviation_mm"] if comm.rank == 0 else None, "")],
+                        "deviation from the surface smoothed over %g mm (mm)" % v["wrinkle_length"], marks=marks,
+                        comm=comm, title=f"{lay}: {w['count']} crests above {v['wrinkle_threshold']:g} mm, "
+                                         f"amplitude {w['amplitude_mm']:.2f} mm (holders' rest positions marked)")
+        plot.signed_map(out.path(f"{stem}_shear.png"),
+                        [(points, tris, data[f"ply{k}_shear_deg"] if comm.rank == 0 else None,
+                          f"ply {k} ({a:g}°)") for k, a in enumerate(stack.angles)],
+                        "intra-ply shear angle (deg)", marks=marks, comm=comm, title=f"{lay}: shear per ply")
     log.info("snapshot at %g mm: %d wrinkles, amplitude %.3g mm, footprint mode 4 %.4f", distance,
              figures["wrinkles"]["count"], figures["wrinkles"]["amplitude_mm"], figures["footprint"]["mode_4"])
     return figures
@@ -513,3 +513,78 @@ def _nearest_vertex(mesh, point) -> tuple:
     i = int(np.argmin(d)) if len(d) else -1
     mine = (float(d[i]), tuple(float(c) for c in x[i])) if i >= 0 else (np.inf, (0.0, 0.0))
     return min(mesh.comm.allgather(mine))[1]
+
+
+def _holder_marks(v) -> np.ndarray:
+    """The holders' rest positions (x, y) on the blank's rim, mm: an (n, 2) array (empty without holders)."""
+    R = 0.5 * v["blank_diameter"]
+    a = np.radians(v["holder_angles"] if v["holders"] else ())
+    return np.c_[R * np.cos(a), R * np.sin(a)].reshape(-1, 2)
+
+
+def read_snapshot(folder, distance: float) -> dict:
+    """A ``dome-thermoforming`` run's snapshot at ``distance`` (mm between the tools), on the
+    calling rank: ``points`` (n, 3), ``triangles`` (m, 3), ``cells`` (the per-cell fields of
+    ``snapshot_<d>mm.vtu``: ``deviation_mm``, ``ply<k>_shear_deg``, ...), ``figures`` (that
+    snapshot's entry of ``summary.json``: wrinkles, footprint, shear) and ``parameters`` (the run's).
+    FileNotFoundError naming the file if the run wrote no such snapshot or no summary."""
+    import json
+    from pathlib import Path
+
+    import meshio
+
+    folder = Path(folder)
+    path, summary = folder / f"snapshot_{distance:g}mm.vtu", folder / "summary.json"
+    for f in (summary, path):
+        if not f.is_file():
+            raise FileNotFoundError(f"{f}: no such file (is {folder} a dome-thermoforming run with a snapshot at "
+                                    f"{distance:g} mm?)")
+    s = json.loads(summary.read_text())
+    figures = next((sn for sn in s.get("snapshots", []) if sn.get("file") == path.name), None)
+    if figures is None:
+        raise FileNotFoundError(f"{summary}: lists no snapshot {path.name}")
+    m = meshio.read(path)
+    tris = m.cells_dict["triangle"]
+    cells = {k: np.asarray(v["triangle"]) for k, v in m.cell_data_dict.items()}
+    return {"points": np.asarray(m.points, dtype=float), "triangles": np.asarray(tris), "cells": cells,
+            "figures": figures, "parameters": s["parameters"]}
+
+
+#: the fields ``compare_snapshots`` draws, with their colour bars' labels
+SNAPSHOT_FIELDS = {"deviation_mm": "deviation from the smoothed surface (mm)",
+                   "shear_deg": "intra-ply shear angle (deg)", "contact_pressure_MPa": "contact pressure (MPa)"}
+
+
+def compare_snapshots(path, folders, distance: float, field: str = "deviation_mm", ply: int = 0,
+                      comm=MPI.COMM_WORLD) -> float | None:
+    """Runs side by side, as Haanappel et al.'s Figs. 8-9 set the viscosity sets A and B: the top
+    views of each run's snapshot at ``distance`` (mm between the tools) in ``folders``, coloured by
+    one ``field`` of ``SNAPSHOT_FIELDS`` (``shear_deg``: of ply ``ply``) on one shared colour scale,
+    the holders marked, each titled by its lay-up, viscosity set, crests and amplitude. Writes the
+    PNG ``path`` (collective; rank 0 reads and draws) and returns the scale's limit (rank 0).
+    ValueError naming ``field`` or ``ply`` if a run has no such field; FileNotFoundError naming the
+    file a run lacks (``read_snapshot``)."""
+    if field not in SNAPSHOT_FIELDS:
+        raise ValueError(f"compare_snapshots: field {field!r} is not one of {sorted(SNAPSHOT_FIELDS)}")
+    panels, marks, err = [], None, None
+    if comm.rank == 0:
+        try:
+            for folder in folders:
+                snap = read_snapshot(folder, distance)
+                p, w = snap["parameters"], snap["figures"]["wrinkles"]
+                name = f"ply{ply}_shear_deg" if field == "shear_deg" else field
+                if name not in snap["cells"]:
+                    raise ValueError(f"compare_snapshots: {folder} has no field {name!r} (field {field!r}, ply "
+                                     f"{ply}; plies 0 to {len(p['layup']) - 1})")
+                sub = (f"[{'/'.join(f'{a:g}' for a in p['layup'])}], set {p['viscosity']}, h = {p['h']:g} mm: "
+                       f"{w['count']} crests, amplitude {w['amplitude_mm']:.2f} mm")
+                panels.append((snap["points"], snap["triangles"], snap["cells"][name], sub))
+                marks = _holder_marks(p) if marks is None else marks
+        except (OSError, ValueError) as e:
+            err = e
+    err = comm.bcast(err, root=0)
+    if err is not None:
+        raise err
+    label = SNAPSHOT_FIELDS[field] + (f", ply {ply}" if field == "shear_deg" else "")
+    return plot.signed_map(path, panels, label, marks=marks if marks is not None else (),
+                           title=f"distance {distance:g} mm between the tools", comm=comm)
