@@ -182,12 +182,13 @@ def top_view_map(path, points, triangles, values, label: str, title: str = "", v
     comm.Barrier()
 
 
-def signed_map(path, panels, label: str, marks=(), title: str = "", comm=MPI.COMM_WORLD) -> float | None:
+def signed_map(path, panels, label: str, marks=(), title: str = "", marks_label: str = "holders at rest",
+               comm=MPI.COMM_WORLD) -> float | None:
     """Top views (x, y) side by side, one per panel, of triangles coloured by signed per-cell values
     (e.g. the deviation from the smoothed surface in mm, or a shear angle in degrees) on one
     diverging scale symmetric about 0 shared by all panels, so that panels compare by colour, with
-    ``marks`` (an (n, 2) array of points, e.g. the holders) drawn as black rings on each (rank 0;
-    mm, equal axes). NaN cells are left out.
+    ``marks`` (an (n, 2) array of points, e.g. the holders' rest positions) drawn as black rings on
+    each, named ``marks_label`` in the legend (rank 0; mm, equal axes). NaN cells are left out.
 
     panels: a list of (points (n, 2 or 3), triangles (m, 3), values (m,), subtitle).
     Returns the scale's limit, the largest |value| over the panels (on rank 0; None elsewhere).
@@ -218,7 +219,7 @@ def signed_map(path, panels, label: str, marks=(), title: str = "", comm=MPI.COM
             pc = ax.tripcolor(mtri.Triangulation(P[:, 0], P[:, 1], T[ok]), facecolors=v[ok], cmap="coolwarm",
                               vmin=-scale, vmax=scale)
             if len(m):
-                ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="k", ms=12, mew=1.5, label="holders")
+                ax.plot(m[:, 0], m[:, 1], "o", mfc="none", mec="k", ms=12, mew=1.5, label=marks_label)
                 ax.legend(loc="upper right", fontsize=8)
             _top_view_axes(ax, sub)
         fig.colorbar(pc, ax=list(axes[0]), label=label, shrink=0.8)

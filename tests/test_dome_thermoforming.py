@@ -128,6 +128,12 @@ def test_snapshots_are_drawn_and_runs_compare_side_by_side(dome_run, tmp_path_fa
         compare_snapshots(f"{out}/x.png", [folder], 46.0, field="shear_deg", ply=2, comm=comm)
     with pytest.raises(FileNotFoundError, match="snapshot_47mm.vtu"):
         compare_snapshots(f"{out}/x.png", [folder], 47.0, comm=comm)
+    with pytest.raises(ValueError, match="distance .48.0, 46.0, 46.0. gives 3 distances for 2 folders"):
+        compare_snapshots(f"{out}/x.png", [folder, folder], [48.0, 46.0, 46.0], comm=comm)
+    both = compare_snapshots(f"{out}/two.png", [folder, folder], [48.0, 46.0], comm=comm)  # one run, two distances
+    if comm.rank == 0:
+        m48 = meshio.read(f"{folder}/snapshot_48mm.vtu").cell_data_dict["deviation_mm"]["triangle"]
+        assert both == pytest.approx(max(np.abs(m48).max(), lim), rel=1e-12)
 
 
 @pytest.mark.parametrize("key, value, match", [

@@ -469,7 +469,7 @@ def _snapshot(out, sheets, groups, stack, contacts, holder, interfaces, distance
                         [(points, tris, data["deviation_mm"] if comm.rank == 0 else None, "")],
                         "deviation from the surface smoothed over %g mm (mm)" % v["wrinkle_length"], marks=marks,
                         comm=comm, title=f"{lay}: {w['count']} crests above {v['wrinkle_threshold']:g} mm, "
-                                         f"amplitude {w['amplitude_mm']:.2f} mm (holders' rest positions marked)")
+                                         f"amplitude {w['amplitude_mm']:.2f} mm")
         plot.signed_map(out.path(f"{stem}_shear.png"),
                         [(points, tris, data[f"ply{k}_shear_deg"] if comm.rank == 0 else None,
                           f"ply {k} ({a:g}°)") for k, a in enumerate(stack.angles)],
@@ -555,29 +555,39 @@ SNAPSHOT_FIELDS = {"deviation_mm": "deviation from the smoothed surface (mm)",
                    "shear_deg": "intra-ply shear angle (deg)", "contact_pressure_MPa": "contact pressure (MPa)"}
 
 
-def compare_snapshots(path, folders, distance: float, field: str = "deviation_mm", ply: int = 0,
+def compare_snapshots(path, folders, distance, field: str = "deviation_mm", ply: int = 0,
                       comm=MPI.COMM_WORLD) -> float | None:
     """Runs side by side, as Haanappel et al.'s Figs. 8-9 set the viscosity sets A and B: the top
-    views of each run's snapshot at ``distance`` (mm between the tools) in ``folders``, coloured by
-    one ``field`` of ``SNAPSHOT_FIELDS`` (``shear_deg``: of ply ``ply``) on one shared colour scale,
-    the holders marked, each titled by its lay-up, viscosity set, crests and amplitude. Writes the
-    PNG ``path`` (collective; rank 0 reads and draws) and returns the scale's limit (rank 0).
-    ValueError naming ``field`` or ``ply`` if a run has no such field; FileNotFoundError naming the
-    file a run lacks (``read_snapshot``)."""
+    views of each run's snapshot in ``folders`` at ``distance`` (mm between the tools; one for all,
+    or one per folder, e.g. one run at several distances), coloured by one ``field`` of
+    ``SNAPSHOT_FIELDS`` (``shear_deg``: of ply ``ply``) on one shared colour scale, the holders'
+    rest positions marked, each titled by its lay-up, viscosity set, mesh, crests and amplitude.
+    Writes the PNG ``path`` (collective; rank 0 reads and draws) and returns the scale's limit
+    (rank 0). ValueError naming ``field``, ``ply`` or ``distance`` if a run has no such field or
+    the distances do not match the folders; FileNotFoundError naming the file a run lacks
+    (``read_snapshot``)."""
     if field not in SNAPSHOT_FIELDS:
         raise ValueError(f"compare_snapshots: field {field!r} is not one of {sorted(SNAPSHOT_FIELDS)}")
+    folders = list(folders)
+    distances = [float(d) for d in np.atleast_1d(distance)]
+    if len(distances) == 1:
+        distances *= len(folders)
+    if len(distances) != len(folders):
+        raise ValueError(f"compare_snapshots: distance {distance} gives {len(distances)} distances for "
+                         f"{len(folders)} folders")
+    same = len(set(distances)) == 1
     panels, marks, err = [], None, None
     if comm.rank == 0:
         try:
-            for folder in folders:
-                snap = read_snapshot(folder, distance)
+            for folder, d in zip(folders, distances):
+                snap = read_snapshot(folder, d)
                 p, w = snap["parameters"], snap["figures"]["wrinkles"]
                 name = f"ply{ply}_shear_deg" if field == "shear_deg" else field
                 if name not in snap["cells"]:
                     raise ValueError(f"compare_snapshots: {folder} has no field {name!r} (field {field!r}, ply "
                                      f"{ply}; plies 0 to {len(p['layup']) - 1})")
-                sub = (f"[{'/'.join(f'{a:g}' for a in p['layup'])}], set {p['viscosity']}, h = {p['h']:g} mm: "
-                       f"{w['count']} crests, amplitude {w['amplitude_mm']:.2f} mm")
+                sub = (f"[{'/'.join(f'{a:g}' for a in p['layup'])}], set {p['viscosity']}, h = {p['h']:g} mm"
+                       f"{'' if same else f', {d:g} mm'}: {w['count']} crests, amplitude {w['amplitude_mm']:.2f} mm")
                 panels.append((snap["points"], snap["triangles"], snap["cells"][name], sub))
                 marks = _holder_marks(p) if marks is None else marks
         except (OSError, ValueError) as e:
@@ -586,5 +596,5 @@ def compare_snapshots(path, folders, distance: float, field: str = "deviation_mm
     if err is not None:
         raise err
     label = SNAPSHOT_FIELDS[field] + (f", ply {ply}" if field == "shear_deg" else "")
-    return plot.signed_map(path, panels, label, marks=marks if marks is not None else (),
-                           title=f"distance {distance:g} mm between the tools", comm=comm)
+    title = f"distance {distances[0]:g} mm between the tools" if same else ""
+    return plot.signed_map(path, panels, label, marks=marks if marks is not None else (), title=title, comm=comm)
