@@ -463,7 +463,7 @@ def _snapshot(out, sheets, groups, stack, contacts, holder, interfaces, distance
             np.sum(i.slip * i.w) / np.sum(i.w)), "opening_min_mm": float(i.opening.min()),
             "opening_max_mm": float(i.opening.max())} for i in interfaces]
     if v["pictures"]:
-        lay = f"[{'/'.join(f'{a:g}' for a in stack.angles)}], set {v['viscosity']}, distance {distance:g} mm"
+        lay = f"{_layup(stack.angles)}, set {v['viscosity']}, distance {distance:g} mm"
         w, marks = figures["wrinkles"], _holder_marks(v)
         plot.signed_map(out.path(f"{stem}_wrinkles.png"),
                         [(points, tris, data["deviation_mm"] if comm.rank == 0 else None, "")],
@@ -513,6 +513,11 @@ def _nearest_vertex(mesh, point) -> tuple:
     i = int(np.argmin(d)) if len(d) else -1
     mine = (float(d[i]), tuple(float(c) for c in x[i])) if i >= 0 else (np.inf, (0.0, 0.0))
     return min(mesh.comm.allgather(mine))[1]
+
+
+def _layup(angles) -> str:
+    """A lay-up as the pictures name it: [0/90/45/-45]."""
+    return f"[{'/'.join(f'{a:g}' for a in angles)}]"
 
 
 def _holder_marks(v) -> np.ndarray:
@@ -586,7 +591,7 @@ def compare_snapshots(path, folders, distance, field: str = "deviation_mm", ply:
                 if name not in snap["cells"]:
                     raise ValueError(f"compare_snapshots: {folder} has no field {name!r} (field {field!r}, ply "
                                      f"{ply}; plies 0 to {len(p['layup']) - 1})")
-                sub = (f"[{'/'.join(f'{a:g}' for a in p['layup'])}], set {p['viscosity']}, h = {p['h']:g} mm"
+                sub = (f"{_layup(p['layup'])}, set {p['viscosity']}, h = {p['h']:g} mm"
                        f"{'' if same else f', {d:g} mm'}: {w['count']} crests, amplitude {w['amplitude_mm']:.2f} mm")
                 panels.append((snap["points"], snap["triangles"], snap["cells"][name], sub))
                 marks = _holder_marks(p) if marks is None else marks
